@@ -75,6 +75,23 @@ def test_dense_and_final_rewards_and_penalty(base):
     assert torch.allclose(out["reward"][4:], -out["distance"][4:])
 
 
+def test_log_progress_return_telescopes_to_log_error_ratio(base):
+    """Summed over an episode, ln((d_{t-1}+eps)/(d_t+eps)) is ln((d_0+eps)/(d_T+eps)): only the final error counts."""
+    from microbot.curriculum.rewards import LogProgressReward
+
+    env = TransformedEnv(base, Compose(StepCounter(max_steps=3), LogProgressReward(2.0, epsilon=1e-5)))
+    torch.manual_seed(0)
+    r = env.rollout(3, break_when_any_done=False)  # random actions: the MR moves
+    d0, dT = r["distance"][:, 0], r["next", "distance"][:, -1]
+    assert (r["next", "distance"][:, -1] != r["distance"][:, 0]).all()
+    expected = 2.0 * torch.log((d0 + 1e-5) / (dT + 1e-5))
+    assert torch.allclose(r["next", "reward"].sum(1), expected, atol=1e-5)
+    with pytest.raises(ValueError, match="epsilon"):
+        LogProgressReward(1.0, epsilon=0.0)
+    with pytest.raises(ValueError, match="reward_epsilon"):
+        StageConfig(reward="log_progress", reward_epsilon=-1.0)
+
+
 def test_roi_exit_terminates(base):
     env = TransformedEnv(base, ROIExitTermination())
     td = env.reset()
@@ -102,6 +119,7 @@ def test_waypoints_advance_when_reached(base):
     StageConfig(max_steps=5),
     StageConfig(max_steps=4, target="plane", terminate_on_exit=True, exit_penalty=100.0),
     StageConfig(max_steps=3, target="fixed_distance", reward="final", terminate_on_exit=True, exit_penalty=10.0),
+    StageConfig(max_steps=3, target="fixed_distance", reward="log_progress", reward_scale=1.0),
 ])
 def test_stages_pass_check_env_specs(base, stage):
     env = make_stage(base, stage)

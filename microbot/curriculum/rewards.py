@@ -71,3 +71,23 @@ class ProgressReward(_RewardTerm):
         after = next_tensordict.get("distance")
         next_tensordict.set("reward", self.scale * (before - after))
         return next_tensordict
+
+
+class LogProgressReward(_RewardTerm):
+    """r_t = scale · ln((d_{t-1} + ε) / (d_t + ε)): progress in log-distance (potential-based shaping with the
+    potential -ln(d + ε); not a paper setting). An episode's undiscounted return is scale · ln((d_0 + ε) /
+    (d_T + ε)), so halving the error is worth the same near the target as far from it, which is what a
+    final-error objective of tens of µm needs; ε (m) is the floor below which the error stops counting
+    (about the observation noise). ``scale`` is per e-fold of distance here, not per metre."""
+
+    def __init__(self, scale: float, epsilon: float = 2e-5):
+        super().__init__(scale)
+        if not epsilon > 0:
+            raise ValueError(f"LogProgressReward: epsilon must be a positive distance (m), got {epsilon}")
+        self.epsilon = float(epsilon)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        before = tensordict.get("distance") + self.epsilon
+        after = next_tensordict.get("distance") + self.epsilon
+        next_tensordict.set("reward", self.scale * torch.log(before / after))
+        return next_tensordict

@@ -6,12 +6,14 @@ from dataclasses import dataclass
 
 from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEnv
 
-from microbot.curriculum.rewards import DenseDistanceReward, FinalDistanceReward, ProgressReward, ROIExitPenalty
+from microbot.curriculum.rewards import (
+    DenseDistanceReward, FinalDistanceReward, LogProgressReward, ProgressReward, ROIExitPenalty,
+)
 from microbot.curriculum.targets import FixedDistanceTarget, TargetSampler, UniformTarget
 from microbot.curriculum.terminations import ROIExitTermination
 
 TARGETS = ("uniform", "plane", "fixed_distance")
-REWARDS = ("dense", "final", "progress")
+REWARDS = ("dense", "final", "progress", "log_progress")
 
 
 @dataclass
@@ -24,7 +26,9 @@ class StageConfig:
     target_distance: float = 4e-3  # m, for "fixed_distance"
     target_margin: float = 0.0  # m, keep uniform targets this far inside the ROI faces
     reward: str = "dense"  # dense (-d every step) | final (-d at the last step only) | progress (d_{t-1} - d_t)
-    reward_scale: float = 100.0  # reward per metre of distance
+    #                        | log_progress (ln((d_{t-1} + eps) / (d_t + eps)))
+    reward_scale: float = 100.0  # reward per metre of distance (log_progress: per e-fold)
+    reward_epsilon: float = 2e-5  # m, log_progress only: errors below this stop counting
     terminate_on_exit: bool = False
     exit_penalty: float = 0.0  # subtracted on the step the MR leaves the ROI
 
@@ -35,6 +39,8 @@ class StageConfig:
             raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+        if not self.reward_epsilon > 0:
+            raise ValueError(f"reward_epsilon must be a positive distance (m), got {self.reward_epsilon}")
         if self.exit_penalty < 0:
             raise ValueError(f"exit_penalty is a magnitude (>= 0), got {self.exit_penalty}")
 
@@ -52,8 +58,11 @@ def make_stage(env: EnvBase, cfg: StageConfig) -> TransformedEnv:
     transforms = [target_sampler(cfg), StepCounter(max_steps=cfg.max_steps)]
     if cfg.terminate_on_exit:
         transforms.append(ROIExitTermination())
-    reward = {"dense": DenseDistanceReward, "final": FinalDistanceReward, "progress": ProgressReward}[cfg.reward]
-    transforms.append(reward(cfg.reward_scale))
+    if cfg.reward == "log_progress":
+        transforms.append(LogProgressReward(cfg.reward_scale, cfg.reward_epsilon))
+    else:
+        reward = {"dense": DenseDistanceReward, "final": FinalDistanceReward, "progress": ProgressReward}[cfg.reward]
+        transforms.append(reward(cfg.reward_scale))
     if cfg.exit_penalty > 0:
         transforms.append(ROIExitPenalty(cfg.exit_penalty))
     transforms.append(RewardSum())
