@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
-from microbot.control.ppo import make_actor, make_critic, make_loss
+from microbot.control.ppo import LEARN_KEYS, make_actor, make_critic, make_loss, make_optimizer, make_update
 from microbot.curriculum.stage import make_stage
 from microbot.envs import SimEAS, SimEASConfig
 from microbot.recipes import TrainConfig, to_yaml
@@ -156,7 +156,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     n_obs = env.observation_spec["observation"].shape[-1]
     actor, critic = make_actor(cfg.ppo, device, n_obs), make_critic(cfg.ppo, device, n_obs)
     loss_fn, gae = make_loss(actor, critic, cfg.ppo)
-    optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.ppo.lr)
+    optim = make_optimizer(loss_fn, cfg.ppo, device)
     state = {"frames": 0, "batches": 0, "wall_s": 0.0, "history": []}
     if resume:
         ck = load_checkpoint(run, map_location=device)
@@ -170,6 +170,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     remaining = max(cfg.ppo.total_frames - state["frames"], 0)
     tb = _tensorboard(cfg, run)
     mcap = _mcap_logger(cfg, run, env)
+    update = make_update(loss_fn, optim, cfg.ppo, device)
 
     def checkpoint(name: str) -> None:
         save_atomic({"actor": actor.state_dict(), "critic": critic.state_dict(), "optim": optim.state_dict(),
@@ -186,7 +187,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
         for batch in collector:
             t_learn = time.perf_counter()
             collect_s = t_learn - t_prev
-            metrics = _learn(batch, loss_fn, gae, optim, cfg)
+            metrics = learn(batch, gae, update, cfg.ppo)
             learn_s = time.perf_counter() - t_learn
             collector.update_policy_weights_()
             state["frames"] += batch.numel()
@@ -221,30 +222,26 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     return run
 
 
-def _learn(batch, loss_fn, gae, optim, cfg: TrainConfig) -> dict:
-    p = cfg.ppo
+def learn(batch, gae, update, p) -> dict:
+    """GAE over the batch, then ``p.epochs`` passes of shuffled minibatches of ``p.minibatch_size`` frames.
+
+    Only the keys the loss reads are gathered per minibatch (``LEARN_KEYS``), and every minibatch has the same
+    size (the remainder of each shuffle is left for the next epoch's), so a CUDA-graph ``update`` can replay it.
+    """
     with torch.no_grad():
         gae(batch)
-    flat = batch.reshape(-1)
+    flat = batch.select(*LEARN_KEYS).reshape(-1)
     n = flat.shape[0]
     mb = min(p.minibatch_size, n)
-    sums = {"loss_objective": 0.0, "loss_critic": 0.0}
+    objective = critic = 0.0
     count = 0
-    params = list(loss_fn.parameters())
     for _ in range(p.epochs):
         perm = torch.randperm(n, device=flat.device)
         for start in range(0, n - mb + 1, mb):
-            sample = flat[perm[start : start + mb]]
-            losses = loss_fn(sample)
-            total = losses["loss_objective"] + losses["loss_critic"] + losses.get("loss_entropy", 0.0)
-            optim.zero_grad(set_to_none=True)
-            total.backward()
-            torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
-            optim.step()
-            sums["loss_objective"] += losses["loss_objective"].detach()
-            sums["loss_critic"] += losses["loss_critic"].detach()
+            lo, lc = update(flat[perm[start : start + mb]])
+            objective, critic = objective + lo, critic + lc
             count += 1
-    out = {k: float(v / max(count, 1)) for k, v in sums.items()}
+    out = {"loss_objective": float(objective / count), "loss_critic": float(critic / count)}
     out["action_std"] = float(batch["scale"].mean()) if "scale" in batch.keys() else float("nan")
     return out
 

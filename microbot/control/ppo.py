@@ -37,6 +37,7 @@ class PPOConfig:
     minibatch_size: int = 4096
     total_frames: int = 1_000_000
     hidden: list[int] = field(default_factory=lambda: [128, 256, 256, 128])
+    cudagraph: bool = False  # replay each minibatch update (loss, backward, clip, Adam) as one CUDA graph
 
     def __post_init__(self) -> None:
         positive = ("lr", "epochs", "clip_epsilon", "max_grad_norm", "rollout_steps", "minibatch_size", "total_frames")
@@ -83,6 +84,43 @@ def make_actor(cfg: PPOConfig, device: torch.device | str = "cpu", in_features: 
 
 def make_critic(cfg: PPOConfig, device: torch.device | str = "cpu", in_features: int = OBS_DIM) -> ValueOperator:
     return ValueOperator(_mlp(1, cfg.hidden, device, in_features), in_keys=["observation"])
+
+
+LEARN_KEYS = ("observation", "action", "action_log_prob", "advantage", "value_target")  # what the loss reads
+
+
+def make_optimizer(loss: ClipPPOLoss, cfg: PPOConfig, device: torch.device | str) -> torch.optim.Adam:
+    """Adam over the loss's parameters; on CUDA the fused kernel (and capturable when ``cfg.cudagraph``)."""
+    cuda = torch.device(device).type == "cuda"
+    extra = {"fused": True, "capturable": cfg.cudagraph} if cuda else {}
+    return torch.optim.Adam(loss.parameters(), lr=cfg.lr, **extra)
+
+
+def make_update(loss: ClipPPOLoss, optim: torch.optim.Optimizer, cfg: PPOConfig, device: torch.device | str):
+    """``update(minibatch) -> (loss_objective, loss_critic)``: one clipped-PPO gradient step (detached losses).
+
+    With ``cfg.cudagraph`` on a CUDA device the step is recorded once as a CUDA graph (tensordict's
+    ``CudaGraphModule``) and replayed, which removes the per-kernel launch cost that bounds small minibatches;
+    the minibatch shape must then stay constant (``train`` drops the remainder of each epoch).
+    """
+    params = list(loss.parameters())
+
+    def update(sample):
+        optim.zero_grad(set_to_none=True)
+        out = loss(sample)
+        total = out["loss_objective"] + out["loss_critic"]
+        if "loss_entropy" in out.keys():
+            total = total + out["loss_entropy"]
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+        optim.step()
+        return out["loss_objective"].detach(), out["loss_critic"].detach()
+
+    if cfg.cudagraph and torch.device(device).type == "cuda":
+        from tensordict.nn import CudaGraphModule
+
+        return CudaGraphModule(update, warmup=3, device=torch.device(device))
+    return update
 
 
 def make_loss(actor: ProbabilisticActor, critic: ValueOperator, cfg: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
