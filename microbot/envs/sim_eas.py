@@ -157,13 +157,15 @@ class SimEAS(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
         mask = torch.ones(self.batch_size, dtype=torch.bool, device=self.device) if mask is None else mask.reshape(self.batch_size)
-        n = int(mask.sum())
-        pos, axis = torch.zeros(self.batch_size[0], 3, device=self.device), torch.zeros(self.batch_size[0], 3, device=self.device)
-        if n:
-            pos[mask], axis[mask] = self._start_state(n)
-            self._target[mask] = self._uniform(n, self.roi.low(self.device), self.roi.high(self.device))
-            if self.sim.flow is not None:  # the pump keeps running between episodes: a random phase
-                self.sim.flow.phase[mask] = torch.rand(n, generator=self._rng, device=self.device)
+        # Draw for every world and keep the masked ones: no device->host sync, no data-dependent shapes.
+        W, m = self.batch_size[0], mask[:, None]
+        pos, axis = self._start_state(W)
+        pos, axis = torch.where(m, pos, 0.0), torch.where(m, axis, 0.0)
+        target = self._uniform(W, self.roi.low(self.device), self.roi.high(self.device))
+        self._target = torch.where(m, target, self._target)
+        if self.sim.flow is not None:  # the pump keeps running between episodes: a random phase
+            phase = torch.rand(W, generator=self._rng, device=self.device)
+            self.sim.flow.phase.copy_(torch.where(mask, phase.to(self.sim.flow.phase), self.sim.flow.phase))
         self.sim.reset(mask, pos, axis)
         self._history[mask] = 0.0
         self._currents[mask] = 0.0
