@@ -127,12 +127,14 @@ class TrainConfig:
 class ChainConfig:
     """Stages trained one after another; each starts from the previous stage's final checkpoint.
 
-    ``overrides`` (dotted ``key=value`` strings) apply to every stage, e.g. ``env.num_worlds=65536``.
+    ``overrides`` (dotted ``key=value`` strings) apply to every stage, e.g. ``env.num_worlds=65536``;
+    ``stage_overrides`` maps a stage name of ``chain`` to overrides for that stage only (applied after them).
     """
 
     name: str = MISSING
     chain: list[str] = MISSING
     overrides: list[str] = field(default_factory=list)
+    stage_overrides: dict[str, list[str]] = field(default_factory=dict)
 
 
 def recipe_path(name_or_path: str | Path) -> Path:
@@ -181,8 +183,10 @@ def load_recipe(name_or_path: str | Path, overrides: list[str] | None = None) ->
         for item in overrides:
             if "=" not in item:
                 raise RecipeError(f"command line: override {item!r} is not key=value")
-        if cls is ChainConfig:  # command-line overrides of a chain apply to every stage
+        if cls is ChainConfig:  # command-line overrides of a chain apply to every stage, after all others
             cfg.overrides = [*cfg.overrides, *overrides]
+            for stage in cfg.stage_overrides:
+                cfg.stage_overrides[stage] = [*cfg.stage_overrides[stage], *overrides]
         else:
             cfg = _merge(cfg, OmegaConf.from_dotlist(list(overrides)), "command line")
     return _validate(cfg, cls, str(path))
@@ -190,9 +194,12 @@ def load_recipe(name_or_path: str | Path, overrides: list[str] | None = None) ->
 
 def stage_configs(chain: ChainConfig) -> list[TrainConfig]:
     """The TrainConfigs of a chain's stages, with the chain's overrides applied."""
+    unknown = sorted(set(chain.stage_overrides) - set(chain.chain))
+    if unknown:
+        raise RecipeError(f"chain {chain.name!r}: stage_overrides names {unknown}, which are not in its chain")
     out = []
     for stage in chain.chain:
-        cfg = load_recipe(stage, chain.overrides)
+        cfg = load_recipe(stage, [*chain.overrides, *chain.stage_overrides.get(stage, [])])
         if not isinstance(cfg, TrainConfig):
             raise RecipeError(f"chain {chain.name!r}: stage {stage!r} is itself a chain")
         out.append(cfg)

@@ -1,15 +1,26 @@
 # The paper's curriculum steps 1-4 (episode lengths, targets, ROI penalties and terminations as in chain.yaml),
-# trained with the potential-based shaping r_t = d_{t-1} - d_t of the paper's -d_t (same optimal policy as
-# gamma -> 1), lr 1e-3 and gamma 0.95. Measured on one H200 (BENCHMARKS.md): on the 4-mm task, 8 M frames
-# took the error 4.6 mm -> 0.62 mm with this shaping, but only to 4.0 mm with the paper's final-step reward.
+# sized for one H100 and trained with a shaped reward: r_t = ln((d_{t-1} + eps) / (d_t + eps)), the progress in
+# log-distance (potential-based shaping: an episode's return is ln((d_0 + eps) / (d_T + eps)), so every halving of
+# the error is worth the same, which a final error of tens of um needs). Not the paper's -d_t / -d_T rewards:
+# with those, PPO learned ~6x less in the same frames (BENCHMARKS.md). Most frames go to step 4, the task that
+# is evaluated (4-mm targets, 20 steps, observation noise of an 800-px camera on).
+#   microbot train chain_fast                 (one H100: see BENCHMARKS.md for time and error)
 name: chain_fast
 chain: [stage1_sim, stage2_2d, stage3_3d, stage4_fixed_distance]
 overrides:
-  - stage.reward=progress
-  - stage.reward_scale=1000.0
+  - stage.reward=log_progress
+  - stage.reward_scale=1.0
+  - stage.reward_epsilon=2.0e-5
   - ppo.lr=1.0e-3
   - ppo.gamma=0.95
   - ppo.log_std_init=-1.0
-  - env.num_worlds=16384
+  - ppo.epochs=5
+  - env.num_worlds=131072
   - ppo.rollout_steps=20
-  - ppo.minibatch_size=32768
+  - ppo.minibatch_size=131072
+  - eval.n=1000
+stage_overrides:
+  stage1_sim: [ppo.total_frames=26214400]
+  stage2_2d: [ppo.total_frames=26214400]
+  stage3_3d: [ppo.total_frames=26214400]
+  stage4_fixed_distance: [ppo.total_frames=209715200]

@@ -29,6 +29,18 @@ def test_overrides_apply():
     assert cfg.ppo.lr == 1e-3 and cfg.env.num_worlds == 8
 
 
+def test_chain_stage_overrides_apply_to_their_stage_only():
+    chain = ChainConfig(name="c", chain=["stage1_sim", "stage4_fixed_distance"], overrides=["ppo.lr=1e-3"],
+                        stage_overrides={"stage4_fixed_distance": ["ppo.total_frames=123", "ppo.lr=2e-3"]})
+    s1, s4 = stage_configs(chain)
+    assert s1.ppo.lr == 1e-3 and s1.ppo.total_frames == load_recipe("stage1_sim").ppo.total_frames
+    assert s4.ppo.lr == 2e-3 and s4.ppo.total_frames == 123
+    cli = stage_configs(load_recipe("chain_fast", ["ppo.total_frames=77"]))  # the command line wins
+    assert [c.ppo.total_frames for c in cli] == [77] * 4
+    with pytest.raises(RecipeError, match="stage9"):
+        stage_configs(ChainConfig(name="c", chain=["stage1_sim"], stage_overrides={"stage9": ["ppo.lr=1"]}))
+
+
 def _write(tmp_path, text):
     p = tmp_path / "bad.yaml"
     p.write_text(text)
