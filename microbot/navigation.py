@@ -298,6 +298,9 @@ def load_nav_recipe(name_or_path: str | Path) -> NavConfig:
 
     path = find_yaml(name_or_path, NAV_RECIPES_DIR, "navigation recipe")
     data = yaml.safe_load(path.read_text())
+    if isinstance(data, dict) and data.get("kind") == "dynamic":
+        raise ValueError(f"{path} is a dynamic navigation recipe (kind: dynamic): load it with "
+                         "microbot.dynamic_navigation.load_dynamic_recipe")
     known = {f.name for f in fields(NavConfig)}
     if not isinstance(data, dict) or set(data) - known:
         raise ValueError(f"{path}: unknown key(s) {sorted(set(data) - known) if isinstance(data, dict) else data!r}; "
@@ -447,7 +450,8 @@ def navigate(spec: SceneSpec, cfg: NavConfig, policy=None, checkpoint: str | Pat
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m microbot.navigation RECIPE [--checkpoint RUN] [--out DIR]`` or ``--write-scenes``."""
+    """``python -m microbot.navigation RECIPE [--checkpoint RUN] [--out DIR] [--no-replan]`` or ``--write-scenes``
+    (a ``kind: dynamic`` recipe runs :func:`microbot.dynamic_navigation.navigate_dynamic`)."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m microbot.navigation", description=main.__doc__)
@@ -455,6 +459,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", help="an RL run dir or checkpoint to drive instead of the PID")
     ap.add_argument("--out", default=".", help="directory for navigation.json and navigation.mcap")
     ap.add_argument("--write-scenes", action="store_true", help="regenerate assets/scenes/*.xml from *.yaml")
+    ap.add_argument("--no-replan", action="store_true", help="dynamic recipes: follow the t = 0 plan only")
     args = ap.parse_args(argv)
     if args.write_scenes:
         for p in write_scenes():
@@ -462,6 +467,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.recipe:
         ap.error("a navigation recipe is needed (or --write-scenes)")
+    from microbot.dynamic_navigation import SUMMARY_KEYS, is_dynamic_recipe, run_recipe
+
+    if is_dynamic_recipe(args.recipe):  # moving obstacles, D* Lite replanning online (microbot.dynamic_navigation)
+        res = run_recipe(args.recipe, args.out, args.checkpoint, False if args.no_replan else None)
+        print(json.dumps({k: res[k] for k in SUMMARY_KEYS}, indent=1))
+        return 0
     cfg = load_nav_recipe(args.recipe)
     spec = load_scene_spec(cfg.scene)
     out = Path(args.out)

@@ -18,7 +18,8 @@ from microbot.navigation import (
 )
 
 
-@pytest.mark.parametrize("path", sorted(NAV_RECIPES_DIR.glob("*.yaml")), ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", sorted(p for p in NAV_RECIPES_DIR.glob("*.yaml") if "kind: dynamic" not in p.read_text()),
+                         ids=lambda p: p.stem)  # dynamic recipes: tests/test_dynamic_navigation.py
 def test_shipped_navigation_recipes_plan(path):
     cfg = load_nav_recipe(path)
     spec = load_scene_spec(cfg.scene)
