@@ -315,7 +315,7 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy=None, checkpoint: str | Path 
                 clear.append(_clearance(geometry, true, t))
                 entered.append(_entered(check, frame, true, t))
                 if np.linalg.norm(true - goal) < cfg.goal_radius_mm * 1e-3:
-                    arrive = k * dt
+                    arrive = round(k * dt, 9)
                     break
                 if k == cfg.max_steps:
                     break

@@ -94,6 +94,7 @@ def test_pid_reaches_goal_replanning_around_moving_obstacles(cfg, tmp_path):
     assert r["entered_occupied_cells"] == 0 and not r["collided"]  # never in a dilated cell, at its time
     assert r["clearance_mm_min"] > cfg.check_margin_mm
     from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
 
     from microbot.logging.schemas import (
         TOPIC_SCENE_OBSTACLES,
@@ -101,11 +102,20 @@ def test_pid_reaches_goal_replanning_around_moving_obstacles(cfg, tmp_path):
         TOPIC_TF,
     )
 
+    moving = cfg.scene_with_margin(0.0).moving
+    topics, decode, checked = [], None, 0
     with open(tmp_path / "dyn.mcap", "rb") as f:
-        msgs = [(ch.topic, m.data) for _, ch, m in make_reader(f).iter_messages()]
-    topics = [t for t, _ in msgs]
-    obstacles = {d for t, d in msgs if t == TOPIC_SCENE_OBSTACLES}
-    assert len(obstacles) > r["steps"] // 2  # the obstacles move in the log (one update per step)
+        for schema, ch, m in make_reader(f).iter_messages():
+            topics.append(ch.topic)
+            if ch.topic != TOPIC_SCENE_OBSTACLES:
+                continue
+            decode = decode or DecoderFactory().decoder_for(ch.message_encoding, schema)
+            cylinders = decode(m.data).entities[0].cylinders  # static one first, then the moving ones
+            for cyl, ob in zip(cylinders[1:], moving):  # drawn where the scene has them at that log time
+                expect = ob.at(cfg.t0_s + m.log_time * 1e-9).p0_m
+                assert (cyl.pose.position.x, cyl.pose.position.y) == pytest.approx(expect[:2], abs=1e-9)
+                checked += 1
+    assert checked >= 2 * r["steps"]  # one obstacle update per step: the obstacles move in the log
     assert topics.count(TOPIC_SCENE_PATH) > 1 and topics.count(TOPIC_TF) >= r["steps"]
 
 
