@@ -283,11 +283,7 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy=None, checkpoint: str | Path 
     frame = cfg.frame
     start, goal = cfg.point_m(cfg.start_mm), cfg.point_m(cfg.goal_mm)
     start_cell = frame.m_to_cell(start[:2])
-    for what, p in (("start", start), ("goal", goal)):
-        if planning.occupancy_at(cfg.t0_s)[frame.m_to_cell(p[:2])]:
-            raise ValueError(f"{cfg.name}: the {what} {(p[:2] * 1e3).tolist()} mm is occupied at the start "
-                             f"(t0_s = {cfg.t0_s} s) at the planning margin {cfg.plan_margin_m * 1e3:.3f} mm "
-                             "(check + track margin + half a cell diagonal); move it or lower the margins")
+    _require_free_endpoints(cfg, planning, start, goal)
     env = make_env(field_model, cfg.seed) if env is None else env
     if env.batch_size[0] != 1:
         raise ValueError(f"dynamic navigation runs one world, the env has {env.batch_size[0]}")
@@ -302,14 +298,8 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy=None, checkpoint: str | Path 
     reset_policy_state(policy)
     td = env.reset()
     place_mr(env, td, torch.as_tensor(start, dtype=torch.float32))
-    log = None
-    if mcap is not None:
-        from microbot.logging import RolloutLogger
-        from microbot.navigation import obstacle_dicts
-
-        log = RolloutLogger(mcap, mode="eval", control_period_s=dt, roi=env.roi, floor_z=env.cfg.floor_z,
-                            coil_poses=env.field_model.coil_poses(), obstacles=obstacle_dicts(geometry.scene_at(cfg.t0_s)),
-                            overwrite=True, metadata={"navigation": cfg.name, "replan": str(cfg.replan)})
+    log = None if mcap is None else _open_log(mcap, cfg, env, geometry)
+    from microbot.navigation import obstacle_dicts
     positions, tgts, clear, entered = [], [], [], []
     arrive = None
     try:
@@ -342,6 +332,35 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy=None, checkpoint: str | Path 
     finally:
         if log is not None:
             log.close()
+    result = _result(cfg, field_model, targets, positions, tgts, clear, entered, arrive, goal, dt)
+    if mcap is not None:
+        result["mcap"] = str(mcap)
+    return result
+
+
+def _require_free_endpoints(cfg: DynamicNavConfig, planning: DynamicScene, start: np.ndarray, goal: np.ndarray) -> None:
+    """Start and goal must be free at the start time at the planning margin (clear error otherwise)."""
+    frame = cfg.frame
+    for what, p in (("start", start), ("goal", goal)):
+        if planning.occupancy_at(cfg.t0_s)[frame.m_to_cell(p[:2])]:
+            raise ValueError(f"{cfg.name}: the {what} {(p[:2] * 1e3).tolist()} mm is occupied at the start "
+                             f"(t0_s = {cfg.t0_s} s) at the planning margin {cfg.plan_margin_m * 1e3:.3f} mm "
+                             "(check + track margin + half a cell diagonal); move it or lower the margins")
+
+
+def _open_log(mcap: str | Path, cfg: DynamicNavConfig, env, geometry: DynamicScene):
+    from microbot.logging import RolloutLogger
+    from microbot.navigation import obstacle_dicts
+
+    return RolloutLogger(mcap, mode="eval", control_period_s=float(env.cfg.control_period), roi=env.roi,
+                         floor_z=env.cfg.floor_z, coil_poses=env.field_model.coil_poses(),
+                         obstacles=obstacle_dicts(geometry.scene_at(cfg.t0_s)), overwrite=True,
+                         metadata={"navigation": cfg.name, "replan": str(cfg.replan)})
+
+
+def _result(cfg: DynamicNavConfig, field_model: str, targets, positions, tgts, clear, entered, arrive,
+            goal: np.ndarray, dt: float) -> dict:
+    """The JSON-ready result of :func:`navigate_dynamic` from its per-step records (m, s)."""
     pos = np.array(positions)
     entered = np.array(entered, bool)
     clear = np.array(clear)
@@ -360,8 +379,6 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy=None, checkpoint: str | Path 
         "z_error_mm_max": float(np.abs(pos[:, 2] - goal[2]).max()) * 1e3,
         "positions_mm": (pos * 1e3).round(4).tolist(), "targets_mm": (np.array(tgts).reshape(-1, 3) * 1e3).round(4).tolist(),
     }
-    if mcap is not None:
-        result["mcap"] = str(mcap)
     return result
 
 
