@@ -1,0 +1,74 @@
+"""The PPO learner: a clipped-PPO step raises the probability of actions with positive advantage, epochs use
+fixed-size minibatches, and the CUDA-graph update equals the eager one (on a GPU)."""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from microbot.control.ppo import PPOConfig, make_actor, make_critic, make_loss, make_optimizer, make_update
+from microbot.train import learn
+
+
+def _batch(n: int, actor, device="cpu") -> TensorDict:
+    g = torch.Generator().manual_seed(0)
+    obs = (torch.rand(n, 6, generator=g) * 2 - 1).to(device)
+    td = TensorDict({"observation": obs}, [n], device=device)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):  # sampled, as the collector does
+        actor(td)
+    adv = torch.where(td["action"][:, 0:1] > 0, 1.0, -1.0)  # reward pushing coil 1 positive
+    td.set("advantage", adv)
+    td.set("value_target", torch.zeros(n, 1, device=device))
+    return td
+
+
+def _log_prob(actor, td) -> torch.Tensor:
+    return actor.get_dist(td.select("observation").clone()).log_prob(td["action"])
+
+
+def test_update_raises_probability_of_advantaged_actions():
+    cfg = PPOConfig(lr=1e-3, minibatch_size=256)
+    actor, critic = make_actor(cfg), make_critic(cfg)
+    loss = make_loss(actor, critic, cfg)[0]
+    update = make_update(loss, make_optimizer(loss, cfg, "cpu"), cfg, "cpu")
+    td = _batch(256, actor)
+    before = _log_prob(actor, td).detach()
+    for _ in range(5):
+        lo, lc = update(td)
+        assert torch.isfinite(lo) and torch.isfinite(lc) and not lo.requires_grad
+    change = _log_prob(actor, td).detach() - before
+    good = td["advantage"][:, 0] > 0
+    assert change[good].mean() > 0 > change[~good].mean()
+
+
+def test_learn_uses_fixed_size_minibatches():
+    cfg = PPOConfig(minibatch_size=96, epochs=3)
+    actor = make_actor(cfg)
+    td = _batch(250, actor)
+    sizes = []
+
+    def update(sample):
+        sizes.append(sample.shape[0])
+        assert set(sample.keys()) == {"observation", "action", "action_log_prob", "advantage", "value_target"}
+        return torch.tensor(0.0), torch.tensor(0.0)
+
+    out = learn(td, lambda b: b, update, cfg)
+    assert sizes == [96] * 6  # 2 full minibatches of 96 per epoch (the 58-frame remainder is dropped), 3 epochs
+    assert out["loss_objective"] == 0.0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cudagraph_update_equals_eager():
+    results = []
+    for graph in (False, True):
+        torch.manual_seed(0)
+        cfg = PPOConfig(minibatch_size=512, cudagraph=graph)
+        actor, critic = make_actor(cfg, "cuda"), make_critic(cfg, "cuda")
+        loss = make_loss(actor, critic, cfg)[0]
+        update = make_update(loss, make_optimizer(loss, cfg, "cuda"), cfg, "cuda")
+        td = _batch(512, actor, "cuda")
+        for _ in range(6):  # warm-up, capture, replays
+            update(td)
+        results.append(torch.cat([p.detach().flatten() for p in loss.parameters()]))
+    assert torch.allclose(results[0], results[1], rtol=1e-4, atol=1e-6)
