@@ -203,7 +203,9 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
                     if k != "frames" and v == v:  # skip NaN
                         tb.add_scalar(f"train/{k}", v, state["frames"])
             if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
+                t_log = time.perf_counter()
                 mcap.log(batch)
+                state["log_s"] = state.get("log_s", 0.0) + time.perf_counter() - t_log
             if state["batches"] % cfg.log.checkpoint_every == 0:
                 checkpoint("latest.pt")
             bar.update(batch.numel())
@@ -271,6 +273,7 @@ def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.devic
         "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "frames": state["frames"], "wall_s": state["wall_s"],
         "frames_per_s": state["frames"] / state["wall_s"] if state["wall_s"] > 0 else None,
+        "mcap_log_s": state.get("log_s", 0.0),  # training-loop time spent in RolloutLogger.log (main thread)
         "train_final_distance_um_first": valid[0] if valid else None,
         "train_final_distance_um_last": valid[-1] if valid else None,
         "stage": asdict(cfg.stage), "num_worlds": cfg.env.num_worlds, "history": hist,

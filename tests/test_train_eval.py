@@ -29,6 +29,7 @@ def test_run_directory(run_dir):
     assert list((run_dir / "rollouts").glob("*.mcap")), "sampled rollouts as MCAP"
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["frames"] == 64 and len(s["history"]) == 2 and s["frames_per_s"] > 0
+    assert 0 < s["mcap_log_s"] < s["wall_s"]  # time in the logger, measured (mcap_every=1: both batches)
     assert load_recipe(run_dir / "config.yaml").env.num_worlds == 8  # the resolved config is a valid recipe
 
 
