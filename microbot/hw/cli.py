@@ -34,8 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _wait_for_interrupt(alive) -> None:
+    """Return on SIGINT (Ctrl-C) or SIGTERM, or when the simulator dies. Both handlers are installed here: a
+    process started in the background by a non-interactive shell inherits SIGINT as ignored, and Python then
+    raises no KeyboardInterrupt, so Ctrl-C (or a supervisor's SIGINT) would not stop the coils' simulator."""
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
     try:
         while alive() and not stop.wait(0.2):
             pass
