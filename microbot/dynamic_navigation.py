@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +34,7 @@ import torch
 
 from microbot.planning.dynamic import DynamicScene, OnlineReplanner, paper_dynamic_scene
 from microbot.planning.grid import Cell, GridFrame
-from microbot.yamlfiles import find_yaml
+from microbot.yamlfiles import find_yaml, load_dataclass_yaml
 
 NAV_RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes" / "navigation"
 SCENES = ("paper_dynamic",)  # dynamic scenes a recipe can name (microbot.planning.dynamic)
@@ -129,18 +129,7 @@ def is_dynamic_recipe(name_or_path: str | Path) -> bool:
 
 def load_dynamic_recipe(name_or_path: str | Path) -> DynamicNavConfig:
     """A ``kind: dynamic`` navigation recipe; errors name the file and the bad key."""
-    import yaml
-
-    path = find_yaml(name_or_path, NAV_RECIPES_DIR, "navigation recipe")
-    data = yaml.safe_load(path.read_text())
-    known = {f.name for f in fields(DynamicNavConfig)}
-    if not isinstance(data, dict) or set(data) - known or "name" not in data:
-        raise ValueError(f"{path}: a dynamic navigation recipe needs name; unknown key(s) "
-                         f"{sorted(set(data) - known) if isinstance(data, dict) else data!r}; known: {sorted(known)}")
-    try:
-        return DynamicNavConfig(**data)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: {e}") from None
+    return load_dataclass_yaml(find_yaml(name_or_path, NAV_RECIPES_DIR, "navigation recipe"), DynamicNavConfig)
 
 
 # --- targets: where the policy is sent each step -------------------------------------------------------------------

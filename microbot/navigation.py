@@ -26,14 +26,14 @@ from __future__ import annotations
 
 import itertools
 import json
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from microbot.planning.grid import GridFrame, OccupancyGrid
 from microbot.planning.scene import Box, Cylinder, Scene, Tube, scene_from_dict
-from microbot.yamlfiles import find_yaml
+from microbot.yamlfiles import find_yaml, load_dataclass_yaml
 
 SCENES_DIR = Path(__file__).resolve().parents[1] / "assets" / "scenes"
 NAV_RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes" / "navigation"
@@ -301,14 +301,7 @@ def load_nav_recipe(name_or_path: str | Path) -> NavConfig:
     if isinstance(data, dict) and data.get("kind") == "dynamic":
         raise ValueError(f"{path} is a dynamic navigation recipe (kind: dynamic): load it with "
                          "microbot.dynamic_navigation.load_dynamic_recipe")
-    known = {f.name for f in fields(NavConfig)}
-    if not isinstance(data, dict) or set(data) - known:
-        raise ValueError(f"{path}: unknown key(s) {sorted(set(data) - known) if isinstance(data, dict) else data!r}; "
-                         f"known: {sorted(known)}")
-    try:
-        return NavConfig(**data)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: {e}") from None
+    return load_dataclass_yaml(path, NavConfig, data)
 
 
 def plan(spec: SceneSpec, cfg: NavConfig) -> tuple[OccupancyGrid, list, np.ndarray]:
@@ -370,20 +363,12 @@ def obstacle_dicts(scene: Scene) -> list[dict]:
 
 def make_scene_env(spec: SceneSpec, num_worlds: int = 1, field_model: str = "paper_centre", seed: int = 0):
     """A SimEAS whose MuJoCo scene is ``assets/scenes/<spec.name>.xml``."""
-    from dataclasses import fields as dc_fields
-
     from microbot.envs import SimEAS, SimEASConfig
-    from microbot.sim import BatchedSim, SimConfig
 
     xml = SCENES_DIR / f"{spec.name}.xml"
     if not xml.is_file():
         raise FileNotFoundError(f"{xml} missing: run `python -m microbot.navigation --write-scenes`")
-    if "scene" in {f.name for f in dc_fields(SimEASConfig)}:
-        return SimEAS(num_worlds, config=SimEASConfig(field_model=field_model, scene=str(xml)), seed=seed)
-    base = SimEAS(num_worlds, config=SimEASConfig(field_model=field_model), seed=seed)  # no scene option yet
-    base.sim = BatchedSim(num_worlds, base.field_model, SimConfig(physics_dt=base.cfg.physics_dt,
-                                                                  substeps=base.cfg.substeps, scene=str(xml)))
-    return base
+    return SimEAS(num_worlds, config=SimEASConfig(field_model=field_model, scene=str(xml)), seed=seed)
 
 
 def navigate(spec: SceneSpec, cfg: NavConfig, policy=None, checkpoint: str | Path | None = None,
