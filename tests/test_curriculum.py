@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs import Compose, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
@@ -10,6 +11,7 @@ from microbot.curriculum import (
     DenseDistanceReward, FinalDistanceReward, FixedDistanceTarget, ROIExitPenalty, ROIExitTermination, StageConfig,
     UniformTarget, WaypointTargets, make_stage,
 )
+from microbot import spec as S
 from microbot.envs import SimEAS, SimEASConfig
 
 
@@ -43,6 +45,24 @@ def test_fixed_distance_target(base):
     # the target persists through steps (the env reads it back from the tensordict)
     out = _zero_step(env, td)["next"]
     assert torch.equal(out["target_pos"], td["target_pos"])
+
+
+def test_fixed_distance_target_from_roi_corners():
+    """MRs at the eight ROI corners with a single random try: most tries miss, yet every target is at the
+    distance and inside the ROI (the farthest-corner fallback); a distance no point of the ROI allows is an error."""
+    roi = S.ROI()
+    lo, hi = roi.low(), roi.high()
+    corners = torch.stack([torch.where(torch.tensor(b), hi, lo) for b in
+                           [[(i >> k) & 1 == 1 for k in range(3)] for i in range(8)]])
+    mr = corners.repeat(64, 1) * 0.999 + roi.centre_t() * 0.001  # just inside the box
+    td = TensorDict({"mr_pos": mr}, [mr.shape[0]])
+    mask = torch.ones(mr.shape[0], dtype=torch.bool)
+    sampler = FixedDistanceTarget(4e-3, roi=roi, tries=1)
+    t = sampler.sample(td, mask)
+    assert torch.allclose((t - mr).norm(dim=-1), torch.full((mr.shape[0],), 4e-3), atol=1e-7)
+    assert roi.contains(t).all()
+    with pytest.raises(ValueError, match="half-diagonal"):
+        FixedDistanceTarget(0.02, roi=roi).sample(td, mask)
 
 
 def test_partial_reset_resamples_only_reset_worlds(base):

@@ -63,25 +63,34 @@ class FixedDistanceTarget(TargetSampler):
     """Targets at ``distance`` (m) from the MR's reset position in a random direction, inside the ROI.
 
     Directions are drawn uniformly on the sphere; for each world the first of ``tries`` candidates inside the
-    ROI is used (in the paper's 20 x 20 x 10 mm ROI a 4 mm step always has room along x or y).
+    ROI is used. Where none fits (an MR in a corner leaves 1/8 of the sphere: 64 tries all miss with probability
+    2e-4, which 131 k worlds meet every few resets) the target lies towards the ROI corner farthest from the MR:
+    that corner is at least the ROI's half-diagonal away and the segment to it stays in the box, so the target
+    fits whenever ``distance`` <= half-diagonal (checked). No device-to-host sync.
     """
 
     def __init__(self, distance: float = 4e-3, roi: S.ROI | None = None, tries: int = 64):
         super().__init__(roi)
         if not distance > 0:
             raise ValueError(f"distance must be positive (m), got {distance}")
+        if tries < 1:
+            raise ValueError(f"tries must be >= 1, got {tries}")
         self.distance, self.tries = distance, tries
 
     def sample(self, td: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
         mr = td.get("mr_pos")
         W, dev = mr.shape[0], mr.device
+        half_diagonal = float(self.roi.half().norm())
+        if self.distance > half_diagonal:
+            raise ValueError(f"target distance {self.distance} m exceeds the ROI half-diagonal {half_diagonal:.4g} m")
         dirs = torch.nn.functional.normalize(torch.randn(W, self.tries, 3, device=dev), dim=-1)
         cand = mr[:, None] + self.distance * dirs
         ok = self.roi.contains(cand)[..., 0]
-        if not ok.any(-1)[mask].all():
-            raise RuntimeError(f"no target {self.distance} m from the MR fits in the ROI for some worlds")
-        first = ok.to(torch.int8).argmax(-1)
-        return cand[torch.arange(W, device=dev), first]
+        first = cand[torch.arange(W, device=dev), ok.to(torch.int8).argmax(-1)]
+        lo, hi = self.roi.low(dev), self.roi.high(dev)
+        corner = torch.where(mr - lo > hi - mr, lo, hi)  # the farthest corner, per axis
+        towards = mr + self.distance * torch.nn.functional.normalize(corner - mr, dim=-1)
+        return torch.where(ok.any(-1, keepdim=True), first, towards)
 
 
 class WaypointTargets(TargetSampler):
