@@ -16,7 +16,8 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
-from microbot.control.ppo import LEARN_KEYS, make_actor, make_critic, make_loss, make_optimizer, make_update
+from microbot.control.ppo import (LEARN_KEYS, annealed_lr, make_actor, make_critic, make_loss, make_optimizer,
+                                  make_update, set_lr)
 from microbot.curriculum.stage import make_stage
 from microbot.envs import SimEAS, SimEASConfig
 from microbot.recipes import TrainConfig, to_yaml
@@ -150,6 +151,8 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
 
     device = resolve_device(cfg.env.device)
     torch.manual_seed(cfg.seed)
+    if torch.device(device).type == "cuda":
+        torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
     run = run or new_run_dir(cfg.name)
     (run / "config.yaml").write_text(to_yaml(cfg))
     env = build_env(cfg, device)
@@ -187,6 +190,8 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
         for batch in collector:
             t_learn = time.perf_counter()
             collect_s = t_learn - t_prev
+            lr = annealed_lr(cfg.ppo, state["frames"])
+            set_lr(optim, lr)
             metrics = learn(batch, gae, update, cfg.ppo)
             learn_s = time.perf_counter() - t_learn
             collector.update_policy_weights_()
@@ -196,7 +201,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
             d, ret, n_ep = _episode_stats(batch)
             row = {"frames": state["frames"], "wall_s": round(wall, 3), "final_distance_um": d * 1e6,
                    "episode_return": ret, "episodes": n_ep, "collect_s": round(collect_s, 4),
-                   "learn_s": round(learn_s, 4), **metrics}
+                   "learn_s": round(learn_s, 4), "lr": lr, **metrics}
             state["history"].append(row)
             if tb is not None:
                 for k, v in row.items():

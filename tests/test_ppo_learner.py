@@ -1,5 +1,6 @@
 """The PPO learner: a clipped-PPO step raises the probability of actions with positive advantage, epochs use
-fixed-size minibatches, and the CUDA-graph update equals the eager one (on a GPU)."""
+fixed-size minibatches, the learning rate anneals linearly when asked, and the CUDA-graph update equals the eager
+one and follows a changed learning rate (on a GPU)."""
 from __future__ import annotations
 
 import pytest
@@ -7,7 +8,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from microbot.control.ppo import PPOConfig, make_actor, make_critic, make_loss, make_optimizer, make_update
+from microbot.control.ppo import (PPOConfig, annealed_lr, make_actor, make_critic, make_loss, make_optimizer,
+                                  make_update, set_lr)
 from microbot.train import learn
 
 
@@ -72,3 +74,37 @@ def test_cudagraph_update_equals_eager():
             update(td)
         results.append(torch.cat([p.detach().flatten() for p in loss.parameters()]))
     assert torch.allclose(results[0], results[1], rtol=1e-4, atol=1e-6)
+
+
+def test_annealed_lr_is_linear_to_zero_and_constant_without_annealing():
+    on = PPOConfig(lr=1e-3, total_frames=1000, anneal_lr=True)
+    assert [annealed_lr(on, f) for f in (0, 250, 1000, 1500)] == pytest.approx([1e-3, 7.5e-4, 0.0, 0.0])
+    assert annealed_lr(PPOConfig(lr=1e-3, total_frames=1000), 900) == 1e-3
+
+
+def _params_after_zero_lr_step(device: str, graph: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    torch.manual_seed(0)
+    cfg = PPOConfig(minibatch_size=256, cudagraph=graph)
+    actor, critic = make_actor(cfg, device), make_critic(cfg, device)
+    loss = make_loss(actor, critic, cfg)[0]
+    optim = make_optimizer(loss, cfg, device)
+    update = make_update(loss, optim, cfg, device)
+    td = _batch(256, actor, device)
+    for _ in range(4):  # with a CUDA graph: warm-up, capture and replay before the lr changes
+        update(td)
+    flat = lambda: torch.cat([p.detach().flatten() for p in loss.parameters()])  # noqa: E731
+    before = flat().clone()
+    set_lr(optim, 0.0)
+    update(td)
+    return before, flat()
+
+
+def test_set_lr_zero_stops_parameter_updates():
+    before, after = _params_after_zero_lr_step("cpu", graph=False)
+    assert torch.equal(before, after)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_set_lr_reaches_the_cudagraph_update():
+    before, after = _params_after_zero_lr_step("cuda", graph=True)
+    assert torch.equal(before, after)

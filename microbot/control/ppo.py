@@ -38,6 +38,8 @@ class PPOConfig:
     total_frames: int = 1_000_000
     hidden: list[int] = field(default_factory=lambda: [128, 256, 256, 128])
     cudagraph: bool = False  # replay each minibatch update (loss, backward, clip, Adam) as one CUDA graph
+    anneal_lr: bool = False  # lr falls linearly from ``lr`` to 0 over ``total_frames`` (CleanRL's anneal_lr)
+    tf32: bool = True  # on CUDA, float32 matmuls in TF32 (10-bit mantissa) on the tensor cores
 
     def __post_init__(self) -> None:
         positive = ("lr", "epochs", "clip_epsilon", "max_grad_norm", "rollout_steps", "minibatch_size", "total_frames")
@@ -77,7 +79,9 @@ def make_actor(cfg: PPOConfig, device: torch.device | str = "cpu", in_features: 
                             in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         head, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
-        distribution_kwargs={"low": -1.0, "high": 1.0}, return_log_prob=True,
+        # bounds as tensors on the actor's device: a CUDA-graph capture cannot copy Python floats to the GPU
+        distribution_kwargs={"low": torch.tensor(-1.0, device=device), "high": torch.tensor(1.0, device=device)},
+        return_log_prob=True,
         spec=S.action_spec(torch.Size([]), device),
     )
 
@@ -93,7 +97,25 @@ def make_optimizer(loss: ClipPPOLoss, cfg: PPOConfig, device: torch.device | str
     """Adam over the loss's parameters; on CUDA the fused kernel (and capturable when ``cfg.cudagraph``)."""
     cuda = torch.device(device).type == "cuda"
     extra = {"fused": True, "capturable": cfg.cudagraph} if cuda else {}
-    return torch.optim.Adam(loss.parameters(), lr=cfg.lr, **extra)
+    # A CUDA graph bakes a float lr into the recorded kernels; a tensor lr can still be changed (set_lr).
+    lr = torch.tensor(cfg.lr, device=device) if cuda and cfg.cudagraph else cfg.lr
+    return torch.optim.Adam(loss.parameters(), lr=lr, **extra)
+
+
+def annealed_lr(cfg: PPOConfig, frames: int) -> float:
+    """The learning rate after ``frames`` of ``cfg.total_frames``: ``cfg.lr``, or linear to 0 with ``anneal_lr``."""
+    if not cfg.anneal_lr:
+        return cfg.lr
+    return cfg.lr * max(1.0 - frames / cfg.total_frames, 0.0)
+
+
+def set_lr(optim: torch.optim.Optimizer, lr: float) -> None:
+    """Set every parameter group's learning rate, in place when it is a tensor (CUDA-graph optimiser)."""
+    for group in optim.param_groups:
+        if torch.is_tensor(group["lr"]):
+            group["lr"].fill_(lr)
+        else:
+            group["lr"] = lr
 
 
 def make_update(loss: ClipPPOLoss, optim: torch.optim.Optimizer, cfg: PPOConfig, device: torch.device | str):
@@ -128,6 +150,6 @@ def make_loss(actor: ProbabilisticActor, critic: ValueOperator, cfg: PPOConfig) 
         actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_bonus=cfg.entropy_coef > 0,
         entropy_coeff=cfg.entropy_coef if cfg.entropy_coef > 0 else None, critic_coeff=cfg.critic_coef,
         loss_critic_type="l2", normalize_advantage=True,
-    )
+    ).to(next(actor.parameters()).device)  # its coefficient buffers too, so a CUDA graph reads no host memory
     gae = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, average_gae=False)
     return loss, gae
