@@ -4,8 +4,9 @@
 # the error is worth the same, which a final error of tens of um needs). Not the paper's -d_t / -d_T rewards:
 # with those, PPO learned ~6x less in the same frames (BENCHMARKS.md). Most frames go to step 4, the task that
 # is evaluated (4-mm targets, 20 steps, observation noise of an 800-px camera on).
-# Sized for one H100 (131 k worlds, 2.6 M frames per PPO iteration, 10 / 10 / 10 / 80 iterations); not yet run at
-# these settings (no device time in the session that wrote it): BENCHMARKS.md has what earlier settings reached.
+# Sized for one H100 (131 k worlds, 2.6 M frames per PPO iteration, 10 / 10 / 10 / 80 iterations). Measured on
+# 1x H100 (BENCHMARKS.md): 96.5 +- 86.4 um on 1 000 held-out 4-mm targets after the chain, 245 s of training,
+# 1.17 M frames/s (eager learner, before TF32).
 #   microbot train chain_fast
 name: chain_fast
 chain: [stage1_sim, stage2_2d, stage3_3d, stage4_fixed_distance]
