@@ -16,8 +16,8 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
-from microbot.control.ppo import (LEARN_KEYS, annealed_lr, make_actor, make_critic, make_loss, make_optimizer,
-                                  make_update, set_lr)
+from microbot.control.ppo import (LEARN_KEYS, annealed_lr, load_optimizer_state, make_actor, make_critic, make_loss,
+                                  make_optimizer, make_update, set_lr)
 from microbot.curriculum.stage import make_stage
 from microbot.envs import SimEAS, SimEASConfig
 from microbot.recipes import TrainConfig, to_yaml
@@ -163,7 +163,8 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     state = {"frames": 0, "batches": 0, "wall_s": 0.0, "history": []}
     if resume:
         ck = load_checkpoint(run, map_location=device)
-        actor.load_state_dict(ck["actor"]), critic.load_state_dict(ck["critic"]), optim.load_state_dict(ck["optim"])
+        actor.load_state_dict(ck["actor"]), critic.load_state_dict(ck["critic"])
+        load_optimizer_state(optim, ck["optim"])
         state = ck["state"]
     elif cfg.init_from:
         ck = load_checkpoint(cfg.init_from, map_location=device)

@@ -8,8 +8,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from microbot.control.ppo import (PPOConfig, annealed_lr, make_actor, make_critic, make_loss, make_optimizer,
-                                  make_update, set_lr)
+from microbot.control.ppo import (PPOConfig, annealed_lr, load_optimizer_state, make_actor, make_critic, make_loss,
+                                  make_optimizer, make_update, set_lr)
 from microbot.train import learn
 
 
@@ -97,6 +97,23 @@ def _params_after_zero_lr_step(device: str, graph: bool) -> tuple[torch.Tensor, 
     set_lr(optim, 0.0)
     update(td)
     return before, flat()
+
+
+def test_loading_an_eager_checkpoint_keeps_the_graph_optimisers_options():
+    """A CUDA-graph optimiser (capturable, tensor lr) resumed from an eager run's state stays capturable and keeps
+    its tensor lr, now holding the checkpoint's value, so annealing still reaches a graph recorded later."""
+    p = [torch.nn.Parameter(torch.zeros(3))]
+    eager = torch.optim.Adam(p, lr=7e-4)
+    p[0].grad = torch.ones(3)
+    eager.step()
+    optim = torch.optim.Adam(p, lr=torch.tensor(1e-3), capturable=True)
+    lr_tensor = optim.param_groups[0]["lr"]
+    load_optimizer_state(optim, eager.state_dict())
+    group = optim.param_groups[0]
+    assert group["capturable"] and group["lr"] is lr_tensor and float(lr_tensor) == pytest.approx(7e-4)
+    assert torch.equal(optim.state[p[0]]["exp_avg"], eager.state[p[0]]["exp_avg"])
+    set_lr(optim, 2e-4)
+    assert float(lr_tensor) == pytest.approx(2e-4)
 
 
 def test_set_lr_zero_stops_parameter_updates():

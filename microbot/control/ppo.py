@@ -37,7 +37,7 @@ class PPOConfig:
     minibatch_size: int = 4096
     total_frames: int = 1_000_000
     hidden: list[int] = field(default_factory=lambda: [128, 256, 256, 128])
-    cudagraph: bool = False  # replay each minibatch update (loss, backward, clip, Adam) as one CUDA graph
+    cudagraph: bool = True  # on CUDA, replay each minibatch update (loss, backward, clip, Adam) as one CUDA graph
     anneal_lr: bool = False  # lr falls linearly from ``lr`` to 0 over ``total_frames`` (CleanRL's anneal_lr)
     tf32: bool = True  # on CUDA, float32 matmuls in TF32 (10-bit mantissa) on the tensor cores
 
@@ -116,6 +116,24 @@ def set_lr(optim: torch.optim.Optimizer, lr: float) -> None:
             group["lr"].fill_(lr)
         else:
             group["lr"] = lr
+
+
+def load_optimizer_state(optim: torch.optim.Optimizer, state: dict) -> None:
+    """Load a checkpoint's optimiser state but keep this optimiser's own kernel options (fused, capturable) and
+    tensor learning rates: a checkpoint from an eager or CPU run would otherwise switch them off, and a CUDA
+    graph recorded afterwards would bake a float lr or fail on host-side step counters."""
+    keep = [{k: g[k] for k in ("fused", "capturable", "foreach") if k in g} for g in optim.param_groups]
+    lrs = [g["lr"] if torch.is_tensor(g["lr"]) else None for g in optim.param_groups]
+    optim.load_state_dict(state)
+    for group, options, lr in zip(optim.param_groups, keep, lrs):
+        group.update(options)
+        if lr is not None:
+            group["lr"] = lr.fill_(float(group["lr"]))
+        if group.get("capturable") or group.get("fused"):
+            for p in group["params"]:
+                st = optim.state.get(p, {})
+                if torch.is_tensor(st.get("step")):
+                    st["step"] = st["step"].to(p.device, torch.float32)
 
 
 def make_update(loss: ClipPPOLoss, optim: torch.optim.Optimizer, cfg: PPOConfig, device: torch.device | str):
