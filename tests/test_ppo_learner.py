@@ -114,6 +114,9 @@ def test_loading_an_eager_checkpoint_keeps_the_graph_optimisers_options():
     assert torch.equal(optim.state[p[0]]["exp_avg"], eager.state[p[0]]["exp_avg"])
     set_lr(optim, 2e-4)
     assert float(lr_tensor) == pytest.approx(2e-4)
+    back = torch.optim.Adam(p, lr=1e-3)  # and a graph run's state in an eager optimiser gets a float lr
+    load_optimizer_state(back, optim.state_dict())
+    assert not torch.is_tensor(back.param_groups[0]["lr"]) and back.param_groups[0]["lr"] == pytest.approx(2e-4)
 
 
 def test_set_lr_zero_stops_parameter_updates():

@@ -79,7 +79,8 @@ def make_actor(cfg: PPOConfig, device: torch.device | str = "cpu", in_features: 
                             in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         head, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
-        # bounds as tensors on the actor's device: a CUDA-graph capture cannot copy Python floats to the GPU
+        # bounds as tensors on the actor's device: a CUDA-graph capture cannot copy Python floats to the GPU.
+        # ``.to()`` does not move them: build the actor on its device (make_actor(cfg, device)) instead.
         distribution_kwargs={"low": torch.tensor(-1.0, device=device), "high": torch.tensor(1.0, device=device)},
         return_log_prob=True,
         spec=S.action_spec(torch.Size([]), device),
@@ -129,6 +130,8 @@ def load_optimizer_state(optim: torch.optim.Optimizer, state: dict) -> None:
         group.update(options)
         if lr is not None:
             group["lr"] = lr.fill_(float(group["lr"]))
+        elif torch.is_tensor(group["lr"]):  # a graph run's checkpoint in an eager optimiser
+            group["lr"] = float(group["lr"])
         if group.get("capturable") or group.get("fused"):
             for p in group["params"]:
                 st = optim.state.get(p, {})
