@@ -148,19 +148,19 @@ def _episode_stats(batch) -> tuple[float, float, int]:
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True) -> Path:
     """Train PPO as ``cfg`` says; returns the run directory. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards."""
+    device = resolve_device(cfg.env.device)
     before = torch.backends.cuda.matmul.allow_tf32
     try:
-        if torch.device(resolve_device(cfg.env.device)).type == "cuda":
+        if device.type == "cuda":
             torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
-        return _train(cfg, run, resume, progress)
+        return _train(cfg, device, run, resume, progress)
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
 
 
-def _train(cfg: TrainConfig, run: Path | None, resume: bool, progress: bool) -> Path:
+def _train(cfg: TrainConfig, device: torch.device, run: Path | None, resume: bool, progress: bool) -> Path:
     from torchrl.collectors import Collector
 
-    device = resolve_device(cfg.env.device)
     torch.manual_seed(cfg.seed)
     run = run or new_run_dir(cfg.name)
     (run / "config.yaml").write_text(to_yaml(cfg))

@@ -3,6 +3,7 @@ env with the microbot spec. The paper's steps are recipe files (``recipes/stage*
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, TransformedEnv
 
@@ -58,11 +59,9 @@ def make_stage(env: EnvBase, cfg: StageConfig) -> TransformedEnv:
     transforms = [target_sampler(cfg), StepCounter(max_steps=cfg.max_steps)]
     if cfg.terminate_on_exit:
         transforms.append(ROIExitTermination())
-    if cfg.reward == "log_progress":
-        transforms.append(LogProgressReward(cfg.reward_scale, cfg.reward_epsilon))
-    else:
-        reward = {"dense": DenseDistanceReward, "final": FinalDistanceReward, "progress": ProgressReward}[cfg.reward]
-        transforms.append(reward(cfg.reward_scale))
+    reward = {"dense": DenseDistanceReward, "final": FinalDistanceReward, "progress": ProgressReward,
+              "log_progress": partial(LogProgressReward, epsilon=cfg.reward_epsilon)}[cfg.reward]
+    transforms.append(reward(cfg.reward_scale))
     if cfg.exit_penalty > 0:
         transforms.append(ROIExitPenalty(cfg.exit_penalty))
     transforms.append(RewardSum())

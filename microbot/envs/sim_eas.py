@@ -167,8 +167,8 @@ class SimEAS(EnvBase):
             phase = torch.rand(W, generator=self._rng, device=self.device)
             self.sim.flow.phase.copy_(torch.where(mask, phase.to(self.sim.flow.phase), self.sim.flow.phase))
         self.sim.reset(mask, pos, axis)
-        self._history[mask] = 0.0
-        self._currents[mask] = 0.0
+        self._history.masked_fill_(mask[:, None, None], 0.0)
+        self._currents.masked_fill_(m, 0.0)
         done = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return self._observe(done)
 
