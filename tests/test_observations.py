@@ -1,4 +1,4 @@
-"""PositionHistory: the opt-in observation extension (velocity estimate / position stack)."""
+"""The opt-in observation extensions: PositionHistory (velocity estimate / position stack) and TargetError."""
 from __future__ import annotations
 
 import pytest
@@ -7,7 +7,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from microbot.control.ppo import PPOConfig, make_actor
-from microbot.curriculum.observations import PositionHistory
+from microbot.curriculum.observations import PositionHistory, TargetError
 from microbot.envs import SimEAS, SimEASConfig
 
 
@@ -91,11 +91,41 @@ def test_bad_arguments():
         env.reset()
 
 
-@pytest.mark.parametrize("ext,k", [("none", 3), ("velocity", 3), ("history", 4)])
-def test_observation_size_from_recipe_matches_env(ext, k):
+@pytest.mark.parametrize("ext,k,err", [("none", 3, False), ("velocity", 3, False), ("history", 4, False),
+                                       ("none", 3, True), ("velocity", 3, True)])
+def test_observation_size_from_recipe_matches_env(ext, k, err):
     from microbot.recipes import load_recipe
     from microbot.train import build_env, observation_size
 
-    cfg = load_recipe("quickstart", ["env.field_model=paper_centre", f"env.obs_extension={ext}", f"env.obs_history={k}"])
+    cfg = load_recipe("quickstart", ["env.field_model=paper_centre", f"env.obs_extension={ext}", f"env.obs_history={k}",
+                                     f"env.obs_target_error={str(err).lower()}"])
     env = build_env(cfg, torch.device("cpu"), num_worlds=2)
     assert env.observation_spec["observation"].shape[-1] == observation_size(cfg)
+
+
+def test_target_error_closed_form_and_spec():
+    scale = 2e-5
+    env = TransformedEnv(SimEAS(4, seed=5, config=SimEASConfig(obs_noise_std=1e-5)), TargetError(scale=scale))
+    assert env.observation_spec["observation"].shape == (4, 9)
+    check_env_specs(env)
+    td = env.rollout(3, break_when_any_done=False)
+    roi = env.base_env.roi
+    obs = td["next", "observation"]
+    e = roi.denormalise(obs[..., 3:6]) - roi.denormalise(obs[..., :3])  # m, from the observed positions
+    span = torch.tensor(roi.size)
+    want = torch.sign(e) * torch.log(1 + e.abs() / scale) / torch.log(1 + span / scale)
+    assert torch.allclose(obs[..., 6:], want, atol=1e-5)
+    assert obs[..., 6:].abs().max() <= 1.0
+    # a 30 um error along x reads log(2.5) / log(1001) in a 20 mm ROI
+    one = torch.zeros(1, 6)
+    one[0, 3] = 3e-5 / roi.half()[0]
+    assert TargetError(scale, roi=roi).error(one)[0, 0].item() == pytest.approx(0.1326, abs=1e-4)
+
+
+def test_target_error_after_velocity_keeps_both():
+    env = _env("velocity")
+    env.append_transform(TargetError())
+    td = env.rollout(2)
+    assert td["next", "observation"].shape == (4, 2, 12)
+    with pytest.raises(ValueError, match="scale"):
+        TargetError(scale=0)

@@ -106,3 +106,53 @@ class PositionHistory(Transform):
         observation_spec["observation"] = Bounded(-1.0, 1.0, shape=(*old.shape[:-1], 6 + self.extra),
                                                   dtype=old.dtype, device=old.device)
         return observation_spec
+
+
+class TargetError(Transform):
+    """Append the observed error to the target, ``target - MR position``, log-compressed per axis (3 floats).
+
+    The first 6 observation entries are ROI-normalised positions, so an error of tens of µm is ~1e-3 of their
+    range: a policy has to learn a very high gain to act on it. This extension gives the same information at a
+    usable scale: per axis, e (m) -> sign(e) ln(1 + |e| / scale) / ln(1 + span / scale), where span is the ROI's
+    full size along that axis (the largest |e| possible), so the output lies in [-1, 1] and every factor of
+    ``1 + |e|/scale`` is worth the same step (``scale`` = 20 µm, 20-mm ROI: 30 µm -> 0.13, 0.3 mm -> 0.40, 4 mm -> 0.77).
+    It is computed from the observation itself (camera noise included), so it adds no information the policy
+    lacks, only conditioning. Append it last: it reads ``observation[..., :6]`` and keeps any earlier extension.
+    """
+
+    def __init__(self, scale: float = 2e-5, roi: S.ROI | None = None):
+        super().__init__(in_keys=[], out_keys=[])
+        if not scale > 0:
+            raise ValueError(f"TargetError scale must be positive (m), got {scale}")
+        self.scale, self._roi = float(scale), roi
+
+    @property
+    def roi(self) -> S.ROI:
+        if self._roi is None:
+            self._roi = self.parent.base_env.roi
+        return self._roi
+
+    def error(self, obs: torch.Tensor) -> torch.Tensor:
+        """The compressed error (..., 3) for observations (..., >= 6)."""
+        half = self.roi.half(obs.device).to(obs.dtype)
+        e = (obs[..., 3:6] - obs[..., :3]) * half  # m
+        norm = torch.log1p(2.0 * half / self.scale)
+        return torch.sign(e) * torch.log1p(e.abs() / self.scale) / norm
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        obs = next_tensordict.get("observation")
+        next_tensordict.set("observation", torch.cat([obs, self.error(obs)], -1))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if "observation" not in observation_spec.keys():  # noqa: SIM118 - Composite
+            raise KeyError("TargetError needs the microbot spec key 'observation'")
+        old = observation_spec["observation"]
+        if old.shape[-1] < 6:
+            raise ValueError(f"TargetError expects an observation of at least 6 floats, got {tuple(old.shape)}")
+        observation_spec["observation"] = Bounded(-1.0, 1.0, shape=(*old.shape[:-1], old.shape[-1] + 3),
+                                                  dtype=old.dtype, device=old.device)
+        return observation_spec
