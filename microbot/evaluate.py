@@ -18,14 +18,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from microbot.control.ppo import make_actor
 from microbot.curriculum.stage import StageConfig
 from microbot.recipes import TrainConfig
-from microbot.train import build_env, load_checkpoint, observation_size, resolve_device
+from microbot.train import build_env, evaluation_config, load_checkpoint, observation_size, resolve_device
 
 
 def _rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, seed: int, device,
              targets: torch.Tensor | None = None):
     """Run ``n`` deterministic episodes of ``steps`` steps; returns the rollout (n, steps) without resets."""
-    env_cfg = replace(cfg, stage=stage)
-    env = build_env(env_cfg, device, num_worlds=n, seed=seed)
+    env = build_env(evaluation_config(cfg, stage), device, num_worlds=n, seed=seed)
     torch.manual_seed(seed)
     td = env.reset()
     if targets is not None:  # fixed target set (heat map): overwrite what the sampler drew

@@ -142,7 +142,7 @@ def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: 
 
     from microbot.evaluate import _eval_stage
     from microbot.recipes import TrainConfig
-    from microbot.train import build_env, load_checkpoint, make_policy, resolve_device
+    from microbot.train import build_env, evaluation_config, load_checkpoint, make_policy, resolve_device
 
     allowed = ("moment", "buoyancy", "field_gain", "drag_scale", "friction")
     for p in params:
@@ -152,7 +152,7 @@ def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: 
         raise ValueError(f"factors must be a non-empty list of values >= 0, got {factors}")
     ck = load_checkpoint(run_or_checkpoint)
     cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), ck["config"]))
-    cfg = replace(cfg, stage=_eval_stage(cfg), randomize=RandomizeConfig())
+    cfg = replace(evaluation_config(cfg, _eval_stage(cfg)), randomize=RandomizeConfig())
     dev = resolve_device(device)
     curves: dict[str, list[float]] = {}
     for p in params:

@@ -43,11 +43,16 @@ class EnvConfig:
     roi_size: list[float] | None = None  # m, full size of the ROI box (default: the paper's 20 x 20 x 10 mm)
     roi_centre: list[float] | None = None  # m (default: the origin)
     friction: float = 0.3  # sliding friction of every contact
+    # False: only floors collide, not the walls or the oil surface (2.5 / 3 mm outside the ROI, farther than the MR
+    # travels in one control step); needs stage.terminate_on_exit. Training only: evaluation always has walls.
+    wall_contacts: bool = True
     max_latency: int = 0  # control steps the action-latency buffer holds (for randomize.latency)
     flow: FlowConfig = field(default_factory=FlowConfig)  # mean_velocity 0 (default) = still fluid
     obs_extension: str = "none"  # none | velocity | history (microbot.curriculum.observations.PositionHistory)
     obs_history: int = 3  # k observed positions the extension uses
     obs_velocity_scale: float = 2e-3  # m/s that maps to 1.0 in the velocity extension
+    obs_target_error: bool = False  # append the log-compressed target error (observations.TargetError), 3 floats
+    obs_error_scale: float = 2e-5  # m, the TargetError scale
 
     def __post_init__(self) -> None:
         if self.num_worlds < 1:
@@ -70,6 +75,8 @@ class EnvConfig:
             raise ValueError(f"obs_extension must be none, velocity or history, got {self.obs_extension!r}")
         if self.obs_history < 2 or not self.obs_velocity_scale > 0:
             raise ValueError("obs_history must be >= 2 and obs_velocity_scale > 0 (m/s)")
+        if not self.obs_error_scale > 0:
+            raise ValueError(f"obs_error_scale must be positive (m), got {self.obs_error_scale}")
         from microbot.envs.sim_eas import scene_path
 
         scene_path(self.scene)

@@ -10,7 +10,7 @@ import json
 import os
 import time
 import warnings
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
@@ -40,7 +40,11 @@ def build_env(cfg: TrainConfig, device: torch.device, num_worlds: int | None = N
     sim_cfg = SimEASConfig(field_model=e.field_model, i_max=e.i_max, control_period=e.control_period,
                            physics_dt=e.physics_dt, start=e.start, obs_noise_std=e.obs_noise_std,
                            obs_quantum=e.obs_quantum, floor_z=e.floor_z, scene=e.scene, friction=e.friction,
-                           max_latency=e.max_latency, flow=e.flow if e.flow.mean_velocity != 0 else None)
+                           max_latency=e.max_latency, flow=e.flow if e.flow.mean_velocity != 0 else None,
+                           wall_contacts=e.wall_contacts)
+    if not e.wall_contacts and not cfg.stage.terminate_on_exit:
+        raise ValueError("env.wall_contacts=false needs stage.terminate_on_exit=true: without it the MR can reach "
+                         "the walls, which would then not stop it")
     roi = ROI(**{k: tuple(v) for k, v in (("size", e.roi_size), ("centre", e.roi_centre)) if v is not None})
     seed = cfg.seed if seed is None else seed
     base = SimEAS(num_worlds or e.num_worlds, device=device, config=sim_cfg, seed=seed, roi=roi)
@@ -53,13 +57,24 @@ def build_env(cfg: TrainConfig, device: torch.device, num_worlds: int | None = N
         from microbot.curriculum.observations import PositionHistory
 
         env.append_transform(PositionHistory(k=e.obs_history, mode=e.obs_extension, velocity_scale=e.obs_velocity_scale))
+    if e.obs_target_error:
+        from microbot.curriculum.observations import TargetError
+
+        env.append_transform(TargetError(scale=e.obs_error_scale))
     return env
 
 
+def evaluation_config(cfg: TrainConfig, stage) -> TrainConfig:
+    """``cfg`` for evaluating on ``stage`` (a StageConfig): always the full scene (``env.wall_contacts`` on)."""
+    return replace(cfg, stage=stage, env=replace(cfg.env, wall_contacts=True))
+
+
 def observation_size(cfg: TrainConfig) -> int:
-    """Floats in the policy's observation for ``cfg`` (6, more with ``env.obs_extension``), without building an env."""
+    """Floats in the policy's observation for ``cfg`` (6, more with ``env.obs_extension`` and
+    ``env.obs_target_error``), without building an env."""
     e = cfg.env
-    return {"none": 6, "velocity": 9, "history": 6 + 3 * (e.obs_history - 1)}[e.obs_extension]
+    size = {"none": 6, "velocity": 9, "history": 6 + 3 * (e.obs_history - 1)}[e.obs_extension]
+    return size + 3 * bool(e.obs_target_error)
 
 
 def make_policy(cfg: TrainConfig, env, device):
@@ -302,8 +317,6 @@ def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.devic
 
 def train_chain(chain, run: Path | None = None, resume: bool = False, progress: bool = True) -> list[Path]:
     """Train a chain's stages in order, each starting from the previous stage's final checkpoint."""
-    from dataclasses import replace
-
     from microbot.recipes import stage_configs
 
     run = run or new_run_dir(chain.name)

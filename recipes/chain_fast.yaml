@@ -22,8 +22,11 @@ overrides:
   - ppo.rollout_steps=20
   - ppo.minibatch_size=131072
   - eval.n=1000
+# Stages 2-4 end an episode when the MR leaves the ROI, before it can reach the container's walls or the oil
+# surface (tests/test_wall_contacts.py), so they train without those contacts (env.wall_contacts); stage 1 does
+# not end on ROI exit and keeps them. Evaluation always runs in the full scene.
 stage_overrides:
   stage1_sim: [ppo.total_frames=26214400]
-  stage2_2d: [ppo.total_frames=26214400]
-  stage3_3d: [ppo.total_frames=26214400]
-  stage4_fixed_distance: [ppo.total_frames=209715200]
+  stage2_2d: [ppo.total_frames=26214400, env.wall_contacts=false]
+  stage3_3d: [ppo.total_frames=26214400, env.wall_contacts=false]
+  stage4_fixed_distance: [ppo.total_frames=209715200, env.wall_contacts=false]

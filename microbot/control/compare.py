@@ -52,9 +52,10 @@ class _MicrobotObservation(nn.Module):
 
 def require_spec_observation(cfg: TrainConfig, what: str) -> None:
     """The follower and navigation feed the spec's 6-float observation; a run with an extension needs more."""
-    if cfg.env.obs_extension != "none":
-        raise NotImplementedError(f"{what}: the run uses env.obs_extension={cfg.env.obs_extension!r}; only "
-                                  "6-float observation policies are supported here (compare supports it)")
+    if cfg.env.obs_extension != "none" or cfg.env.obs_target_error:
+        raise NotImplementedError(f"{what}: the run uses env.obs_extension={cfg.env.obs_extension!r}, "
+                                  f"env.obs_target_error={cfg.env.obs_target_error}; only 6-float observation "
+                                  "policies are supported here (compare supports them)")
 
 
 def make_pid(env, cfg: TrainConfig) -> TensorDictModule:
@@ -65,9 +66,9 @@ def make_pid(env, cfg: TrainConfig) -> TensorDictModule:
 
 
 def _env(cfg: TrainConfig, stage: StageConfig, n: int, seed: int, device):
-    from microbot.train import build_env
+    from microbot.train import build_env, evaluation_config
 
-    return build_env(replace(cfg, stage=stage), device, num_worlds=n, seed=seed)
+    return build_env(evaluation_config(cfg, stage), device, num_worlds=n, seed=seed)
 
 
 def _episodes(cfg: TrainConfig, policies: dict, stage: StageConfig, n: int, steps: int, seed: int, device) -> dict:

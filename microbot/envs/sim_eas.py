@@ -51,6 +51,7 @@ class SimEASConfig:
     scene: str = "workspace"  # assets/scenes/<name>.xml or a path to an MJCF file
     flow: FlowConfig | None = None  # fluid flow (microbot.sim.flow); None = still fluid
     friction: float = 0.3  # sliding friction of every contact (per world: set_params(friction=...))
+    wall_contacts: bool = True  # False: walls and the oil surface do not collide (only floors), for ROI-exit tasks
 
     def __post_init__(self) -> None:
         if not self.i_max > 0:
@@ -93,7 +94,8 @@ class SimEAS(EnvBase):
         self.roi = roi or S.ROI()
         self.field_model = field_model or load_field_model(self.cfg.field_model)
         sim_cfg = SimConfig(physics_dt=self.cfg.physics_dt, substeps=self.cfg.substeps, mr=mr or MRParams(),
-                            scene=str(scene_path(self.cfg.scene)), flow=self.cfg.flow, friction=self.cfg.friction)
+                            scene=str(scene_path(self.cfg.scene)), flow=self.cfg.flow, friction=self.cfg.friction,
+                            wall_contacts=self.cfg.wall_contacts)
         self.sim = BatchedSim(num_worlds, self.field_model, sim_cfg, device=device)
         W = num_worlds
         self.obs_noise = torch.full((W, 1), self.cfg.obs_noise_std, device=device)

@@ -36,6 +36,7 @@ class SimConfig:
     grid_spacing: float = 1e-3  # m, field grid node spacing
     grid_margin: float = 1e-3  # m, grid extends this far beyond the container
     flow: FlowConfig | None = None  # fluid flow (microbot.sim.flow); None = still fluid
+    wall_contacts: bool = True  # False: only upward-facing planes (floors) collide (see BatchedSim._drop_walls)
 
     def __post_init__(self) -> None:
         if not self.physics_dt > 0:
@@ -92,7 +93,25 @@ class BatchedSim:
         mjm.opt.viscosity = 0.0
         mjm.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
         self._set_contact_softness(mjm)
+        if not self.cfg.wall_contacts:
+            self._drop_walls(mjm)
         return mjm
+
+    @staticmethod
+    def _drop_walls(mjm: mujoco.MjModel) -> None:
+        """Switch off collisions of every plane that does not face up (walls, the oil surface); floors stay.
+
+        The planes stay in the model (display, the field grid's extent). This is for tasks that end an episode
+        when the MR leaves the ROI, when the walls are farther outside it than the MR can travel in one control
+        step: each physics step then checks one collision pair instead of six.
+        """
+        data = mujoco.MjData(mjm)
+        mujoco.mj_kinematics(mjm, data)
+        for g in range(mjm.ngeom):
+            normal_z = data.geom_xmat[g].reshape(3, 3)[2, 2]  # world z of the geom's local z axis
+            if mjm.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE and normal_z < 0.5:
+                mjm.geom_contype[g] = 0
+                mjm.geom_conaffinity[g] = 0
 
     def _set_contact_softness(self, mjm: mujoco.MjModel) -> None:
         """Contact reference dynamics for a tiny, heavily damped body.
