@@ -31,7 +31,7 @@ CF="stage.reward=log_progress stage.reward_scale=1.0 stage.reward_epsilon=2.0e-5
     ppo.log_std_init=-1.0 ppo.epochs=5 env.num_worlds=131072 ppo.rollout_steps=20 ppo.minibatch_size=131072 eval.n=1000"
 S4="$LOGS/$RUN/4-stage4_fixed_distance"
 if want sim; then
-  timeout 90 python3 benchmarks/sim_throughput.py --worlds 131072 262144 --walls on off --steps 40 \
+  timeout 60 python3 benchmarks/sim_throughput.py --worlds 131072 --walls on off --steps 40 \
     --out "$OUT/sim_walls.jsonl"; stamp sim
 fi
 if want chain; then
