@@ -18,7 +18,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from microbot.control.ppo import make_actor
 from microbot.curriculum.stage import StageConfig
 from microbot.recipes import TrainConfig
-from microbot.train import build_env, evaluation_config, load_checkpoint, observation_size, resolve_device
+from microbot.train import (build_env, checkpoint_config, evaluation_config, load_checkpoint, observation_size,
+                            resolve_device)
 
 
 def _rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, seed: int, device,
@@ -121,11 +122,10 @@ def _figures(out: Path, history: list, heat: torch.Tensor | None, ttt: dict, unt
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
              device: str | None = None, figures: bool = True) -> dict:
     """Evaluate a run directory or checkpoint; writes eval.json (+ figures) and returns its content."""
-    from omegaconf import OmegaConf
 
     ck = load_checkpoint(run_or_checkpoint)
     if cfg is None:
-        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), ck["config"]))
+        cfg = checkpoint_config(ck)
     dev = resolve_device(device or cfg.env.device)
     src = Path(run_or_checkpoint)
     out = out or (src if src.is_dir() else src.parent.parent)

@@ -138,11 +138,9 @@ def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: 
     Episodes as the run's ``eval`` section (targets, steps, held-out seed); training randomisation is off.
     Writes ``robustness.json`` and ``robustness.png`` in ``out``; returns the json content.
     """
-    from omegaconf import OmegaConf
 
     from microbot.evaluate import _eval_stage
-    from microbot.recipes import TrainConfig
-    from microbot.train import build_env, evaluation_config, load_checkpoint, make_policy, resolve_device
+    from microbot.train import build_env, checkpoint_config, evaluation_config, load_checkpoint, make_policy, resolve_device
 
     allowed = ("moment", "buoyancy", "field_gain", "drag_scale", "friction")
     for p in params:
@@ -151,7 +149,7 @@ def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: 
     if not factors or any(not f >= 0 for f in factors):
         raise ValueError(f"factors must be a non-empty list of values >= 0, got {factors}")
     ck = load_checkpoint(run_or_checkpoint)
-    cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), ck["config"]))
+    cfg = checkpoint_config(ck)
     cfg = replace(evaluation_config(cfg, _eval_stage(cfg)), randomize=RandomizeConfig())
     dev = resolve_device(device)
     curves: dict[str, list[float]] = {}

@@ -69,12 +69,29 @@ def evaluation_config(cfg: TrainConfig, stage) -> TrainConfig:
     return replace(cfg, stage=stage, env=replace(cfg.env, wall_contacts=True))
 
 
+def observation_layout(cfg: TrainConfig) -> list[tuple[str, int]]:
+    """The policy observation's blocks for ``cfg``, in order, as (name, floats): the 6-float microbot observation,
+    then ``env.obs_extension`` (velocity or history), then ``env.obs_target_error`` (as ``build_env`` appends them)."""
+    e = cfg.env
+    blocks = [("microbot", 6)]
+    if e.obs_extension == "velocity":
+        blocks.append(("velocity", 3))
+    elif e.obs_extension == "history":
+        blocks.append((f"history{e.obs_history}", 3 * (e.obs_history - 1)))
+    if e.obs_target_error:
+        blocks.append(("target_error", 3))
+    return blocks
+
+
 def observation_size(cfg: TrainConfig) -> int:
     """Floats in the policy's observation for ``cfg`` (6, more with ``env.obs_extension`` and
     ``env.obs_target_error``), without building an env."""
-    e = cfg.env
-    size = {"none": 6, "velocity": 9, "history": 6 + 3 * (e.obs_history - 1)}[e.obs_extension]
-    return size + 3 * bool(e.obs_target_error)
+    return sum(n for _, n in observation_layout(cfg))
+
+
+def checkpoint_config(ck: dict) -> TrainConfig:
+    """The TrainConfig a checkpoint was trained with (keys added since then take their defaults)."""
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), ck["config"]))
 
 
 def make_policy(cfg: TrainConfig, env, device):
@@ -82,19 +99,47 @@ def make_policy(cfg: TrainConfig, env, device):
     return make_actor(cfg.ppo, device, in_features=env.observation_spec["observation"].shape[-1])
 
 
-def load_widened(module: torch.nn.Module, state: dict) -> None:
-    """``load_state_dict``, except that a weight with fewer input columns than ``module``'s (a checkpoint trained
-    on the 6-float observation, loaded into a net with an observation extension) is padded with zero columns:
-    the extra inputs start ignored, so the widened net computes exactly what the checkpoint's did."""
+def _input_columns(src: list[tuple[str, int]], dst: list[tuple[str, int]]) -> list[int | None]:
+    """For each input of layout ``dst``, its column in layout ``src`` (None: a block the source lacks)."""
+    start, offset = {}, 0
+    for name, n in src:
+        start[name], offset = (offset, n), offset + n
+    missing = [name for name, _ in src if name not in dict(dst)]
+    if missing:
+        raise ValueError(f"init_from: the checkpoint's observation has {', '.join(missing)}, which this run's lacks "
+                         "(a policy cannot drop inputs it was trained on)")
+    cols: list[int | None] = []
+    for name, n in dst:
+        if name in start and start[name][1] != n:
+            raise ValueError(f"init_from: observation block {name!r} has {start[name][1]} floats in the checkpoint, "
+                             f"{n} here")
+        cols += [start[name][0] + i for i in range(n)] if name in start else [None] * n
+    return cols
+
+
+def load_widened(module: torch.nn.Module, state: dict, src: list[tuple[str, int]] | None = None,
+                 dst: list[tuple[str, int]] | None = None) -> None:
+    """``load_state_dict``, except that the first layer of a checkpoint trained on a smaller observation (layout
+    ``src``, see ``observation_layout``) is widened to this net's (layout ``dst``): each input block keeps its
+    weights, blocks the checkpoint lacks get zero columns, so the widened net computes exactly what the checkpoint's
+    did. Without layouts the extra inputs are taken to be appended at the end."""
     own = module.state_dict()
-    fixed = {}
-    for key, value in state.items():
-        target = own.get(key)
-        if (target is not None and value.ndim == 2 and target.ndim == 2 and value.shape[0] == target.shape[0]
-                and value.shape[1] < target.shape[1]):
-            pad = torch.zeros(value.shape[0], target.shape[1] - value.shape[1], dtype=value.dtype, device=value.device)
-            value = torch.cat([value, pad], 1)
-        fixed[key] = value
+    fixed = dict(state)
+    first = next((k for k, v in state.items() if v.ndim == 2), None)  # the first Linear's weight: (out, inputs)
+    if first is not None and first in own:
+        value, width = state[first], own[first].shape[1]
+        src = src or [("in", value.shape[1])]
+        dst = dst or ([("in", value.shape[1]), ("new", width - value.shape[1])] if width > value.shape[1] else src)
+        if sum(n for _, n in src) != value.shape[1] or sum(n for _, n in dst) != width:
+            raise ValueError(f"init_from: observation layouts {src} -> {dst} do not match the first layer's "
+                             f"{value.shape[1]} -> {width} inputs")
+        if src != dst:
+            cols = _input_columns(src, dst)
+            wide = value.new_zeros(value.shape[0], len(cols))
+            for j, c in enumerate(cols):
+                if c is not None:
+                    wide[:, j] = value[:, c]
+            fixed[first] = wide
     module.load_state_dict(fixed)
 
 
@@ -192,7 +237,8 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path | None, resume: boo
         state = ck["state"]
     elif cfg.init_from:
         ck = load_checkpoint(cfg.init_from, map_location=device)
-        load_widened(actor, ck["actor"]), load_widened(critic, ck["critic"])
+        src, dst = observation_layout(checkpoint_config(ck)), observation_layout(cfg)
+        load_widened(actor, ck["actor"], src, dst), load_widened(critic, ck["critic"], src, dst)
     W = cfg.env.num_worlds
     frames_per_batch = W * cfg.ppo.rollout_steps
     remaining = max(cfg.ppo.total_frames - state["frames"], 0)

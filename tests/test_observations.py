@@ -129,3 +129,33 @@ def test_target_error_after_velocity_keeps_both():
     assert td["next", "observation"].shape == (4, 2, 12)
     with pytest.raises(ValueError, match="scale"):
         TargetError(scale=0)
+
+
+def test_widening_maps_observation_blocks_by_name():
+    """A [microbot, target_error] policy widened to [microbot, velocity, target_error] keeps its function."""
+    from microbot.train import load_widened
+
+    src, dst = [("microbot", 6), ("target_error", 3)], [("microbot", 6), ("velocity", 3), ("target_error", 3)]
+    a9, a12 = make_actor(PPOConfig(), in_features=9), make_actor(PPOConfig(), in_features=12)
+    load_widened(a12, a9.state_dict(), src, dst)
+    obs = torch.rand(5, 9) * 2 - 1
+    vel = torch.rand(5, 3)
+    net9, net12 = a9.module[0].module.net, a12.module[0].module.net
+    assert torch.allclose(net9(obs), net12(torch.cat([obs[:, :6], vel, obs[:, 6:]], -1)), atol=1e-6)
+    with pytest.raises(ValueError, match="target_error, which this run's lacks"):
+        load_widened(a12, a9.state_dict(), src, [("microbot", 6), ("velocity", 3), ("history3", 3)])
+    with pytest.raises(ValueError, match="do not match"):
+        load_widened(a12, a9.state_dict(), [("microbot", 6)], dst)
+
+
+def test_observation_layout_follows_build_env_order():
+    from microbot.recipes import load_recipe
+    from microbot.train import build_env, observation_layout
+
+    cfg = load_recipe("quickstart", ["env.field_model=paper_centre", "env.obs_extension=velocity",
+                                     "env.obs_target_error=true", "env.obs_velocity_scale=0.01"])
+    assert observation_layout(cfg) == [("microbot", 6), ("velocity", 3), ("target_error", 3)]
+    env = build_env(cfg, torch.device("cpu"), num_worlds=3)
+    obs = env.reset()["observation"]
+    err = TargetError(roi=env.base_env.roi).error(obs)
+    assert torch.allclose(obs[:, 9:12], err) and obs[:, 6:9].abs().max() == 0  # velocity 0 at reset

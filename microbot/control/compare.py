@@ -11,7 +11,6 @@ Writes ``compare.json`` and, unless disabled, ``compare_rise.png`` (Fig. 4a) and
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -27,13 +26,12 @@ from microbot.recipes import TrainConfig
 
 def load_rl(run_or_checkpoint: str | Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, torch.nn.Module]:
     """The run's resolved config and its trained actor (weights from ``load_checkpoint``)."""
-    from omegaconf import OmegaConf
 
     from microbot.control.ppo import make_actor
-    from microbot.train import load_checkpoint, observation_size
+    from microbot.train import checkpoint_config, load_checkpoint, observation_size
 
     ck = load_checkpoint(run_or_checkpoint)
-    cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), ck["config"]))
+    cfg = checkpoint_config(ck)
     actor = make_actor(cfg.ppo, device, in_features=observation_size(cfg))
     actor.load_state_dict(ck["actor"])
     return cfg, actor
