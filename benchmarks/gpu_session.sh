@@ -2,9 +2,9 @@
 # One GPU session's measurements for issues #3, #4 and #8, in priority order, each under its own time limit:
 #   sim:    simulator throughput with and without wall contacts (env.wall_contacts), side by side;
 #   chain:  the chained curriculum (recipes/chain_fast.yaml), then its evaluation and per-stage report;
-#   extend: the chain's stage 4 resumed (optimiser state kept) for as many frames again, the learning rate
-#           falling linearly to 0 over the whole run (ppo.anneal_lr), then its evaluation: does more stage-4
-#           training reach the 30 um target?
+#   extend: the chain's stage 4 (a copy) resumed with recipes/stage4_polish.yaml (optimiser state kept) to 160
+#           iterations in all, the learning rate falling linearly to 0 (ppo.anneal_lr), then its evaluation;
+#           with CHAIN_RECIPE chain_precise this is the 30 um result in BENCHMARKS.md;
 #   rest:   training frames/s with and without MCAP logging (same process); flow at 1 mm/s from the chain's
 #           stage-4 checkpoint with and without the velocity observation; the PPO learner, eager vs CUDA graph.
 #   bash benchmarks/gpu_session.sh OUT_DIR [all|sim|chain|extend|rest] [CHAIN_RECIPE]
@@ -46,9 +46,7 @@ fi
 if want extend; then
   EXT="$LOGS/$RUN-stage4-extended"
   rm -rf "$EXT" && cp -r "$S4" "$EXT"
-  # shellcheck disable=SC2086
-  timeout "${EXTEND_TIMEOUT_S:-250}" python3 -m microbot.cli train stage4_fixed_distance $CF env.wall_contacts=false \
-    ${CHAIN_OVERRIDES:-} ppo.anneal_lr=true ppo.total_frames=419430400 --quiet --no-eval --resume "$EXT"
+  timeout "${EXTEND_TIMEOUT_S:-250}" python3 -m microbot.cli train stage4_polish --quiet --no-eval --resume "$EXT"
   stamp extend
   timeout 70 python3 -m microbot.cli eval "$EXT"; stamp "extend eval"
   mkdir -p "$OUT/$RUN-extend" && cp "$EXT"/*.json "$EXT"/*.png "$OUT/$RUN-extend/" 2>/dev/null
@@ -56,7 +54,7 @@ fi
 if want rest; then
   timeout 70 python3 benchmarks/logging_train_overhead.py stage4_fixed_distance $CF ppo.total_frames=26214400 \
     --repeats 1 --every 1 --json "$OUT/logging_train.json"; stamp logging
-  FL="init_from=$S4 stage.reward=log_progress stage.reward_scale=1.0 ppo.lr=1.0e-3 ppo.gamma=0.95 ppo.epochs=5
+  FL="init_from=$S4 env.obs_target_error=true stage.reward=log_progress stage.reward_scale=1.0 ppo.lr=1.0e-3 ppo.gamma=0.95 ppo.epochs=5
       env.num_worlds=65536 ppo.minibatch_size=65536 eval.n=1000 ppo.total_frames=26214400"
   timeout 100 python3 benchmarks/train_sweep.py flow_1mm_s --common "$FL" --set "" --set "env.obs_extension=velocity" \
     --out "$OUT/flow_1mm_s.jsonl"; stamp flow

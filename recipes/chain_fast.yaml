@@ -4,9 +4,11 @@
 # the error is worth the same, which a final error of tens of um needs). Not the paper's -d_t / -d_T rewards:
 # with those, PPO learned ~6x less in the same frames (BENCHMARKS.md). Most frames go to step 4, the task that
 # is evaluated (4-mm targets, 20 steps, observation noise of an 800-px camera on).
-# Sized for one H100 (131 k worlds, 2.6 M frames per PPO iteration, 10 / 10 / 10 / 80 iterations). Measured on
-# 1x H100 (BENCHMARKS.md): 96.5 +- 86.4 um on 1 000 held-out 4-mm targets after the chain, 245 s of training,
-# 1.17 M frames/s (eager learner, before TF32).
+# The policy also sees the observed target error, log-compressed per axis (env.obs_target_error), and the learning
+# rate falls linearly to 0 over each stage (ppo.anneal_lr).
+# Sized for one H100 to take ~3 minutes (131 k worlds, 2.6 M frames per PPO iteration, 10 / 10 / 10 / 88
+# iterations). Measured on 1x H100 (BENCHMARKS.md): 39.6 +- 38.3 um (median 29.3 um) on 1 000 held-out 4-mm
+# targets after the chain, 182.6 s of training, 1.69 M frames/s. For the 30 um target see chain_precise.yaml.
 #   microbot train chain_fast
 name: chain_fast
 chain: [stage1_sim, stage2_2d, stage3_3d, stage4_fixed_distance]
@@ -22,6 +24,8 @@ overrides:
   - ppo.rollout_steps=20
   - ppo.minibatch_size=131072
   - eval.n=1000
+  - env.obs_target_error=true
+  - ppo.anneal_lr=true
 # Stages 2-4 end an episode when the MR leaves the ROI, before it can reach the container's walls or the oil
 # surface (tests/test_wall_contacts.py), so they train without those contacts (env.wall_contacts); stage 1 does
 # not end on ROI exit and keeps them. Evaluation always runs in the full scene.
@@ -29,4 +33,4 @@ stage_overrides:
   stage1_sim: [ppo.total_frames=26214400]
   stage2_2d: [ppo.total_frames=26214400, env.wall_contacts=false]
   stage3_3d: [ppo.total_frames=26214400, env.wall_contacts=false]
-  stage4_fixed_distance: [ppo.total_frames=209715200, env.wall_contacts=false]
+  stage4_fixed_distance: [ppo.total_frames=230686720, env.wall_contacts=false]
