@@ -3,6 +3,7 @@
 #   microbot train flow_1mm_s init_from=logs/<chain run>/4-stage4_fixed_distance
 # With the velocity observation extension (the paper's suggestion; the 6-input stage-4 actor is widened with
 # zero weights for the new inputs, so it starts as the stage-4 policy):  ... env.obs_extension=velocity
+# From a chain_fast / chain_precise run (their policies also see the target error) add env.obs_target_error=true.
 # Pump: 3 rollers at 20 rpm = 1 Hz pulses, 60 % push, 10 % backflow (the paper gives no pump settings).
 name: flow_1mm_s
 init_from: logs/stage4_fixed_distance/checkpoints/final.pt
