@@ -32,8 +32,20 @@ def _rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, se
         from microbot.curriculum._target import write_targets
 
         write_targets(td, env.base_env.roi, None, targets.to(device))
+        _refresh_target_error(env, td)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         return env.rollout(steps, actor, tensordict=td, auto_reset=False, break_when_any_done=False)
+
+
+def _refresh_target_error(env, td) -> None:
+    """After targets were written from outside the env, recompute the TargetError block (the env's last transform
+    when ``env.obs_target_error`` is on) from the new observation."""
+    from microbot.curriculum.observations import TargetError
+
+    last = env.transform[-1] if len(env.transform) else None
+    if isinstance(last, TargetError):
+        obs = td.get("observation")
+        td.set("observation", torch.cat([obs[..., :-3], last.error(obs)], -1))
 
 
 def _eval_stage(cfg: TrainConfig) -> StageConfig:
@@ -122,7 +134,6 @@ def _figures(out: Path, history: list, heat: torch.Tensor | None, ttt: dict, unt
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
              device: str | None = None, figures: bool = True) -> dict:
     """Evaluate a run directory or checkpoint; writes eval.json (+ figures) and returns its content."""
-
     ck = load_checkpoint(run_or_checkpoint)
     if cfg is None:
         cfg = checkpoint_config(ck)

@@ -140,7 +140,8 @@ def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: 
     """
 
     from microbot.evaluate import _eval_stage
-    from microbot.train import build_env, checkpoint_config, evaluation_config, load_checkpoint, make_policy, resolve_device
+    from microbot.train import (build_env, checkpoint_config, evaluation_config, load_checkpoint, make_policy,
+                                resolve_device)
 
     allowed = ("moment", "buoyancy", "field_gain", "drag_scale", "friction")
     for p in params:

@@ -18,9 +18,10 @@ from omegaconf import OmegaConf
 
 from microbot.control.ppo import (LEARN_KEYS, annealed_lr, load_optimizer_state, make_actor, make_critic, make_loss,
                                   make_optimizer, make_update, set_lr)
-from microbot.curriculum.stage import make_stage
+from microbot.curriculum.stage import StageConfig, make_stage
 from microbot.envs import SimEAS, SimEASConfig
 from microbot.recipes import TrainConfig, to_yaml
+from microbot.spec import I_MAX_DEFAULT
 
 LOGS_DIR = Path(os.environ.get("MICROBOT_LOGS", Path(__file__).resolve().parents[1] / "logs"))
 
@@ -42,9 +43,8 @@ def build_env(cfg: TrainConfig, device: torch.device, num_worlds: int | None = N
                            obs_quantum=e.obs_quantum, floor_z=e.floor_z, scene=e.scene, friction=e.friction,
                            max_latency=e.max_latency, flow=e.flow if e.flow.mean_velocity != 0 else None,
                            wall_contacts=e.wall_contacts)
-    if not e.wall_contacts and not cfg.stage.terminate_on_exit:
-        raise ValueError("env.wall_contacts=false needs stage.terminate_on_exit=true: without it the MR can reach "
-                         "the walls, which would then not stop it")
+    if not e.wall_contacts:
+        check_wall_contacts_off(cfg)
     roi = ROI(**{k: tuple(v) for k, v in (("size", e.roi_size), ("centre", e.roi_centre)) if v is not None})
     seed = cfg.seed if seed is None else seed
     base = SimEAS(num_worlds or e.num_worlds, device=device, config=sim_cfg, seed=seed, roi=roi)
@@ -64,7 +64,25 @@ def build_env(cfg: TrainConfig, device: torch.device, num_worlds: int | None = N
     return env
 
 
-def evaluation_config(cfg: TrainConfig, stage) -> TrainConfig:
+def check_wall_contacts_off(cfg: TrainConfig) -> None:
+    """``env.wall_contacts=false`` is safe only where tests/test_wall_contacts.py bounds it: episodes end on ROI exit,
+    and the workspace scene, ROI, field model, current bound, control period and MR are the tested ones (no flow, no
+    randomisation), so that one control step cannot carry the MR from inside the ROI to a wall."""
+    e, problems = cfg.env, []
+    if not cfg.stage.terminate_on_exit:
+        problems.append("stage.terminate_on_exit=true")
+    if e.scene != "workspace" or e.roi_size is not None or e.roi_centre is not None:
+        problems.append("env.scene=workspace with the default ROI")
+    if e.field_model != "paper" or e.i_max > I_MAX_DEFAULT or e.control_period > 0.05 + 1e-9:
+        problems.append(f"env.field_model=paper, env.i_max <= {I_MAX_DEFAULT} A, env.control_period <= 0.05 s")
+    if e.flow.mean_velocity != 0 or cfg.randomize.active:
+        problems.append("no flow and no randomize")
+    if problems:
+        raise ValueError(f"env.wall_contacts=false needs {'; '.join(problems)}: otherwise the MR could reach the "
+                         "walls within a step, which would then not stop it (tests/test_wall_contacts.py)")
+
+
+def evaluation_config(cfg: TrainConfig, stage: StageConfig) -> TrainConfig:
     """``cfg`` for evaluating on ``stage`` (a StageConfig): always the full scene (``env.wall_contacts`` on)."""
     return replace(cfg, stage=stage, env=replace(cfg.env, wall_contacts=True))
 
@@ -218,20 +236,30 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
         torch.backends.cuda.matmul.allow_tf32 = before
 
 
+def _resume_checkpoint(run: Path, cfg: TrainConfig, device: torch.device) -> dict:
+    """The run's latest checkpoint, if its policy observation matches ``cfg``'s (else a ValueError)."""
+    ck = load_checkpoint(run, map_location=device)
+    was, now = observation_layout(checkpoint_config(ck)), observation_layout(cfg)
+    if was != now:
+        raise ValueError(f"--resume {run}: the run's policy observation is {was}, this recipe's is {now} "
+                         "(check env.obs_extension and env.obs_target_error)")
+    return ck
+
+
 def _train(cfg: TrainConfig, device: torch.device, run: Path | None, resume: bool, progress: bool) -> Path:
     from torchrl.collectors import Collector
 
     torch.manual_seed(cfg.seed)
     run = run or new_run_dir(cfg.name)
+    ck = _resume_checkpoint(run, cfg, device) if resume else None  # checked before anything is written
+    env = build_env(cfg, device)  # may refuse the config: also before anything is written
     (run / "config.yaml").write_text(to_yaml(cfg))
-    env = build_env(cfg, device)
     n_obs = env.observation_spec["observation"].shape[-1]
     actor, critic = make_actor(cfg.ppo, device, n_obs), make_critic(cfg.ppo, device, n_obs)
     loss_fn, gae = make_loss(actor, critic, cfg.ppo)
     optim = make_optimizer(loss_fn, cfg.ppo, device)
     state = {"frames": 0, "batches": 0, "wall_s": 0.0, "history": []}
-    if resume:
-        ck = load_checkpoint(run, map_location=device)
+    if ck is not None:
         actor.load_state_dict(ck["actor"]), critic.load_state_dict(ck["critic"])
         load_optimizer_state(optim, ck["optim"])
         state = ck["state"]

@@ -6,6 +6,7 @@ import torch
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
+from microbot import spec as S
 from microbot.control.ppo import PPOConfig, make_actor
 from microbot.curriculum.observations import PositionHistory, TargetError
 from microbot.envs import SimEAS, SimEASConfig
@@ -125,8 +126,13 @@ def test_target_error_closed_form_and_spec():
 def test_target_error_after_velocity_keeps_both():
     env = _env("velocity")
     env.append_transform(TargetError())
-    td = env.rollout(2)
-    assert td["next", "observation"].shape == (4, 2, 12)
+    torch.manual_seed(0)
+    td = env.rollout(3, break_when_any_done=False)
+    assert td["next", "observation"].shape == (4, 3, 12)
+    plain = _env("velocity")  # same seeds, no TargetError: the first 9 floats are unchanged
+    torch.manual_seed(0)
+    ref = plain.rollout(3, break_when_any_done=False)
+    assert torch.allclose(td["next", "observation"][..., :9], ref["next", "observation"], atol=1e-6)
     with pytest.raises(ValueError, match="scale"):
         TargetError(scale=0)
 
@@ -159,3 +165,32 @@ def test_observation_layout_follows_build_env_order():
     obs = env.reset()["observation"]
     err = TargetError(roi=env.base_env.roi).error(obs)
     assert torch.allclose(obs[:, 9:12], err) and obs[:, 6:9].abs().max() == 0  # velocity 0 at reset
+
+
+def test_heatmap_targets_written_after_reset_refresh_the_target_error():
+    from microbot.evaluate import _eval_stage, _rollout
+    from microbot.recipes import load_recipe
+
+    cfg = load_recipe("quickstart", ["env.field_model=paper_centre", "env.obs_target_error=true"])
+    actor = make_actor(cfg.ppo, in_features=9)
+    targets = torch.tensor([[0.004, -0.003, 0.001], [-0.006, 0.002, -0.002]])
+    r = _rollout(cfg, actor, _eval_stage(cfg), 2, 2, 0, torch.device("cpu"), targets=targets)
+    obs = r["observation"][:, 0]
+    roi = S.ROI()
+    assert torch.allclose(obs[:, 3:6], roi.normalise(targets))
+    assert torch.allclose(obs[:, 6:9], TargetError(roi=roi).error(obs))
+
+
+def test_resume_refuses_a_different_observation_layout(tmp_path):
+    from microbot.recipes import load_recipe
+    from microbot.train import train
+
+    tiny = ["env.field_model=paper_centre", "env.num_worlds=4", "ppo.total_frames=80", "ppo.minibatch_size=80",
+            "log.mcap=false"]
+    (tmp_path / "run").mkdir()
+    run = train(load_recipe("quickstart", tiny), run=tmp_path / "run", progress=False)
+    written = (run / "config.yaml").read_text()
+    with pytest.raises(ValueError, match=r"--resume .*\('target_error', 3\).*env.obs_target_error"):
+        train(load_recipe("quickstart", [*tiny, "env.obs_target_error=true", "ppo.total_frames=160"]), run=run,
+              resume=True, progress=False)
+    assert (run / "config.yaml").read_text() == written  # a refused resume loses nothing

@@ -1,14 +1,19 @@
-"""env.wall_contacts = false: only the floor collides. Behaviour, and the margin that makes it safe for ROI-exit tasks."""
+"""env.wall_contacts = false: only the floor collides. Behaviour, and the margin that makes it safe for ROI-exit
+tasks."""
 from __future__ import annotations
 
 import itertools
+import re
 
 import mujoco
+import numpy as np
 import pytest
 import torch
 
 from microbot import spec as S
+from microbot.envs.sim_eas import scene_path
 from microbot.magnetics import ConstantActuation, load_field_model
+from microbot.recipes import EnvConfig
 from microbot.sim import BatchedSim, MRParams, SimConfig
 
 MR = MRParams()
@@ -50,16 +55,25 @@ def test_only_planes_that_do_not_face_up_are_switched_off():
     assert off == {"wall_px", "wall_nx", "wall_py", "wall_ny", "oil_surface"}
 
 
-def _outward_travel(fm, axis: int, side: float, inner: float, outer: float) -> float:
-    """Worst one-step travel (m) towards ``side`` (±1) along ``axis``, from anywhere in the slab between
-    ``side * inner`` and ``side * outer`` on that axis.
+def _planes() -> dict[str, np.ndarray]:
+    """Positions (m) of the workspace scene's planes, from the MJCF itself."""
+    m = mujoco.MjModel.from_xml_path(str(scene_path("workspace")))
+    return {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g): m.geom_pos[g].copy() for g in range(m.ngeom)
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE}
 
-    Quasi-static: axis along B, terminal speed m ∇|B| / (smaller drag) over one 50 ms control step, for every
-    bang-bang current pattern (±i_max on each coil); the other two coordinates span the container.
+
+def _outward_travel(fm, axis: int, side: float, inner: float, outer: float, box: np.ndarray) -> float:
+    """Largest one-step travel (m) towards ``side`` (±1) along ``axis``, from anywhere in the slab between
+    ``side * inner`` and ``side * outer`` on that axis (the other two coordinates span ``box``, (3, 2) m).
+
+    Quasi-static, with the MR's axis along B (it aligns in a few ms, far inside a step: test_sim_physics): terminal
+    speed |m| dB/d(axis) . B/|B| over the smaller drag, for every bang-bang current pattern (±i_max per coil, the
+    extremes of a force linear in each current once the axis is fixed), held for one control period.
     """
-    signs = torch.tensor(list(itertools.product([-1.0, 1.0], repeat=8)), dtype=torch.float64) * S.I_MAX_DEFAULT
-    span = [torch.linspace(-WALL_X, WALL_X, 11), torch.linspace(-WALL_X, WALL_X, 11), torch.linspace(-0.005, 0.008, 6)]
-    span[axis] = side * torch.linspace(inner, outer, 6)
+    env = EnvConfig()
+    signs = torch.tensor(list(itertools.product([-1.0, 1.0], repeat=8)), dtype=torch.float64) * env.i_max
+    span = [torch.linspace(float(lo), float(hi), 11) for lo, hi in box]
+    span[axis] = side * torch.linspace(inner, outer, 8)
     pts = torch.cartesian_prod(*span)
     field, grad = fm.field_and_gradient(pts)
     b = torch.einsum("pac,sc->psa", field.double(), signs)
@@ -67,26 +81,44 @@ def _outward_travel(fm, axis: int, side: float, inner: float, outer: float) -> f
     push = (side * MR.moment * (torch.nn.functional.normalize(b, dim=-1) * db).sum(-1)).max().item()  # N
     if axis == 2:
         push -= MR.weight - MR.buoyancy
-    return push / min(MR.drag_parallel, MR.drag_perpendicular) * 0.05
+    return push / min(MR.drag_parallel, MR.drag_perpendicular) * env.control_period
 
 
 def test_mr_cannot_reach_a_wall_in_the_step_that_leaves_the_roi():
-    """From anywhere between an ROI face and the wall (or oil surface) beyond it, one control step's worst-case
-    travel is less than the gap less the MR's half-length: a step that starts inside the ROI cannot touch them, and
-    leaving the ROI ends the episode. Walls at ±12.5 mm (ROI ±10 mm), the surface at 8 mm (ROI top 5 mm)."""
-    fm, half = load_field_model("paper"), S.ROI().half()
-    for axis, side, wall in ((0, 1.0, WALL_X), (0, -1.0, WALL_X), (1, 1.0, WALL_X), (1, -1.0, WALL_X), (2, 1.0, 0.008)):
-        gap = wall - float(half[axis]) - MR.length / 2
-        travel = _outward_travel(fm, axis, side, float(half[axis]), wall)
-        assert 0.5e-3 < travel < gap, (axis, side, travel, gap)  # x, y: ~1.96 mm < 2.1 mm; the bound is not vacuous
+    """From anywhere within one gap inside an ROI face out to the wall (or oil surface) beyond it, one control
+    step's largest travel is less than the gap less the MR's half-length: a step that starts inside the ROI cannot
+    touch them, and leaving the ROI ends the episode. Walls and surface are read from the scene (±12.5 mm, 8 mm)."""
+    fm, half, planes = load_field_model("paper"), S.ROI().half().double().numpy(), _planes()
+    box = np.array([[planes["wall_nx"][0], planes["wall_px"][0]], [planes["wall_ny"][1], planes["wall_py"][1]],
+                    [planes["floor"][2], planes["oil_surface"][2]]])
+    for name, axis, side in (("wall_px", 0, 1.0), ("wall_nx", 0, -1.0), ("wall_py", 1, 1.0), ("wall_ny", 1, -1.0),
+                             ("oil_surface", 2, 1.0)):
+        wall = abs(float(planes[name][axis]))
+        gap = wall - half[axis] - MR.length / 2
+        travel = _outward_travel(fm, axis, side, half[axis] - gap, wall, box)
+        assert 0.5e-3 < travel < gap, (name, travel, gap)  # x, y: ~1.96 mm < 2.1 mm; the bound is not vacuous
 
 
-def test_build_env_refuses_wall_contacts_off_without_roi_exit():
+def test_build_env_refuses_wall_contacts_off_outside_the_tested_case():
     from microbot.recipes import load_recipe
     from microbot.train import build_env
 
-    cfg = load_recipe("quickstart", ["env.wall_contacts=false", "stage.terminate_on_exit=false"])
-    with pytest.raises(ValueError, match="env.wall_contacts=false needs stage.terminate_on_exit"):
-        build_env(cfg, torch.device("cpu"), num_worlds=2)
-    cfg = load_recipe("quickstart", ["env.wall_contacts=false", "env.field_model=paper_centre"])
+    for extra, needs in ((["stage.terminate_on_exit=false"], "stage.terminate_on_exit=true"),
+                         (["env.scene=channel", "env.floor_z=-0.004"], "env.scene=workspace"),
+                         (["env.i_max=10"], "env.i_max <= 8.0 A"),
+                         (["randomize.moment=[0.9,1.1]"], "no flow and no randomize")):
+        cfg = load_recipe("quickstart", ["env.wall_contacts=false", *extra])
+        with pytest.raises(ValueError, match=f"env.wall_contacts=false needs .*{re.escape(needs)}"):
+            build_env(cfg, torch.device("cpu"), num_worlds=2)
+    cfg = load_recipe("quickstart", ["env.wall_contacts=false", "env.field_model=paper"])
     assert build_env(cfg, torch.device("cpu"), num_worlds=2).base_env.sim.cfg.wall_contacts is False
+
+
+def test_evaluation_always_has_wall_contacts():
+    from microbot.evaluate import _eval_stage
+    from microbot.recipes import load_recipe
+    from microbot.train import evaluation_config
+
+    cfg = load_recipe("stage4_polish", ["env.num_worlds=2", "env.device=cpu"])
+    assert cfg.env.wall_contacts is False
+    assert evaluation_config(cfg, _eval_stage(cfg)).env.wall_contacts is True

@@ -26,7 +26,6 @@ from microbot.recipes import TrainConfig
 
 def load_rl(run_or_checkpoint: str | Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, torch.nn.Module]:
     """The run's resolved config and its trained actor (weights from ``load_checkpoint``)."""
-
     from microbot.control.ppo import make_actor
     from microbot.train import checkpoint_config, load_checkpoint, observation_size
 

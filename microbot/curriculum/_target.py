@@ -13,7 +13,8 @@ def write_targets(td: TensorDictBase, roi: S.ROI, mask: torch.Tensor | None, tar
     new = targets.to(old) if mask is None else torch.where(mask[..., None], targets.to(old), old)
     td.set("target_pos", new)
     obs = td.get("observation").clone()
-    obs[..., 3:6] = roi.normalise(new)  # the target part; extensions (velocity, history) follow it
+    obs[..., 3:6] = roi.normalise(new)  # the target part; PositionHistory's block does not depend on it
+    # (TargetError's does: it is recomputed in the env's next step, or by the caller, see evaluate._rollout)
     td.set("observation", obs)
     td.set("distance", S.distance(td.get("mr_pos"), new))
 

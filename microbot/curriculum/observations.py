@@ -115,7 +115,8 @@ class TargetError(Transform):
     range: a policy has to learn a very high gain to act on it. This extension gives the same information at a
     usable scale: per axis, e (m) -> sign(e) ln(1 + |e| / scale) / ln(1 + span / scale), where span is the ROI's
     full size along that axis (the largest |e| possible), so the output lies in [-1, 1] and every factor of
-    ``1 + |e|/scale`` is worth the same step (``scale`` = 20 µm, 20-mm ROI: 30 µm -> 0.13, 0.3 mm -> 0.40, 4 mm -> 0.77).
+    ``1 + |e|/scale`` is worth the same step (``scale`` = 20 µm, 20-mm ROI: 30 µm -> 0.13, 0.3 mm -> 0.40,
+    4 mm -> 0.77).
     It is computed from the observation itself (camera noise included), so it adds no information the policy
     lacks, only conditioning. Append it last: it reads ``observation[..., :6]`` and keeps any earlier extension.
     """
@@ -128,12 +129,13 @@ class TargetError(Transform):
 
     @property
     def roi(self) -> S.ROI:
+        """The ROI that normalises the observation (the base env's unless given)."""
         if self._roi is None:
             self._roi = self.parent.base_env.roi
         return self._roi
 
     def error(self, obs: torch.Tensor) -> torch.Tensor:
-        """The compressed error (..., 3) for observations (..., >= 6)."""
+        """The compressed error (..., 3), dimensionless in [-1, 1], for observations (..., >= 6)."""
         half = self.roi.half(obs.device).to(obs.dtype)
         e = (obs[..., 3:6] - obs[..., :3]) * half  # m
         norm = torch.log1p(2.0 * half / self.scale)

@@ -103,7 +103,8 @@ class BatchedSim:
 
         The planes stay in the model (display, the field grid's extent). This is for tasks that end an episode
         when the MR leaves the ROI, when the walls are farther outside it than the MR can travel in one control
-        step: each physics step then checks one collision pair instead of six.
+        step (``microbot.train.check_wall_contacts_off``): each physics step then checks one collision pair instead
+        of six (on one H100 that did not make training measurably faster: BENCHMARKS.md).
         """
         data = mujoco.MjData(mjm)
         mujoco.mj_kinematics(mjm, data)
