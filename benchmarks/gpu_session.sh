@@ -26,12 +26,12 @@ mkdir -p "$OUT/$RUN" "$LOGS"
 T0=$(date +%s)
 stamp() { echo "elapsed $(( $(date +%s) - T0 )) s: $1"; }
 want() { [ "$PART" = all ] || [ "$PART" = "$1" ]; }
-# chain_fast's settings, for single-stage runs
+# chain_fast's PPO and stage settings, for single-stage runs (without its target error, lr annealing and walls off)
 CF="stage.reward=log_progress stage.reward_scale=1.0 stage.reward_epsilon=2.0e-5 ppo.lr=1.0e-3 ppo.gamma=0.95
     ppo.log_std_init=-1.0 ppo.epochs=5 env.num_worlds=131072 ppo.rollout_steps=20 ppo.minibatch_size=131072 eval.n=1000"
 S4="$LOGS/$RUN/4-stage4_fixed_distance"
 if want sim; then
-  timeout 60 python3 benchmarks/sim_throughput.py --worlds 131072 --walls on off --steps 40 \
+  timeout 150 python3 benchmarks/sim_throughput.py --worlds 131072 --walls on off --steps 40 \
     --out "$OUT/sim_walls.jsonl"; stamp sim
 fi
 if want chain; then

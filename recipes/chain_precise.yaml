@@ -23,7 +23,8 @@ overrides:
   - env.obs_target_error=true
 # Stages 2-4 end an episode when the MR leaves the ROI, before it can reach the container's walls or the oil
 # surface (tests/test_wall_contacts.py), so they train without those contacts (env.wall_contacts); stage 1 does
-# not end on ROI exit and keeps them. Evaluation always runs in the full scene.
+# not end on ROI exit and keeps them. Evaluation always runs in the full scene. (On one H100 this did not make
+# collection measurably faster; it is kept so that the figures above are for exactly what ran.)
 stage_overrides:
   stage1_sim: [ppo.total_frames=26214400]
   stage2_2d: [ppo.total_frames=26214400, env.wall_contacts=false]
