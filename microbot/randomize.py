@@ -138,7 +138,6 @@ def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: 
     Episodes as the run's ``eval`` section (targets, steps, held-out seed); training randomisation is off.
     Writes ``robustness.json`` and ``robustness.png`` in ``out``; returns the json content.
     """
-
     from microbot.evaluate import _eval_stage
     from microbot.train import (build_env, checkpoint_config, evaluation_config, load_checkpoint, make_policy,
                                 resolve_device)

@@ -44,7 +44,8 @@ class EnvConfig:
     roi_centre: list[float] | None = None  # m (default: the origin)
     friction: float = 0.3  # sliding friction of every contact
     # False: only floors collide, not the walls or the oil surface (2.5 / 3 mm outside the ROI, farther than the MR
-    # travels in one control step); needs stage.terminate_on_exit. Training only: evaluation always has walls.
+    # travels in one control step); only in the tested case (train.check_wall_contacts_off). Training only:
+    # evaluation always has walls.
     wall_contacts: bool = True
     max_latency: int = 0  # control steps the action-latency buffer holds (for randomize.latency)
     flow: FlowConfig = field(default_factory=FlowConfig)  # mean_velocity 0 (default) = still fluid

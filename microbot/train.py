@@ -83,7 +83,7 @@ def check_wall_contacts_off(cfg: TrainConfig) -> None:
 
 
 def evaluation_config(cfg: TrainConfig, stage: StageConfig) -> TrainConfig:
-    """``cfg`` for evaluating on ``stage`` (a StageConfig): always the full scene (``env.wall_contacts`` on)."""
+    """``cfg`` for evaluating on ``stage``: always the full scene (``env.wall_contacts`` on)."""
     return replace(cfg, stage=stage, env=replace(cfg.env, wall_contacts=True))
 
 
@@ -135,19 +135,17 @@ def _input_columns(src: list[tuple[str, int]], dst: list[tuple[str, int]]) -> li
     return cols
 
 
-def load_widened(module: torch.nn.Module, state: dict, src: list[tuple[str, int]] | None = None,
-                 dst: list[tuple[str, int]] | None = None) -> None:
+def load_widened(module: torch.nn.Module, state: dict, src: list[tuple[str, int]],
+                 dst: list[tuple[str, int]]) -> None:
     """``load_state_dict``, except that the first layer of a checkpoint trained on a smaller observation (layout
     ``src``, see ``observation_layout``) is widened to this net's (layout ``dst``): each input block keeps its
     weights, blocks the checkpoint lacks get zero columns, so the widened net computes exactly what the checkpoint's
-    did. Without layouts the extra inputs are taken to be appended at the end."""
+    did."""
     own = module.state_dict()
     fixed = dict(state)
     first = next((k for k, v in state.items() if v.ndim == 2), None)  # the first Linear's weight: (out, inputs)
     if first is not None and first in own:
         value, width = state[first], own[first].shape[1]
-        src = src or [("in", value.shape[1])]
-        dst = dst or ([("in", value.shape[1]), ("new", width - value.shape[1])] if width > value.shape[1] else src)
         if sum(n for _, n in src) != value.shape[1] or sum(n for _, n in dst) != width:
             raise ValueError(f"init_from: observation layouts {src} -> {dst} do not match the first layer's "
                              f"{value.shape[1]} -> {width} inputs")

@@ -149,7 +149,7 @@ def test_flow_retrain_widens_the_stage4_actor(flow_run):
 
     a6, a9 = make_actor(PPOConfig(), in_features=6), make_actor(PPOConfig(), in_features=9)
     a6.load_state_dict(w6)
-    load_widened(a9, w6)
+    load_widened(a9, w6, [("microbot", 6)], [("microbot", 6), ("velocity", 3)])
     obs = torch.rand(5, 6) * 2 - 1
     net6, net9 = a6.module[0].module.net, a9.module[0].module.net
     assert torch.allclose(net6(obs), net9(torch.cat([obs, torch.rand(5, 3)], -1)), atol=1e-6)

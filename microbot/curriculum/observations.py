@@ -126,6 +126,7 @@ class TargetError(Transform):
         if not scale > 0:
             raise ValueError(f"TargetError scale must be positive (m), got {scale}")
         self.scale, self._roi = float(scale), roi
+        self._consts: tuple[torch.Tensor, torch.Tensor] | None = None  # (half, norm) on the observation's device
 
     @property
     def roi(self) -> S.ROI:
@@ -136,9 +137,11 @@ class TargetError(Transform):
 
     def error(self, obs: torch.Tensor) -> torch.Tensor:
         """The compressed error (..., 3), dimensionless in [-1, 1], for observations (..., >= 6)."""
-        half = self.roi.half(obs.device).to(obs.dtype)
+        if self._consts is None or self._consts[0].device != obs.device or self._consts[0].dtype != obs.dtype:
+            half = self.roi.half(obs.device).to(obs.dtype)  # built once, not on every step
+            self._consts = half, torch.log1p(2.0 * half / self.scale)
+        half, norm = self._consts
         e = (obs[..., 3:6] - obs[..., :3]) * half  # m
-        norm = torch.log1p(2.0 * half / self.scale)
         return torch.sign(e) * torch.log1p(e.abs() / self.scale) / norm
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
