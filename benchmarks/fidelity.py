@@ -13,6 +13,7 @@ floor, so floor contact is exercised), in two modes:
 Reported per dt: the distance between its end positions and the reference's, mean / p99 / max (µm).
 
     python benchmarks/fidelity.py --n 1000 --dts 0.005 0.01 0.0125 0.025 --out fidelity.json
+    python benchmarks/fidelity.py --dts 0.01 --iterations 0 1 2 5   # MuJoCo solver iterations (0: the scene's)
 """
 from __future__ import annotations
 
@@ -46,10 +47,11 @@ def episodes(n: int, steps: int, seed: int, floor_share: float) -> tuple[torch.T
 
 
 def run(dt: float, pos, axis, amps, model, device, targets=None,
-        kd: float = 20.0) -> tuple[torch.Tensor, torch.Tensor, float]:
+        kd: float = 20.0, iterations: int | None = None) -> tuple[torch.Tensor, torch.Tensor, float]:
     """End positions (n, 3) m, whether each episode touched the floor (n,), seconds per batch. With
     ``targets`` (n, 3) m the PID drives (on the sim's own baked field), else ``amps`` (steps, n, 8) A."""
-    sim = BatchedSim(pos.shape[0], model, SimConfig(physics_dt=dt, control_period=0.05), device=device)
+    cfg = SimConfig(physics_dt=dt, control_period=0.05, solver_iterations=iterations, ls_iterations=iterations)
+    sim = BatchedSim(pos.shape[0], model, cfg, device=device)
     sim.reset(torch.ones(pos.shape[0], dtype=torch.bool, device=device), pos.to(device), axis.to(device))
     pid = PIDController(sim.grid, kd=kd, dt=0.05) if targets is not None else None
     floor = torch.zeros(pos.shape[0], dtype=torch.bool, device=device)
@@ -77,6 +79,9 @@ def main() -> None:
     ap.add_argument("--mode", choices=("pid", "random"), default="pid")
     ap.add_argument("--kd", type=float, default=5.0, help="PID Kd (the paper's 20 rings at 50 ms: mobility x Kd > 1)")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--iterations", type=int, nargs="+", default=[0],
+                    help="MuJoCo solver and line-search iterations of the runs under test (0: the scene's); the "
+                         "reference keeps the scene's")
     ap.add_argument("--out")
     a = ap.parse_args()
     sim_config.MAX_PHYSICS_DT = max(sim_config.MAX_PHYSICS_DT, *a.dts)  # the study is what sets that bound
@@ -90,10 +95,11 @@ def main() -> None:
         targets = lo + torch.rand(a.n, 3, generator=g) * (hi - lo)
     ref, floor, ref_s = run(a.reference, pos, axis, amps, model, device, targets, a.kd)
     rows = []
-    for dt in a.dts:
-        end, _, s = run(dt, pos, axis, amps, model, device, targets, a.kd)
+    for dt, it in ((dt, it) for dt in a.dts for it in a.iterations):
+        end, _, s = run(dt, pos, axis, amps, model, device, targets, a.kd, it or None)
         err = (end - ref).norm(dim=-1) * 1e6
-        row = {"mode": a.mode, "physics_dt_s": dt, "substeps": round(0.05 / dt), "n": a.n, "steps": a.steps,
+        row = {"mode": a.mode, "physics_dt_s": dt, "substeps": round(0.05 / dt), "solver_iterations": it or "scene",
+               "n": a.n, "steps": a.steps,
                "floor_episodes": int(floor.sum()), "mean_um": float(err.mean()),
                "p99_um": float(err.quantile(0.99)), "max_um": float(err.max()),
                "floor_mean_um": float(err[floor].mean()) if floor.any() else None,

@@ -3,6 +3,7 @@
     python benchmarks/sim_throughput.py --device cuda --worlds 1024 4096 16384 65536 262144
     python benchmarks/sim_throughput.py --device cpu --worlds 1 16 64
     python benchmarks/sim_throughput.py --worlds 131072 --walls on off   # env.wall_contacts, side by side
+    python benchmarks/sim_throughput.py --worlds 131072 --iterations 0 1 3   # solver iterations (0: the scene's)
 
 Reports, per size: the bare BatchedSim control step (graph replay on CUDA) and the full TorchRL
 ``env.step`` path (action clamp, latency buffer, observation, reward, TensorDict), as env-steps/s and
@@ -51,7 +52,8 @@ def bench(n: int, device: torch.device, cfg: SimEASConfig, steps: int) -> dict:
     sub = cfg.substeps
     return {
         "worlds": n, "device": str(device), "substeps": sub, "physics_dt": cfg.physics_dt,
-        "wall_contacts": cfg.wall_contacts, "build_s": round(build, 2),
+        "wall_contacts": cfg.wall_contacts, "solver_iterations": env.sim.mjm.opt.iterations,
+        "ls_iterations": env.sim.mjm.opt.ls_iterations, "build_s": round(build, 2),
         "sim_env_steps_per_s": n / sim_s, "sim_physics_steps_per_s": n * sub / sim_s,
         "env_steps_per_s": n / env_s, "env_step_ms": env_s * 1e3,
     }
@@ -65,13 +67,16 @@ def main() -> None:
     ap.add_argument("--field-model", default="paper")
     ap.add_argument("--walls", nargs="+", choices=["on", "off"], default=["on"],
                     help="wall and oil-surface contacts (SimEASConfig.wall_contacts); off: only the floor collides")
+    ap.add_argument("--iterations", type=int, nargs="+", default=[0],
+                    help="MuJoCo solver iterations (SimConfig.solver_iterations, line search the same); 0: the scene's")
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     device = torch.device(args.device)
     rows = []
-    for dt, walls in itertools.product(args.physics_dt, args.walls):
-        cfg = SimEASConfig(field_model=args.field_model, physics_dt=dt, wall_contacts=walls == "on")
+    for dt, walls, it in itertools.product(args.physics_dt, args.walls, args.iterations):
+        cfg = SimEASConfig(field_model=args.field_model, physics_dt=dt, wall_contacts=walls == "on",
+                           solver_iterations=it or None, ls_iterations=it or None)
         for n in args.worlds:
             r = bench(n, device, cfg, args.steps)
             rows.append(r)
@@ -81,11 +86,11 @@ def main() -> None:
                     f.write(json.dumps(r) + "\n")
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
     print(f"\n{name}  field={args.field_model}")
-    print(f"{'dt ms':>6} {'sub':>4} {'walls':>5} {'worlds':>8} "
+    print(f"{'dt ms':>6} {'sub':>4} {'walls':>5} {'iter':>4} {'worlds':>8} "
           f"{'sim env-steps/s':>16} {'physics steps/s':>16} {'env.step steps/s':>17}")
     for r in rows:
         walls = "on" if r["wall_contacts"] else "off"
-        print(f"{r['physics_dt']*1e3:6.1f} {r['substeps']:4d} {walls:>5} {r['worlds']:8d} "
+        print(f"{r['physics_dt']*1e3:6.1f} {r['substeps']:4d} {walls:>5} {r['solver_iterations']:4d} {r['worlds']:8d} "
               f"{r['sim_env_steps_per_s']:16.3e} {r['sim_physics_steps_per_s']:16.3e} {r['env_steps_per_s']:17.3e}")
 
 

@@ -153,3 +153,11 @@ def test_physics_dt_bound():
     with pytest.raises(ValueError, match="multiple of physics_dt"):
         SimConfig(physics_dt=0.01, control_period=0.025)
     assert SimConfig(physics_dt=0.01, control_period=0.05).substeps == 5
+
+
+def test_solver_iterations_reach_the_model_and_bad_ones_are_refused():
+    sim = BatchedSim(1, _probe_model(), SimConfig(solver_iterations=3, ls_iterations=2))
+    assert (sim.mjm.opt.iterations, sim.mjm.opt.ls_iterations) == (3, 2)
+    for bad in (0, 2.5, -1):
+        with pytest.raises(ValueError, match="solver_iterations"):
+            SimConfig(solver_iterations=bad)

@@ -63,6 +63,10 @@ class BatchedSim:
         mjm.opt.density = 0.0
         mjm.opt.viscosity = 0.0
         mjm.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        if self.cfg.solver_iterations is not None:
+            mjm.opt.iterations = self.cfg.solver_iterations
+        if self.cfg.ls_iterations is not None:
+            mjm.opt.ls_iterations = self.cfg.ls_iterations
         self._set_contact_softness(mjm)
         if not self.cfg.wall_contacts:
             self._drop_walls(mjm)

@@ -47,6 +47,10 @@ class SimConfig:
     flow: FlowConfig = field(default_factory=FlowConfig)  # mean_velocity 0 (default) = still fluid
     grid_spacing: float = 1e-3  # m, node spacing of the baked field grid
     grid_margin: float = 1e-3  # m, the grid extends this far beyond the container planes
+    # MuJoCo's constraint solver: Newton iterations and line-search iterations per physics step (None: the
+    # scene's MJCF <option>, MuJoCo's defaults 100 / 50; the solver stops early once it converges)
+    solver_iterations: int | None = None
+    ls_iterations: int | None = None
 
     def __post_init__(self) -> None:
         if not 0 < self.physics_dt <= MAX_PHYSICS_DT + 1e-12:
@@ -60,6 +64,10 @@ class SimConfig:
             raise ValueError(f"friction must be >= 0, got {self.friction}")
         if not (self.grid_spacing > 0 and self.grid_margin >= 0):
             raise ValueError("grid_spacing must be > 0 and grid_margin >= 0 (m)")
+        for name in ("solver_iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"{name} must be a whole number >= 1 (or None: the scene's value), got {v!r}")
         scene_path(self.scene)
 
     @property
