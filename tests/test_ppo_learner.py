@@ -137,3 +137,32 @@ def test_set_lr_zero_stops_parameter_updates():
 def test_set_lr_reaches_the_cudagraph_update():
     before, after = _params_after_zero_lr_step("cuda", graph=True)
     assert torch.equal(before, after)
+
+
+def _weights_after_updates(device: str, graph: bool, average_grads=None, calls: int = 6) -> torch.Tensor:
+    torch.manual_seed(0)
+    cfg = PPOConfig(minibatch_size=256, cudagraph=graph)
+    actor, critic = make_actor(cfg, device), make_critic(cfg, device)
+    loss = make_loss(actor, critic, cfg)[0]
+    update = make_update(loss, make_optimizer(loss, cfg, device), cfg, device, average_grads=average_grads)
+    td = _batch(256, actor, device)
+    for _ in range(calls):  # with a CUDA graph: warm-up, capture, replays
+        update(td)
+    return torch.cat([p.detach().flatten() for p in loss.parameters()])
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="needs CUDA"))])
+def test_the_update_with_a_gradient_all_reduce_between_backward_and_step(device):
+    """The update of several ranks (``average_grads`` runs eagerly between the backward pass and the clipped Adam
+    step, two CUDA graphs on a GPU) equals the plain update when the all-reduce changes nothing, and the step reads
+    what the all-reduce wrote: zeroed gradients leave every weight as it was."""
+    plain = _weights_after_updates(device, graph=False)
+    for graph in (False, True) if device == "cuda" else (False,):
+        same = _weights_after_updates(device, graph, average_grads=lambda g: g)
+        assert torch.allclose(same, plain, rtol=1e-4, atol=1e-6)
+        torch.manual_seed(0)
+        initial = torch.cat([p.detach().flatten() for p in (*make_actor(PPOConfig(), device).parameters(),
+                                                             *make_critic(PPOConfig(), device).parameters())])
+        zeroed = _weights_after_updates(device, graph, average_grads=lambda g: g.zero_())
+        assert torch.equal(zeroed, initial)

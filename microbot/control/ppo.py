@@ -8,6 +8,7 @@ no entropy bonus, value coefficient 0.5).
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -140,14 +141,22 @@ def load_optimizer_state(optim: torch.optim.Optimizer, state: dict) -> None:
                     st["step"] = st["step"].to(p.device, torch.float32)
 
 
-def make_update(loss: ClipPPOLoss, optim: torch.optim.Optimizer, cfg: PPOConfig, device: torch.device | str):
+def make_update(loss: ClipPPOLoss, optim: torch.optim.Optimizer, cfg: PPOConfig, device: torch.device | str,
+                average_grads: Callable[[torch.Tensor], object] | None = None):
     """``update(minibatch) -> (loss_objective, loss_critic)``: one clipped-PPO gradient step (detached losses).
 
     With ``cfg.cudagraph`` on a CUDA device the step is recorded once as a CUDA graph (tensordict's
     ``CudaGraphModule``) and replayed, which removes the per-kernel launch cost that bounds small minibatches;
     the minibatch shape must then stay constant (``train`` drops the remainder of each epoch).
+
+    ``average_grads(flat)`` (several ranks: an all-reduce that averages ``flat`` in place) runs between the backward
+    pass and the gradient clipping, on one buffer that holds every gradient (each ``p.grad`` is a view of it, as
+    DDP's ``gradient_as_bucket_view``). It runs eagerly, outside the CUDA graphs: the step is then two graphs, the
+    loss and backward pass, and the clipping and Adam step, so the collective keeps its timeout and error handling.
     """
     params = list(loss.parameters())
+    if average_grads is not None:
+        return _sharded_update(loss, optim, cfg, device, params, average_grads)
 
     def update(sample):
         optim.zero_grad(set_to_none=True)
@@ -165,22 +174,80 @@ def make_update(loss: ClipPPOLoss, optim: torch.optim.Optimizer, cfg: PPOConfig,
     return update
 
 
-def make_loss(actor: ProbabilisticActor, critic: ValueOperator, cfg: PPOConfig) -> tuple[ClipPPOLoss, GAE]:
+def _sharded_update(loss, optim, cfg: PPOConfig, device, params: list[nn.Parameter], average_grads):
+    """``make_update`` with ``average_grads`` between backward and clipping (see there)."""
+    flat = torch.zeros(sum(p.numel() for p in params), device=device)
+    offset = 0
+    for p in params:
+        p.grad = flat[offset : offset + p.numel()].view_as(p)  # backward accumulates into these views in place
+        offset += p.numel()
+
+    def backward(sample):
+        flat.zero_()
+        out = loss(sample)
+        total = out["loss_objective"] + out["loss_critic"]
+        if "loss_entropy" in out.keys():  # noqa: SIM118 - a TensorDict's key check
+            total = total + out["loss_entropy"]
+        total.backward()
+        return out["loss_objective"].detach(), out["loss_critic"].detach()
+
+    def step():
+        torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+        optim.step()
+
+    if cfg.cudagraph and torch.device(device).type == "cuda":
+        backward = CudaGraphModule(backward, warmup=3, device=torch.device(device))
+        step = CudaGraphModule(step, warmup=3, device=torch.device(device))
+
+    def update(sample):
+        objective, critic = backward(sample)
+        average_grads(flat)
+        step()
+        return objective, critic
+
+    update.grads = flat  # the buffer the all-reduce averages
+    return update
+
+
+def make_loss(actor: ProbabilisticActor, critic: ValueOperator, cfg: PPOConfig,
+              normalize_advantage: bool = True) -> tuple[ClipPPOLoss, GAE]:
+    """ClipPPOLoss (advantages standardised per minibatch unless ``normalize_advantage`` is False: several ranks
+    standardise them with the whole minibatch's statistics in ``learn`` instead) and GAE."""
     loss = ClipPPOLoss(
         actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_bonus=cfg.entropy_coef > 0,
         entropy_coeff=cfg.entropy_coef if cfg.entropy_coef > 0 else None, critic_coeff=cfg.critic_coef,
-        loss_critic_type="l2", normalize_advantage=True,
+        loss_critic_type="l2", normalize_advantage=normalize_advantage,
     ).to(next(actor.parameters()).device)  # its coefficient buffers too, so a CUDA graph reads no host memory
     gae = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, average_gae=False)
     return loss, gae
 
 
-def learn(batch, gae: GAE, update, p: PPOConfig) -> dict:
+def standardize_across(adv: torch.Tensor, all_sum: Callable[[torch.Tensor], object]) -> torch.Tensor:
+    """Each row of ``adv`` (minibatches, frames, 1), this rank's shard of a minibatch, standardised with the mean and
+    (unbiased) std of the whole minibatch, every rank's shard together, as ClipPPOLoss standardises one minibatch
+    (``all_sum`` sums a tensor over the ranks in place; two passes, so no precision is lost to cancellation)."""
+    k = adv.shape[0]
+    stats = torch.stack([adv.reshape(k, -1).sum(1), torch.full((k,), adv[0].numel(), dtype=adv.dtype,
+                                                                   device=adv.device)])
+    all_sum(stats)
+    mean = (stats[0] / stats[1]).reshape(k, 1, 1)
+    square = (adv - mean).pow(2).reshape(k, -1).sum(1)
+    all_sum(square)
+    std = (square / (stats[1] - 1)).sqrt().clamp_min(torch.finfo(torch.float).resolution).reshape(k, 1, 1)
+    return (adv - mean) / std
+
+
+def learn(batch, gae: GAE, update, p: PPOConfig, all_sum: Callable[[torch.Tensor], object] | None = None) -> dict:
     """GAE over the batch, then ``p.epochs`` passes of shuffled minibatches of ``p.minibatch_size`` frames.
 
     Only the keys the loss reads are gathered per minibatch (``LEARN_KEYS``), and every minibatch has the same
     size (the remainder of each shuffle is left for the next epoch's), so a CUDA-graph ``update`` can replay it.
     Returns the mean losses and the policy's mean action std (``action_std``).
+
+    With ``all_sum`` (several ranks; it sums a tensor over them in place) ``batch`` is this rank's share and
+    ``p.minibatch_size`` its shard of each minibatch: the advantages are standardised with the statistics of the
+    whole minibatch (:func:`standardize_across`; the loss must not standardise again) and the returned numbers are
+    the ranks' means.
     """
     with torch.no_grad():
         gae(batch)
@@ -191,11 +258,21 @@ def learn(batch, gae: GAE, update, p: PPOConfig) -> dict:
     count = 0
     for _ in range(p.epochs):
         perm = torch.randperm(n, device=flat.device)
-        for start in range(0, n - mb + 1, mb):
-            lo, lc = update(flat[perm[start : start + mb]])
+        k = n // mb
+        if all_sum is not None:
+            with torch.no_grad():
+                adv = standardize_across(flat["advantage"][perm[: k * mb].reshape(k, mb)], all_sum)
+        for j in range(k):
+            sample = flat[perm[j * mb : (j + 1) * mb]]
+            if all_sum is not None:
+                sample.set("advantage", adv[j])
+            lo, lc = update(sample)
             objective, critic = objective + lo, critic + lc
             count += 1
-    out = {"loss_objective": float(objective / count), "loss_critic": float(critic / count)}
     has_scale = "scale" in batch.keys()  # noqa: SIM118 - a TensorDict's key check
-    out["action_std"] = float(batch["scale"].mean()) if has_scale else float("nan")
-    return out
+    means = [objective / count, critic / count, batch["scale"].mean() if has_scale else float("nan")]
+    if all_sum is not None:
+        ranks = torch.stack([torch.as_tensor(v, dtype=torch.float32, device=flat.device) for v in [*means, 1.0]])
+        all_sum(ranks)
+        means = list(ranks[:3] / ranks[3])
+    return {"loss_objective": float(means[0]), "loss_critic": float(means[1]), "action_std": float(means[2])}
