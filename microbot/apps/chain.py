@@ -12,7 +12,7 @@ from pathlib import Path
 from microbot.apps.train import train
 from microbot.errors import RunDirError
 from microbot.recipes import ChainConfig, stage_configs
-from microbot.runs import checkpoint_file, has_run, prepare_run_dir
+from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir
 
 
 def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
@@ -22,8 +22,23 @@ def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
 
 def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
                 overwrite: bool = False) -> list[Path]:
-    """Train a chain's stages in order; returns the stage run folders."""
+    """Train a chain's stages in order; returns the stage run folders. Under ``torchrun`` rank 0 reads the folders
+    and decides what is left to train, and every rank trains it."""
     configs = stage_configs(chain)  # every stage checked before anything is written
+    root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite)
+    runs, previous = [], None
+    for cfg, stage_dir, again in zip(configs, stage_dirs(root, chain), todo):
+        if previous is not None:
+            cfg = replace(cfg, init_from=str(previous / "checkpoints" / "final.pt"))
+        if again is not None:
+            train(cfg, run=stage_dir, resume=again, progress=progress, overwrite=overwrite and not again)
+        runs.append(stage_dir)
+        previous = stage_dir
+    return runs
+
+
+def _plan(chain: ChainConfig, configs: list, run: Path | None, resume: bool, overwrite: bool):
+    """The chain folder (created) and, per stage, None (finished, kept by ``resume``) or whether to resume it."""
     if configs[0].init_from:
         checkpoint_file(configs[0].init_from)
     if run is not None and resume and not Path(run).is_dir():
@@ -31,14 +46,8 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
     if run is not None and not resume and not overwrite and any(has_run(d) for d in stage_dirs(Path(run), chain)):
         raise RunDirError(f"{run} already holds this chain's runs: continue with --resume, or --overwrite")
     root = prepare_run_dir(run, chain.name, overwrite=overwrite) if not resume else Path(run)
-    runs, previous = [], None
-    for cfg, stage_dir in zip(configs, stage_dirs(root, chain)):
-        if previous is not None:
-            cfg = replace(cfg, init_from=str(previous / "checkpoints" / "final.pt"))
+    todo = []
+    for stage_dir in stage_dirs(root, chain):
         done = (stage_dir / "checkpoints" / "final.pt").is_file()
-        if not (resume and done):
-            again = resume and (stage_dir / "checkpoints" / "latest.pt").is_file()
-            train(cfg, run=stage_dir, resume=again, progress=progress, overwrite=overwrite and not again)
-        runs.append(stage_dir)
-        previous = stage_dir
-    return runs
+        todo.append(None if resume and done else resume and (stage_dir / "checkpoints" / "latest.pt").is_file())
+    return root, todo

@@ -5,6 +5,11 @@ same targets, time-to-target numbers, heat-map values; strict JSON), every evalu
 ``rollouts/eval.mcap``, and PNG figures into the run folder (or ``out``): ``distance_over_training.png``,
 ``heatmap_xy.png`` (mean final error over a 10 x 10 grid of xy cells at three heights, paper Fig. 2e/3c) and
 ``time_to_target.png`` (distance vs time to a 4 mm target).
+
+Under ``torchrun`` every rank runs its share of each set of episodes (``microbot.runs.distributed.share``) with its
+own seed (``eval.seed + 10007 * rank``; rank 0 keeps a single process's), and the results are gathered, so the
+figures cover all ``eval.n`` episodes; rank 0 alone writes. The targets then differ from a one-process evaluation's
+(the same distribution, other draws).
 """
 from __future__ import annotations
 
@@ -21,10 +26,11 @@ from microbot.curriculum import FixedTargets, StageConfig
 from microbot.jsonio import read_json, write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import TrainConfig
-from microbot.runs import checkpoint_config, checkpoint_file, load_checkpoint
+from microbot.runs import checkpoint_config, checkpoint_file, distributed, load_checkpoint
 from microbot.task import build_env, eval_stage, evaluation_config, resolve_device
 
 HEIGHTS = (-0.0025, 0.0, 0.0025)  # m, the heat map's three planes
+SEED_STRIDE = 10007  # rank r evaluates with seed + SEED_STRIDE * r
 
 
 def rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, seed: int, device,
@@ -40,12 +46,31 @@ def rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, see
 
 def final_distances(cfg: TrainConfig, actor, device, mcap: Path | None = None) -> torch.Tensor:
     """Final distances (m) of ``eval.n`` deterministic episodes; with ``mcap`` every world's rollout is logged."""
-    r = rollout(cfg, actor, eval_stage(cfg), cfg.eval.n, cfg.eval.steps, cfg.eval.seed, device)
+    r = spread_rollout(cfg, actor, eval_stage(cfg), cfg.eval.n, cfg.eval.steps, cfg.eval.seed, device)
     if mcap is not None and cfg.log.mcap:
-        with RolloutLogger(mcap, mode="eval", control_period_s=cfg.env.control_period, i_max=cfg.env.i_max,
-                           roi=cfg.env.roi, required=cfg.log.required, overwrite=True) as log:
-            log.log(r)
-    return r["next", "distance"][:, -1, 0]
+        parts = [x for x in distributed.gather_main(r) or [] if x is not None]
+        if parts:  # rank 0
+            with RolloutLogger(mcap, mode="eval", control_period_s=cfg.env.control_period, i_max=cfg.env.i_max,
+                               roi=cfg.env.roi, required=cfg.log.required, overwrite=True) as log:
+                log.log(parts[0] if len(parts) == 1 else torch.cat(parts))
+    return _gathered(r, lambda r: r["next", "distance"][:, -1, 0], ())
+
+
+def spread_rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, seed: int, device,
+                   targets: torch.Tensor | None = None):
+    """This rank's share of :func:`rollout`'s ``n`` episodes (of ``targets``' rows), with its own seed; None for an
+    empty share. One process: ``rollout`` itself."""
+    start, count = distributed.share(n)
+    if count == 0:
+        return None
+    if targets is not None:
+        targets = targets[start : start + count]
+    return rollout(cfg, actor, stage, count, steps, distributed.rank_seed(seed, SEED_STRIDE), device, targets)
+
+
+def _gathered(r, key_fn, like: tuple[int, ...]) -> torch.Tensor:
+    """Every rank's ``key_fn(r)`` (an empty tensor of trailing shape ``like`` for an empty share), concatenated."""
+    return distributed.gather_cat(key_fn(r) if r is not None else torch.empty((0, *like)))
 
 
 def heatmap_targets(roi: S.ROI, z: float, cells: int = 10) -> torch.Tensor:
@@ -63,8 +88,9 @@ def heatmap(cfg: TrainConfig, actor, device, heights=HEIGHTS) -> torch.Tensor:
     out = []
     for k, z in enumerate(heights):
         t = heatmap_targets(cfg.env.roi, z)
-        r = rollout(cfg, actor, stage, t.shape[0], cfg.eval.heatmap_steps, cfg.eval.seed + 1 + k, device, targets=t)
-        out.append(r["next", "distance"][:, -1, 0].reshape(10, 10).cpu())
+        r = spread_rollout(cfg, actor, stage, t.shape[0], cfg.eval.heatmap_steps, cfg.eval.seed + 1 + k, device,
+                           targets=t)
+        out.append(_gathered(r, lambda r: r["next", "distance"][:, -1, 0], ()).reshape(10, 10).cpu())
     return torch.stack(out)
 
 
@@ -77,8 +103,8 @@ def first_time_below(d: torch.Tensor, threshold: torch.Tensor | float, t: torch.
 
 def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, steps: int = 60) -> dict:
     stage = replace(eval_stage(cfg), target="fixed_distance", target_distance=distance, max_steps=steps)
-    r = rollout(cfg, actor, stage, cfg.eval.n, steps, cfg.eval.seed + 7, device)
-    d = r["next", "distance"][..., 0].cpu()  # (n, steps)
+    r = spread_rollout(cfg, actor, stage, cfg.eval.n, steps, cfg.eval.seed + 7, device)
+    d = _gathered(r, lambda r: r["next", "distance"][..., 0], (steps,)).cpu()  # (n, steps)
     t = (torch.arange(steps) + 1) * cfg.env.control_period
     rise = first_time_below(d, 0.1 * distance, t)
     reach = first_time_below(d, cfg.eval.reach_radius, t)
@@ -90,13 +116,11 @@ def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, step
 
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
              device: str | None = None, figures: bool = True) -> dict:
-    """Evaluate a run folder or checkpoint; writes eval.json (+ figures) and returns its content."""
-    ck = load_checkpoint(run_or_checkpoint)
+    """Evaluate a run folder or checkpoint; writes eval.json (+ figures) and returns its content (on every rank)."""
+    ck = distributed.on_main(load_checkpoint, run_or_checkpoint)
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
-    dev = resolve_device(device or cfg.env.device)
-    src = Path(run_or_checkpoint)
-    out = Path(out) if out is not None else (src if src.is_dir() else checkpoint_file(src).parent.parent)
-    out.mkdir(parents=True, exist_ok=True)
+    dev = distributed.rank_device(resolve_device(device or cfg.env.device))
+    out = distributed.on_main(_out_dir, Path(run_or_checkpoint), out)
     actor = make_actor(cfg.ppo, dev, in_features=cfg.env.obs.width)
     torch.manual_seed(cfg.seed)
     untrained = make_actor(cfg.ppo, dev, in_features=cfg.env.obs.width)
@@ -106,6 +130,20 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     ttt = time_to_target(cfg, actor, dev)
     heat = heatmap(cfg, actor, dev) if cfg.eval.heatmap else None
     result = summarise(cfg, d, d0, ttt, heat)
+    if distributed.is_main():
+        _write(out, ck, result, heat, ttt, figures)
+    return result
+
+
+def _out_dir(src: Path, out: Path | None) -> Path:
+    """Where evaluation writes (created): ``out``, the run folder, or the checkpoint's run folder."""
+    out = Path(out) if out is not None else (src if src.is_dir() else checkpoint_file(src).parent.parent)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _write(out: Path, ck: dict, result: dict, heat: torch.Tensor | None, ttt: dict, figures: bool) -> None:
+    """eval.json, the figures and the run's summary.json."""
     write_json(out / "eval.json", result)
     if figures:
         plots.evaluation(out, ck["state"].get("history", []), heat, ttt, result["untrained_final_distance_um_mean"])
@@ -114,7 +152,6 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
         summary.update({k: result[k] for k in ("final_distance_um_mean", "final_distance_um_std", "n",
                                                "untrained_final_distance_um_mean", "improvement_factor")})
         write_json(out / "summary.json", summary)
-    return result
 
 
 def summarise(cfg: TrainConfig, d: torch.Tensor, d0: torch.Tensor, ttt: dict, heat: torch.Tensor | None) -> dict:

@@ -8,6 +8,12 @@ Nothing is written before the config, the run folder, ``--resume`` and ``init_fr
 SIGINT (Ctrl-C, ``timeout``, a scheduler's preemption) the current batch finishes, a checkpoint, the MCAP index and
 ``summary.json`` are written, and :class:`Interrupted` is raised; ``--resume`` continues exactly there. A
 non-finite loss or weight stops training (:class:`TrainingDiverged`) without overwriting the last good checkpoint.
+
+Under ``torchrun`` (``microbot.runs.distributed``) each of N ranks simulates ``env.num_worlds / N`` worlds on its own
+device with the seed ``seed + rank``, and each minibatch is N shards of ``ppo.minibatch_size / N`` frames, one per
+rank: the update averages the ranks' gradients (one all-reduce) and standardises the advantages with the whole
+minibatch's statistics, so the global batch and the update equal a one-process run's and every rank holds the same
+weights. Rank 0 alone writes the run folder; the ranks agree on a stop signal and stop together.
 """
 from __future__ import annotations
 
@@ -17,7 +23,7 @@ import threading
 import time
 import warnings
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
@@ -36,11 +42,11 @@ from microbot.control.ppo import (
     make_update,
     set_lr,
 )
-from microbot.errors import UserError
+from microbot.errors import ConfigError, UserError
 from microbot.jsonio import read_json, write_json
 from microbot.logging import LoggingError, RolloutLogger
 from microbot.recipes import TrainConfig
-from microbot.runs import checkpoint_config, load_checkpoint, load_widened, prepare_run_dir, save_atomic
+from microbot.runs import checkpoint_config, distributed, load_checkpoint, load_widened, prepare_run_dir, save_atomic
 from microbot.task import build_env, resolve_device
 
 
@@ -60,9 +66,11 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
           overwrite: bool = False) -> Path:
     """Train PPO as ``cfg`` says; returns the run folder. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards."""
-    device = resolve_device(cfg.env.device)
-    start = _check_start(cfg, run, resume, device)  # before anything is written
-    run = prepare_run_dir(run, cfg.name, resume=resume, overwrite=overwrite)
+    device = distributed.rank_device(resolve_device(cfg.env.device))
+    _check_ranks(cfg)
+    # checkpoints travel from rank 0 to the others as CPU tensors; one process maps them onto its device at once
+    where = device if distributed.world_size() == 1 else torch.device("cpu")
+    start, run = distributed.on_main(_start, cfg, run, resume, overwrite, where)
     before = torch.backends.cuda.matmul.allow_tf32
     try:
         if device.type == "cuda":
@@ -70,6 +78,23 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
         return _train(cfg, device, run, start, progress)
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
+
+
+def _check_ranks(cfg: TrainConfig) -> None:
+    """Several ranks split the worlds and each minibatch evenly, or refuse to start."""
+    n = distributed.world_size()
+    minibatch = min(cfg.ppo.minibatch_size, cfg.env.num_worlds * cfg.ppo.rollout_steps)
+    if cfg.env.num_worlds % n:
+        raise ConfigError(f"env.num_worlds ({cfg.env.num_worlds}) must be a multiple of the number of ranks ({n})")
+    if minibatch % n:
+        raise ConfigError(f"ppo.minibatch_size ({minibatch}) must be a multiple of the number of ranks ({n}): each "
+                          "rank takes minibatch_size / ranks frames of its own")
+
+
+def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, device: torch.device):
+    """The checks, then the run folder (rank 0 only): ``(start, run)``."""
+    start = _check_start(cfg, run, resume, device)  # before anything is written
+    return start, prepare_run_dir(run, cfg.name, resume=resume, overwrite=overwrite)
 
 
 def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.device) -> dict:
@@ -118,12 +143,15 @@ def _finite(*modules: torch.nn.Module) -> bool:
 
 
 def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool) -> Path:
-    torch.manual_seed(cfg.seed)
-    env = build_env(cfg, device)
-    (run / "config.yaml").write_text(config.to_yaml(cfg))
+    ranks, main = distributed.world_size(), distributed.is_main()
+    seed = distributed.rank_seed(cfg.seed)  # the env's and the sampling's; rank 0 (or one process): cfg.seed
+    torch.manual_seed(seed)
+    env = build_env(cfg, device, num_worlds=cfg.env.num_worlds // ranks, seed=seed)
+    if main:
+        (run / "config.yaml").write_text(config.to_yaml(cfg))
     n_obs = cfg.env.obs.width
     actor, critic = make_actor(cfg.ppo, device, n_obs), make_critic(cfg.ppo, device, n_obs)
-    loss_fn, gae = make_loss(actor, critic, cfg.ppo)
+    loss_fn, gae = make_loss(actor, critic, cfg.ppo, normalize_advantage=ranks == 1)  # else: learn, across ranks
     optim = make_optimizer(loss_fn, cfg.ppo, device)
     state = {"frames": 0, "batches": 0, "wall_s": 0.0, "history": [], "log_s": 0.0, "segments": 0}
     if "resume" in start:
@@ -135,17 +163,21 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         ck = start["init"]
         src, dst = checkpoint_config(ck, cfg.init_from).env.obs.layout(), cfg.env.obs.layout()
         load_widened(actor, ck["actor"], src, dst), load_widened(critic, ck["critic"], src, dst)
-    update = make_update(loss_fn, optim, cfg.ppo, device)
+    weights = [*actor.parameters(), *critic.parameters()]
+    distributed.broadcast_(weights)  # every rank starts from rank 0's weights
+    update = make_update(loss_fn, optim, cfg.ppo, device, average_grads=distributed.average_ if ranks > 1 else None)
 
     def checkpoint(name: str) -> None:
         if not _finite(actor, critic):
             raise TrainingDiverged(f"non-finite weights after {state['frames']} frames: kept the last good "
                                    f"checkpoint in {run / 'checkpoints'}")
-        save_atomic({"actor": actor.state_dict(), "critic": critic.state_dict(), "optim": optim.state_dict(),
-                     "state": state, "config": config.to_container(cfg)}, run / "checkpoints" / name)
+        distributed.check_same(weights, "weights")
+        if main:
+            save_atomic({"actor": actor.state_dict(), "critic": critic.state_dict(), "optim": optim.state_dict(),
+                         "state": state, "config": config.to_container(cfg)}, run / "checkpoints" / name)
 
-    tb = _tensorboard(cfg, run)
-    mcap = _mcap_logger(cfg, run, env, resume="resume" in start)
+    tb = _tensorboard(cfg, run) if main else None
+    mcap = _mcap_logger(cfg, run, env, resume="resume" in start) if main else None
     stopped = 0
     try:
         with _stop_on_signals() as flag:
@@ -160,7 +192,8 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
             mcap.close()
         if tb is not None:
             tb.close()
-        _write_summary(cfg, run, state, device, interrupted=bool(stopped))
+        if main:
+            _write_summary(cfg, run, state, device, interrupted=bool(stopped))
     if stopped:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
                           f"continue with --resume {run}", stopped)
@@ -172,27 +205,32 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
     remaining = max(cfg.ppo.total_frames - state["frames"], 0)
     if remaining == 0:
         return
-    collector = Collector(env, actor, frames_per_batch=cfg.env.num_worlds * cfg.ppo.rollout_steps,
-                          total_frames=remaining, device=device, storing_device=device,
+    ranks = distributed.world_size()
+    all_sum = distributed.sum_ if ranks > 1 else None
+    # each rank's share of the worlds and of every minibatch; ceil(ceil(R / N) / f) = ceil(R / (N f)) batches
+    ppo = replace(cfg.ppo, minibatch_size=min(cfg.ppo.minibatch_size, cfg.env.num_worlds * cfg.ppo.rollout_steps)
+                  // ranks) if ranks > 1 else cfg.ppo
+    collector = Collector(env, actor, frames_per_batch=cfg.env.num_worlds // ranks * cfg.ppo.rollout_steps,
+                          total_frames=-(-remaining // ranks), device=device, storing_device=device,
                           auto_register_policy_transforms=False)
     bar = tqdm(total=cfg.ppo.total_frames, initial=state["frames"], unit="frames", unit_scale=True,
-               disable=not progress, dynamic_ncols=True)
+               disable=not (progress and distributed.is_main()), dynamic_ncols=True)
     t_prev = time.perf_counter()
     try:
         for batch in collector:
             t_learn = time.perf_counter()
             lr = annealed_lr(cfg.ppo, state["frames"])
             set_lr(optim, lr)
-            metrics = learn(batch, gae, update, cfg.ppo)
+            metrics = learn(batch, gae, update, ppo, all_sum)
             if not all(math.isfinite(metrics[k]) for k in ("loss_objective", "loss_critic")):
                 raise TrainingDiverged(f"non-finite loss after {state['frames']} frames ({metrics}): kept the last "
                                        "good checkpoint (checkpoints/latest.pt)")
             collector.update_policy_weights_()
             now = time.perf_counter()
-            state["frames"] += batch.numel()
+            state["frames"] += batch.numel() * ranks
             state["batches"] += 1
             state["wall_s"] += now - t_prev  # carried over by a resume, so frames/s stays right
-            row = _history_row(batch, state, lr, t_learn - t_prev, now - t_learn, metrics)
+            row = _history_row(batch, state, lr, t_learn - t_prev, now - t_learn, metrics, all_sum)
             state["history"].append(row)
             _log_scalars(tb, row, state["frames"])
             if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
@@ -201,19 +239,26 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
                 state["log_s"] += time.perf_counter() - t_log
             if state["batches"] % cfg.log.checkpoint_every == 0:
                 checkpoint("latest.pt")
-            bar.update(batch.numel())
+            bar.update(batch.numel() * ranks)
             bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}", fps=f"{state['frames'] / state['wall_s']:.0f}")
             t_prev = time.perf_counter()
-            if flag["signum"]:
+            flag["signum"] = distributed.agree_max(flag["signum"], "agreeing to stop on a signal")
+            if flag["signum"]:  # every rank stops after the same batch
                 break
     finally:
         bar.close()
         collector.shutdown()
 
 
-def _episode_stats(batch) -> tuple[float, float, int]:
-    """Mean final distance (m) and return of the episodes that ended in this batch."""
+def _episode_stats(batch, all_sum=None) -> tuple[float, float, int]:
+    """Mean final distance (m) and return of the episodes that ended in this batch (of every rank's, with
+    ``all_sum``)."""
     done = batch["next", "done"][..., 0]
+    if all_sum is not None:
+        d, ret = batch["next", "distance"][..., 0][done], batch["next", "episode_reward"][..., 0][done]
+        sums = all_sum(torch.stack([d.double().sum(), ret.double().sum(), done.double().sum()]))
+        n = int(sums[2])
+        return (float(sums[0] / n), float(sums[1] / n), n) if n else (float("nan"), float("nan"), 0)
     n = int(done.sum())
     if n == 0:
         return float("nan"), float("nan"), 0
@@ -222,8 +267,9 @@ def _episode_stats(batch) -> tuple[float, float, int]:
     return d, ret, n
 
 
-def _history_row(batch, state: dict, lr: float, collect_s: float, learn_s: float, metrics: dict) -> dict:
-    d, ret, n_ep = _episode_stats(batch)
+def _history_row(batch, state: dict, lr: float, collect_s: float, learn_s: float, metrics: dict,
+                 all_sum=None) -> dict:
+    d, ret, n_ep = _episode_stats(batch, all_sum)
     return {"frames": state["frames"], "wall_s": round(state["wall_s"], 3), "final_distance_um": d * 1e6,
             "episode_return": ret, "episodes": n_ep, "collect_s": round(collect_s, 4), "learn_s": round(learn_s, 4),
             "lr": lr, **metrics}
@@ -276,7 +322,7 @@ def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.devic
         "mcap_log_s": state.get("log_s", 0.0),  # training-loop time spent in RolloutLogger.log (main thread)
         "train_final_distance_um_first": valid[0] if valid else None,
         "train_final_distance_um_last": valid[-1] if valid else None,
-        "interrupted": interrupted,
+        "interrupted": interrupted, "ranks": distributed.world_size(),
         "stage": asdict(cfg.stage), "num_worlds": cfg.env.num_worlds, "history": hist,
     }
     path = run / "summary.json"

@@ -4,11 +4,14 @@ Each sub-command is a module of this package with ``add_arguments(parser)`` and 
 imported only when its command runs, so ``microbot --help`` stays fast and a machine without the optional packages
 (OpenCV, pyserial, matplotlib) can still run the others. A user's error (a bad recipe, a missing checkpoint, a
 device that is not there) is one line on stderr and exit status 2; training stopped by a signal exits 128 + signal.
+Under ``torchrun`` (several processes) only the commands in ``SPREAD`` run, in one process group
+(``microbot.runs.distributed.session``); the others refuse, as every process would do the same work.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from microbot.errors import UserError
@@ -29,6 +32,8 @@ COMMANDS: dict[str, str] = {
     "rig": "`rig virtual`: emulated coils + MJPEG cameras on one sim world; `rig calibrate`: camera maps",
 }
 
+SPREAD = ("train", "eval", "reproduce")  # the commands that run on several ranks (torchrun)
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="microbot", description=__doc__.splitlines()[0])
@@ -46,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     name = argv[0]
     if name not in COMMANDS:
         print(f"microbot: unknown command {name!r}; choose from {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and name not in SPREAD:
+        print(f"microbot {name}: runs in one process; start it without torchrun (several ranks run only "
+              f"{', '.join(SPREAD)})", file=sys.stderr)
         return 2
     module = importlib.import_module(f"microbot.commands.{name}")
     parser = argparse.ArgumentParser(prog=f"microbot {name}", description=COMMANDS[name])

@@ -8,7 +8,7 @@ from microbot import config
 from microbot.apps.evaluate import evaluate
 from microbot.jsonio import strict
 from microbot.recipes import TrainConfig
-from microbot.runs import checkpoint_config, load_checkpoint, migrate_config
+from microbot.runs import checkpoint_config, distributed, load_checkpoint, migrate_config
 
 
 def add_arguments(parser) -> None:
@@ -20,12 +20,18 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    ck = load_checkpoint(args.run)
+    with distributed.session():  # several ranks under torchrun: the episodes split, rank 0 writing
+        return _run(args)
+
+
+def _run(args) -> int:
+    ck = distributed.on_main(load_checkpoint, args.run)
     cfg = checkpoint_config(ck, args.run)
     if args.overrides:
         cfg = config.load(TrainConfig, migrate_config(ck["config"]), args.overrides, where=str(args.run))
     result = evaluate(args.run, cfg=cfg, out=Path(args.out) if args.out else None, device=args.device,
                       figures=not args.no_figures)
     brief = {k: v for k, v in result.items() if not k.startswith("heatmap_um") and k != "time_to_target"}
-    print(json.dumps(strict(brief), indent=1))
+    if distributed.is_main():
+        print(json.dumps(strict(brief), indent=1))
     return 0

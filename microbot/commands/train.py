@@ -1,4 +1,5 @@
-"""``microbot train RECIPE [key=value ...]``: train a recipe or a chain, then evaluate the last stage."""
+"""``microbot train RECIPE [key=value ...]``: train a recipe or a chain, then evaluate the last stage (under
+``torchrun``: on every rank, rank 0 writing)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,6 +8,7 @@ from microbot.apps.chain import train_chain
 from microbot.apps.evaluate import evaluate
 from microbot.apps.train import train
 from microbot.recipes import ChainConfig, load_recipe
+from microbot.runs import distributed
 
 
 def add_arguments(parser) -> None:
@@ -20,6 +22,11 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    with distributed.session():  # several ranks under torchrun
+        return _run(args)
+
+
+def _run(args) -> int:
     cfg = load_recipe(args.recipe, args.overrides)
     target = Path(args.resume) if args.resume else (Path(args.run_dir) if args.run_dir else None)
     kwargs = {"run": target, "resume": bool(args.resume), "progress": not args.quiet, "overwrite": args.overwrite}
@@ -28,8 +35,10 @@ def run(args) -> int:
     else:
         last, evaluate_after = train(cfg, **kwargs), cfg.eval.after_train
     if not args.no_eval and evaluate_after:
-        r = evaluate(last)
-        print(f"eval: final distance {r['final_distance_um_mean']:.0f} ± {r['final_distance_um_std']:.0f} µm "
-              f"(n={r['n']}); untrained {r['untrained_final_distance_um_mean']:.0f} µm")
-    print(f"run: {last}")
+        r = evaluate(last)  # on every rank, gathered on rank 0
+        if distributed.is_main():
+            print(f"eval: final distance {r['final_distance_um_mean']:.0f} ± {r['final_distance_um_std']:.0f} µm "
+                  f"(n={r['n']}); untrained {r['untrained_final_distance_um_mean']:.0f} µm")
+    if distributed.is_main():
+        print(f"run: {last}")
     return 0
