@@ -278,3 +278,11 @@ ITEMS = {
     "rl_vs_pid": rl_vs_pid, "trajectories": trajectories, "navigation": navigation, "flow": flow,
     "other_mr": other_mr, "sim2real": sim2real,
 }
+# the runs each item trains or reuses: (Context.run kind, how many of the scale's seeds; None: all of them). Under
+# torchrun they are trained on every rank before the items run (a run missing here is trained by rank 0 alone).
+RUNS: dict[str, tuple[tuple[str, int | None], ...]] = {
+    "curriculum_ours": (("ours", None),), "curriculum_paper": (("paper", None),),
+    "ablation": (("ablation", None), ("ours", None)), "rl_vs_pid": (("ours", None),),
+    "trajectories": (("ours", None),), "navigation": (("ours", 1),), "flow": (("flow", 1), ("flow_velocity", 1)),
+    "other_mr": (("other_mr", 1),), "sim2real": (("ours", 1),),
+}

@@ -1,5 +1,9 @@
 """``microbot reproduce``: every item of the paper reproduced with the RL policy (``microbot.apps.repro_items``),
-resumable item by item, and ``OUT/report.md`` side by side with the paper (see ``microbot.apps.repro_base``)."""
+resumable item by item, and ``OUT/report.md`` side by side with the paper (see ``microbot.apps.repro_base``).
+
+Under ``torchrun`` the runs the items need (``RUNS``) are trained first on every rank; then the process group is
+closed and rank 0 alone runs the items, which find their runs trained (the other ranks return None). ``OUT`` must
+then be one folder that every rank sees (one machine, or a shared file system)."""
 from __future__ import annotations
 
 import json
@@ -8,26 +12,38 @@ from collections.abc import Callable
 from pathlib import Path
 
 from microbot.apps.repro_base import SCALES, Context
-from microbot.apps.repro_items import ITEMS
+from microbot.apps.repro_items import ITEMS, RUNS
 from microbot.jsonio import read_json, write_json
+from microbot.runs import distributed
 
 
 def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list[str] | None = None,
               runs: Path | None = None, device: str = "cpu", force: bool = False,
-              log: Callable[[str], None] = print) -> Path:
-    """Run the items (all, or ``only``), then write ``out/report.md``; returns its path."""
+              log: Callable[[str], None] = print) -> Path | None:
+    """Run the items (all, or ``only``), then write ``out/report.md``; returns its path (None on ranks but 0)."""
     if scale not in SCALES:
         raise ValueError(f"scale must be one of {', '.join(SCALES)}, got {scale!r}")
     unknown = sorted(set(only or []) - set(ITEMS))
     if unknown:
         raise ValueError(f"unknown item(s) {unknown}; choose from {', '.join(ITEMS)}")
     out = Path(out)
+    if not distributed.is_main():
+        log = lambda message: None  # rank 0 tells
     ctx = Context(SCALES[scale], out, Path(runs) if runs else out / "runs", device, log)
     for d in (out / "items", ctx.figures, ctx.mcap, ctx.runs):
         d.mkdir(parents=True, exist_ok=True)
-    for name, fn in ITEMS.items():
-        if only and name not in only:
-            continue
+    todo = [name for name in ITEMS if not (only and name not in only)]
+    if distributed.world_size() > 1:
+        left = distributed.on_main(lambda: [n for n in todo if force or not (out / "items" / f"{n}.json").is_file()])
+        for kind, n_seeds in (run for name in left for run in RUNS[name]):
+            for seed in ctx.scale.seeds[:n_seeds]:
+                ctx.run(kind, seed)  # every rank trains it (once: Context remembers the runs)
+        main = distributed.is_main()
+        distributed.shutdown()  # the items run in one process
+        if not main:
+            return None
+    for name in todo:
+        fn = ITEMS[name]
         path = out / "items" / f"{name}.json"
         if path.is_file() and not force:
             log(f"{name}: done before (delete {path} to redo)")

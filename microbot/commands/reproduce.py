@@ -10,6 +10,7 @@ from microbot.apps.repro_base import SCALES
 from microbot.apps.repro_items import ITEMS
 from microbot.apps.reproduce import reproduce
 from microbot.errors import UserError
+from microbot.runs import distributed
 
 
 def add_arguments(parser) -> None:
@@ -25,9 +26,11 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     try:
-        report = reproduce(args.scale, Path(args.out), args.only, Path(args.runs) if args.runs else None,
-                           args.device, args.force, log=lambda m: print(m, file=sys.stderr, flush=True))
+        with distributed.session():  # torchrun: the runs train on every rank, then rank 0 runs the items
+            report = reproduce(args.scale, Path(args.out), args.only, Path(args.runs) if args.runs else None,
+                               args.device, args.force, log=lambda m: print(m, file=sys.stderr, flush=True))
     except ValueError as e:
         raise UserError(str(e)) from None
-    print(f"report: {report}")
+    if report is not None:
+        print(f"report: {report}")
     return 0
