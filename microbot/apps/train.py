@@ -24,6 +24,7 @@ import time
 import warnings
 from contextlib import contextmanager
 from dataclasses import asdict, replace
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -207,6 +208,8 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
         return
     ranks = distributed.world_size()
     all_sum = distributed.sum_ if ranks > 1 else None
+    # several ranks: advantages standardised over the whole minibatch, losses averaged over the ranks
+    learn_batch = learn if ranks == 1 else partial(learn, all_sum=all_sum)
     # each rank's share of the worlds and of every minibatch; ceil(ceil(R / N) / f) = ceil(R / (N f)) batches
     ppo = replace(cfg.ppo, minibatch_size=min(cfg.ppo.minibatch_size, cfg.env.num_worlds * cfg.ppo.rollout_steps)
                   // ranks) if ranks > 1 else cfg.ppo
@@ -221,7 +224,7 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
             t_learn = time.perf_counter()
             lr = annealed_lr(cfg.ppo, state["frames"])
             set_lr(optim, lr)
-            metrics = learn(batch, gae, update, ppo, all_sum)
+            metrics = learn_batch(batch, gae, update, ppo)
             if not all(math.isfinite(metrics[k]) for k in ("loss_objective", "loss_critic")):
                 raise TrainingDiverged(f"non-finite loss after {state['frames']} frames ({metrics}): kept the last "
                                        "good checkpoint (checkpoints/latest.pt)")

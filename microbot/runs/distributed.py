@@ -80,6 +80,9 @@ def init() -> bool:
     cuda = torch.cuda.is_available()
     if cuda:
         torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")) % torch.cuda.device_count())
+        # an NCCL collective that times out raises in this thread (a RankFailure line) instead of the watchdog
+        # aborting the process; the host then waits for each all-reduce, a few microseconds per update
+        os.environ.setdefault("TORCH_NCCL_BLOCKING_WAIT", "1")
     timeout = timeout_s()
     try:
         dist.init_process_group("cpu:gloo,cuda:nccl" if cuda else "gloo", timeout=timedelta(seconds=timeout))
@@ -239,5 +242,5 @@ def rank_device(device: torch.device) -> torch.device:
                         "processes per node (torchrun --nproc-per-node)")
     if device.index is not None and device.index != mine:
         raise UserError(f"device {device}: with several ranks each uses its own GPU (cuda:LOCAL_RANK); "
-                        "set env.device=cuda or auto")
+                        "ask for cuda or auto")
     return torch.device("cuda", mine)
