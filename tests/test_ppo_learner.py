@@ -166,3 +166,17 @@ def test_the_update_with_a_gradient_all_reduce_between_backward_and_step(device)
                                                              *make_critic(PPOConfig(), device).parameters())])
         zeroed = _weights_after_updates(device, graph, average_grads=lambda g: g.zero_())
         assert torch.equal(zeroed, initial)
+
+
+def test_deterministic_actor_equals_the_actors_deterministic_action():
+    from microbot.control.deploy import deterministic_actor
+
+    actor = make_actor(PPOConfig(hidden=[32, 32]), in_features=9)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.normal_(0, 0.5)  # large weights: actions near the bounds, where tanh saturates
+    td = TensorDict({"observation": torch.rand(64, 9) * 2 - 1}, [64])
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        want = actor(td.clone())["action"]
+        got = deterministic_actor(actor)(td.clone())["action"]
+    assert torch.allclose(got, want, atol=1e-6) and want.abs().max() > 0.9
