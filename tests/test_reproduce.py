@@ -49,3 +49,13 @@ def test_a_second_run_resumes_item_by_item(smoke, capsys):
 def test_bad_arguments(tmp_path, capsys):
     assert cli(["reproduce", "--out", str(tmp_path), "--only", "fig99"]) == 2
     assert "unknown item" in capsys.readouterr().err
+    assert cli(["reproduce", "--out", str(tmp_path), "--seeds", "1", "1"]) == 2
+    assert "seeds must be distinct" in capsys.readouterr().err
+    assert not (tmp_path / "items").exists()  # refused before anything is written
+
+
+def test_seeds_name_the_runs_an_item_reads(smoke, tmp_path, capsys):
+    """``--seeds 5``: the items look for ``<kind>-s5`` in ``--runs`` (none there: at scale cpu nothing trains)."""
+    assert cli(["reproduce", "--scale", "cpu", "--out", str(tmp_path), "--runs", str(smoke / "runs"),
+                "--seeds", "5", "--only", "rl_vs_pid"]) == 0
+    assert "ours-s5: not trained here" in capsys.readouterr().err

@@ -6,6 +6,7 @@ closed and rank 0 alone runs the items, which find their runs trained (the other
 then be one folder that every rank sees (one machine, or a shared file system)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -19,17 +20,21 @@ from microbot.runs import distributed
 
 def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list[str] | None = None,
               runs: Path | None = None, device: str = "cpu", force: bool = False,
-              log: Callable[[str], None] = print) -> Path | None:
-    """Run the items (all, or ``only``), then write ``out/report.md``; returns its path (None on ranks but 0)."""
+              log: Callable[[str], None] = print, seeds: list[int] | None = None) -> Path | None:
+    """Run the items (all, or ``only``), then write ``out/report.md``; returns its path (None on ranks but 0).
+    ``seeds`` replaces the scale's seeds of the trained runs (``<kind>-s<seed>``)."""
     if scale not in SCALES:
         raise ValueError(f"scale must be one of {', '.join(SCALES)}, got {scale!r}")
+    if seeds is not None and (not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0):
+        raise ValueError(f"seeds must be distinct whole numbers >= 0, got {seeds}")
     unknown = sorted(set(only or []) - set(ITEMS))
     if unknown:
         raise ValueError(f"unknown item(s) {unknown}; choose from {', '.join(ITEMS)}")
     out = Path(out)
     if not distributed.is_main():
         log = lambda message: None  # rank 0 tells
-    ctx = Context(SCALES[scale], out, Path(runs) if runs else out / "runs", device, log)
+    sizes = SCALES[scale] if seeds is None else dataclasses.replace(SCALES[scale], seeds=tuple(seeds))
+    ctx = Context(sizes, out, Path(runs) if runs else out / "runs", device, log)
     for d in (out / "items", ctx.figures, ctx.mcap, ctx.runs):
         d.mkdir(parents=True, exist_ok=True)
     todo = [name for name in ITEMS if not (only and name not in only)]

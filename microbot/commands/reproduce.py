@@ -21,6 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--runs", help="trained runs <kind>-s<seed> to use (default: OUT/runs; missing ones are "
                                        "trained where the scale allows)")
     parser.add_argument("--device", default="cpu", help="device for the evaluations (default: cpu)")
+    parser.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                        help="the seeds of the trained runs (default: the scale's: 0 1 2 at full, 0 otherwise)")
     parser.add_argument("--force", action="store_true", help="redo items that are done")
 
 
@@ -28,7 +30,8 @@ def run(args) -> int:
     try:
         with distributed.session():  # torchrun: the runs train on every rank, then rank 0 runs the items
             report = reproduce(args.scale, Path(args.out), args.only, Path(args.runs) if args.runs else None,
-                               args.device, args.force, log=lambda m: print(m, file=sys.stderr, flush=True))
+                               args.device, args.force, log=lambda m: print(m, file=sys.stderr, flush=True),
+                               seeds=args.seeds)
     except ValueError as e:
         raise UserError(str(e)) from None
     if report is not None:
