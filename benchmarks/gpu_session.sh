@@ -47,7 +47,7 @@ for part in "$@"; do
     paper:*) train paper "${part#*:}" "${PAPER_TIMEOUT_S:-300}" chain ;;
     # shellcheck disable=SC2086
     ablation:*) train ablation "${part#*:}" "${ABLATION_TIMEOUT_S:-260}" stage4_fixed_distance $CF ;;
-    profile) timeout 180 python3 benchmarks/profile_step.py --worlds 131072 --steps 20 --json "$OUT/profile.json" \
+    profile) timeout "${PROFILE_TIMEOUT_S:-180}" python3 benchmarks/profile_step.py --worlds 131072 --steps 20 --json "$OUT/profile.json" \
                > "$OUT/profile.log" 2>&1; stamp profile ;;
     sim) timeout 150 python3 benchmarks/sim_throughput.py --worlds 131072 262144 524288 --steps 40 \
            --out "$OUT/sim.jsonl" > "$OUT/sim.log" 2>&1; stamp sim ;;
