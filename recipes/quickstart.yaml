@@ -1,5 +1,6 @@
-# Quickstart: PPO on the simulated EAS in ~7 minutes on 2 CPU cores, visibly learning (measured: 384 k frames,
-# mean final error 831 µm vs 5220 µm untrained on 100 held-out 4-mm targets, 6.3x).
+# Quickstart: PPO on the simulated EAS in ~7 minutes on 2 quiet CPU cores (384 k frames, ~940 frames/s), visibly
+# learning: mean final error on 100 held-out 4-mm targets 533 +- 251 um over seeds 0, 1, 2 (370 / 408 / 822 um)
+# vs ~5 200 um untrained (BENCHMARKS.md).
 # Task: reach a target 4 mm away within 20 control steps (1 s), like the paper's step 4.
 # Differences from the paper's settings, for speed on a CPU (all recipe values, none baked in code):
 #   progress reward d_{t-1} - d_t (potential-based shaping of -d_t), lr 1e-3, gamma 0.95, initial action
