@@ -59,3 +59,14 @@ def test_seeds_name_the_runs_an_item_reads(smoke, tmp_path, capsys):
     assert cli(["reproduce", "--scale", "cpu", "--out", str(tmp_path), "--runs", str(smoke / "runs"),
                 "--seeds", "5", "--only", "rl_vs_pid"]) == 0
     assert "ours-s5: not trained here" in capsys.readouterr().err
+
+
+def test_a_single_run_is_not_taken_for_a_curriculum(smoke, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (runs / "ours-s0").symlink_to(smoke / "runs" / "ablation-s0")  # step 4 alone: one run, no chain
+    assert cli(["reproduce", "--scale", "cpu", "--out", str(tmp_path / "out"), "--runs", str(runs),
+                "--only", "curriculum_ours"]) == 0
+    assert "is a single run, not a chain" in capsys.readouterr().err
+    rows = json.loads((tmp_path / "out" / "items" / "curriculum_ours.json").read_text())["rows"]
+    assert [r["ours"] for r in rows] == ["not run"]

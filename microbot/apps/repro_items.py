@@ -62,6 +62,9 @@ def curriculum(ctx: Context, kind: str, label: str) -> tuple[list[Row], list[str
         folder = ctx.run(kind, seed)
         if folder is None:
             continue
+        if len(stage_folders(folder)) < 2:  # a single run given through --runs is no curriculum
+            ctx.log(f"{kind}-s{seed}: {folder} is a single run, not a chain; left out of curriculum_{kind}")
+            continue
         per_seed.append(stage_errors(ctx, folder, seed))
         heads.append(headline(ctx, folder, f"{kind}-s{seed}"))
         if seed == ctx.scale.seeds[0]:
@@ -229,19 +232,25 @@ def _nav_row(item, success, clearance_mm, entered, time_s, policy, cmd) -> Row:
 
 
 def flow(ctx: Context):
+    """Fig. 3g: the flow policies (trained at 1 mm/s, with and without the velocity input) at 1 and 1.5 mm/s."""
     rows = []
     for kind, label in (("flow", "without"), ("flow_velocity", "with")):
-        errs = []
+        errs = {1e-3: [], 1.5e-3: []}
         for seed in ctx.scale.seeds[:1]:
             folder = ctx.run(kind, seed)
-            if folder is not None:
-                cfg, actor, _ = _policy(folder, ctx.device)
-                cfg = replace(cfg, eval=replace(cfg.eval, n=ctx.scale.flow_n))
-                errs.append(float(final_distances(cfg, actor, ctx.device).mean() * 1e6))
-        rows.append(Row(f"Fig. 3g: final error in pulsatile flow at 1 mm/s, {label} the velocity input",
-                        "~350 µm at 1 mm/s (rig, n = 30)", f"{mean_std(errs)} µm" if errs else "not run",
-                        f"{seeds(len(errs))}, {ctx.scale.flow_n} targets", ctx.command("flow"),
-                        "" if errs else "needs the flow runs: " + _train_hint(kind)))
+            if folder is None:
+                continue
+            cfg, actor, _ = _policy(folder, ctx.device)
+            for speed, out in errs.items():
+                env = replace(cfg.env, flow=replace(cfg.env.flow, mean_velocity=speed))
+                at = replace(cfg, env=env, eval=replace(cfg.eval, n=ctx.scale.flow_n))
+                out.append(float(final_distances(at, actor, ctx.device).mean() * 1e6))
+        for speed, paper in ((1e-3, "~350 µm at 1 mm/s"), (1.5e-3, "~400 µm at 1.5 mm/s")):
+            got = errs[speed]
+            rows.append(Row(f"Fig. 3g: final error in pulsatile flow at {speed * 1e3:g} mm/s, {label} the velocity "
+                            "input (trained at 1 mm/s)", f"{paper} (rig, n = 30)",
+                            f"{mean_std(got)} µm" if got else "not run", f"{seeds(len(got))}, {ctx.scale.flow_n} "
+                            "targets", ctx.command("flow"), "" if got else "needs the flow runs: " + _train_hint(kind)))
     return rows, []
 
 
@@ -270,7 +279,8 @@ def sim2real(ctx: Context):
 
 
 def _train_hint(kind: str) -> str:
-    return f"train it on a GPU (microbot reproduce --scale full --only {kind}) or pass --runs with {kind}-s<seed>"
+    item = next(name for name, runs in RUNS.items() if any(k == kind for k, _ in runs))
+    return f"train it on a GPU (microbot reproduce --scale full --only {item}) or pass --runs with {kind}-s<seed>"
 
 
 ITEMS = {
