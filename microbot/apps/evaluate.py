@@ -26,7 +26,7 @@ from microbot.curriculum import FixedTargets, StageConfig
 from microbot.jsonio import read_json, write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import TrainConfig
-from microbot.runs import checkpoint_config, checkpoint_file, distributed, load_checkpoint
+from microbot.runs import actor_from, checkpoint_config, checkpoint_file, distributed, load_checkpoint
 from microbot.task import build_env, eval_stage, evaluation_config, resolve_device
 
 HEIGHTS = (-0.0025, 0.0, 0.0025)  # m, the heat map's three planes
@@ -121,10 +121,9 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
     dev = distributed.rank_device(resolve_device(device or cfg.env.device))
     out = distributed.on_main(_out_dir, Path(run_or_checkpoint), out)
-    actor = make_actor(cfg.ppo, dev, in_features=cfg.env.obs.width)
+    actor = actor_from(cfg, ck["actor"], dev)
     torch.manual_seed(cfg.seed)
     untrained = make_actor(cfg.ppo, dev, in_features=cfg.env.obs.width)
-    actor.load_state_dict(ck["actor"])
     d = final_distances(cfg, actor, dev, mcap=out / "rollouts" / "eval.mcap")
     d0 = final_distances(cfg, untrained, dev)
     ttt = time_to_target(cfg, actor, dev)
