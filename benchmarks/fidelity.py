@@ -62,7 +62,7 @@ def run(dt: float, pos, axis, amps, model, device, targets=None,
         else:
             sim.currents.copy_(amps[k].to(device))
         sim.step()
-        floor |= sim.position[:, 2] < -0.005 + 0.00025
+        floor |= sim.position[:, 2] < sim.floor_z + sim.cfg.mr.radius + 50e-6
     if device.type == "cuda":
         torch.cuda.synchronize()
     return sim.position.double().cpu().clone(), floor.cpu(), time.perf_counter() - t

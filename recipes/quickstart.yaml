@@ -1,4 +1,4 @@
-# Quickstart: PPO on the simulated EAS in ~7 minutes on 2 quiet CPU cores (384 k frames, ~940 frames/s), visibly
+# Quickstart: PPO on the simulated EAS, 384 k frames (seed 0: 535 s on 2 CPU cores shared with other jobs), visibly
 # learning: mean final error on 100 held-out 4-mm targets 533 +- 251 um over seeds 0, 1, 2 (370 / 408 / 822 um)
 # vs ~5 200 um untrained (BENCHMARKS.md).
 # Task: reach a target 4 mm away within 20 control steps (1 s), like the paper's step 4.

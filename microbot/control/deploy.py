@@ -1,5 +1,6 @@
 """The trained actor for deployment: its deterministic action, tanh of the network's mean, without building a
-distribution (about 8x less time per call on one CPU core: the rig loop's budget is one 50-ms period)."""
+distribution (with the observation builder, ~2x less time per call on one CPU core, benchmarks/inference.py: the
+rig loop's budget is one 50-ms period)."""
 from __future__ import annotations
 
 import torch

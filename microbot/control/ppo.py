@@ -160,18 +160,24 @@ def make_update(loss: ClipPPOLoss, optim: torch.optim.Optimizer, cfg: PPOConfig,
 
     def update(sample):
         optim.zero_grad(set_to_none=True)
-        out = loss(sample)
-        total = out["loss_objective"] + out["loss_critic"]
-        if "loss_entropy" in out.keys():  # noqa: SIM118 - a TensorDict's key check
-            total = total + out["loss_entropy"]
-        total.backward()
+        losses = _backward(loss, sample)
         torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
         optim.step()
-        return out["loss_objective"].detach(), out["loss_critic"].detach()
+        return losses
 
     if cfg.cudagraph and torch.device(device).type == "cuda":
         return CudaGraphModule(update, warmup=3, device=torch.device(device))
     return update
+
+
+def _backward(loss: ClipPPOLoss, sample) -> tuple[torch.Tensor, torch.Tensor]:
+    """The backward pass of the summed PPO losses; returns (loss_objective, loss_critic), detached."""
+    out = loss(sample)
+    total = out["loss_objective"] + out["loss_critic"]
+    if "loss_entropy" in out.keys():  # noqa: SIM118 - a TensorDict's key check
+        total = total + out["loss_entropy"]
+    total.backward()
+    return out["loss_objective"].detach(), out["loss_critic"].detach()
 
 
 def _sharded_update(loss, optim, cfg: PPOConfig, device, params: list[nn.Parameter], average_grads):
@@ -184,12 +190,7 @@ def _sharded_update(loss, optim, cfg: PPOConfig, device, params: list[nn.Paramet
 
     def backward(sample):
         flat.zero_()
-        out = loss(sample)
-        total = out["loss_objective"] + out["loss_critic"]
-        if "loss_entropy" in out.keys():  # noqa: SIM118 - a TensorDict's key check
-            total = total + out["loss_entropy"]
-        total.backward()
-        return out["loss_objective"].detach(), out["loss_critic"].detach()
+        return _backward(loss, sample)
 
     def step():
         torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
