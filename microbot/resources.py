@@ -1,7 +1,8 @@
-"""Where the package's data lives: recipes, scenes, field tables, the Foxglove layout and the firmware sources.
+"""Where the package's data lives: recipes, scenes, field tables, the Foxglove layout, the firmware sources and the
+policy zoo.
 
-An installed wheel carries the source tree's top-level ``recipes/``, ``assets/`` and ``hw/`` folders as the
-namespace packages ``microbot._data.<kind>``, found with :mod:`importlib`; a source checkout (an editable install,
+An installed wheel carries the source tree's top-level ``recipes/``, ``assets/``, ``hw/`` and ``policies/`` folders as
+the namespace packages ``microbot._data.<kind>``, found with :mod:`importlib`; a source checkout (an editable install,
 or ``PYTHONPATH`` pointing at it) reads the folders in place. A user's own file is always a path.
 """
 from __future__ import annotations
@@ -10,7 +11,7 @@ import importlib.util
 from functools import cache
 from pathlib import Path
 
-KINDS = ("recipes", "assets", "hw")
+KINDS = ("recipes", "assets", "hw", "policies")
 
 
 @cache

@@ -20,7 +20,7 @@ from microbot.control import reset_policy_state
 from microbot.curriculum import StageConfig
 from microbot.jsonio import write_json
 from microbot.recipes import TrainConfig
-from microbot.runs import checkpoint_file, load_policy, make_pid
+from microbot.runs import load_policy, make_pid, output_dir
 from microbot.task import build_env, evaluation_config, resolve_device
 
 PAPER_PID = {"kp": 50.0, "ki": 10.0, "kd": 20.0}
@@ -87,9 +87,7 @@ def compare(run_or_checkpoint: str | Path, out: Path | None = None, n: int = 10,
     if source.is_pid:
         raise ValueError("compare needs a trained run or checkpoint (it compares it with the PID)")
     cfg = source.config
-    src = Path(run_or_checkpoint)
-    out = Path(out) if out is not None else (src if src.is_dir() else checkpoint_file(src).parent.parent)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(run_or_checkpoint, out, "compare")
     dt = cfg.env.control_period
     policies = {"rl": source.make}
     for name, gains in (pids or {"pid": PAPER_PID}).items():

@@ -26,7 +26,7 @@ from microbot.curriculum import FixedTargets, StageConfig
 from microbot.jsonio import read_json, write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import TrainConfig
-from microbot.runs import actor_from, checkpoint_config, checkpoint_file, distributed, load_checkpoint
+from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir
 from microbot.task import build_env, eval_stage, evaluation_config, resolve_device
 
 HEIGHTS = (-0.0025, 0.0, 0.0025)  # m, the heat map's three planes
@@ -120,7 +120,7 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     ck = distributed.on_main(load_checkpoint, run_or_checkpoint)
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
     dev = distributed.rank_device(resolve_device(device or cfg.env.device))
-    out = distributed.on_main(_out_dir, Path(run_or_checkpoint), out)
+    out = distributed.on_main(output_dir, run_or_checkpoint, out, "eval")
     actor = actor_from(cfg, ck["actor"], dev)
     torch.manual_seed(cfg.seed)
     untrained = make_actor(cfg.ppo, dev, in_features=cfg.env.obs.width)
@@ -132,13 +132,6 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     if distributed.is_main():
         _write(out, ck, result, heat, ttt, figures)
     return result
-
-
-def _out_dir(src: Path, out: Path | None) -> Path:
-    """Where evaluation writes (created): ``out``, the run folder, or the checkpoint's run folder."""
-    out = Path(out) if out is not None else (src if src.is_dir() else checkpoint_file(src).parent.parent)
-    out.mkdir(parents=True, exist_ok=True)
-    return out
 
 
 def _write(out: Path, ck: dict, result: dict, heat: torch.Tensor | None, ttt: dict, figures: bool) -> None:

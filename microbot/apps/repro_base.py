@@ -130,10 +130,11 @@ class Context:
         extra = [f"seed={seed}", *extra, *(TINY if self.scale.tiny else [])]
         cfg = load_recipe(recipe, extra)
         resume = folder.is_dir() and any(folder.rglob("latest.pt"))
+        origin = {"recipe": recipe, "overrides": extra}
         if isinstance(cfg, ChainConfig):
-            train_chain(cfg, run=folder, resume=resume, progress=False)
+            train_chain(cfg, run=folder, resume=resume, progress=False, origin=origin)
         else:
-            train(cfg, run=folder, resume=resume and has_run(folder), progress=False)
+            train(cfg, run=folder, resume=resume and has_run(folder), progress=False, origin=origin)
         self.log(f"trained {kind}-s{seed} in {time.perf_counter() - t:.0f} s")
         return final_folder(folder)
 

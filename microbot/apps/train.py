@@ -47,7 +47,15 @@ from microbot.errors import ConfigError, UserError
 from microbot.jsonio import read_json, write_json
 from microbot.logging import LoggingError, RolloutLogger
 from microbot.recipes import TrainConfig
-from microbot.runs import checkpoint_config, distributed, load_checkpoint, load_widened, prepare_run_dir, save_atomic
+from microbot.runs import (
+    checkpoint_config,
+    distributed,
+    load_checkpoint,
+    load_widened,
+    prepare_run_dir,
+    provenance,
+    save_atomic,
+)
 from microbot.task import build_env, resolve_device
 
 
@@ -64,9 +72,10 @@ class TrainingDiverged(UserError):
 
 
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
-          overwrite: bool = False) -> Path:
+          overwrite: bool = False, origin: dict | None = None) -> Path:
     """Train PPO as ``cfg`` says; returns the run folder. On CUDA, float32 matmuls use TF32 while it runs
-    (``ppo.tf32``); the process's previous setting is restored afterwards."""
+    (``ppo.tf32``); the process's previous setting is restored afterwards. ``origin`` (``recipe``, ``overrides``)
+    goes into summary.json's provenance (``microbot.runs.provenance``)."""
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
     # checkpoints travel from rank 0 to the others as CPU tensors; one process maps them onto its device at once
@@ -76,7 +85,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     try:
         if device.type == "cuda":
             torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
-        return _train(cfg, device, run, start, progress)
+        return _train(cfg, device, run, start, progress, origin or {"recipe": cfg.name, "overrides": None})
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
 
@@ -143,7 +152,7 @@ def _finite(*modules: torch.nn.Module) -> bool:
     return all(bool(torch.isfinite(p).all()) for m in modules for p in m.parameters())
 
 
-def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool) -> Path:
+def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict) -> Path:
     ranks, main = distributed.world_size(), distributed.is_main()
     seed = distributed.rank_seed(cfg.seed)  # the env's and the sampling's; rank 0 (or one process): cfg.seed
     torch.manual_seed(seed)
@@ -194,7 +203,7 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         if tb is not None:
             tb.close()
         if main:
-            _write_summary(cfg, run, state, device, interrupted=bool(stopped))
+            _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped))
     if stopped:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
                           f"continue with --resume {run}", stopped)
@@ -314,7 +323,9 @@ def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool):
         return None
 
 
-def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.device, interrupted: bool = False) -> None:
+def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.device, origin: dict,
+                   interrupted: bool = False) -> None:
+    """summary.json: what the run did, and its provenance (of its first start; a resume adds to ``resumes``)."""
     hist = state["history"]
     valid = [h["final_distance_um"] for h in hist if h["final_distance_um"] == h["final_distance_um"]]
     summary = {
@@ -330,4 +341,10 @@ def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.devic
     }
     path = run / "summary.json"
     old = read_json(path)  # keep what evaluation added
-    write_json(path, {**old, **summary} if isinstance(old, dict) else summary)
+    old = old if isinstance(old, dict) else {}
+    now = provenance.collect(origin["recipe"], origin["overrides"], device)
+    if "provenance" in old:
+        summary["resumes"] = [*old.get("resumes", []), {k: now[k] for k in ("started", "machine", "commit")}]
+    else:
+        summary["provenance"] = now
+    write_json(path, {**old, **summary})

@@ -27,6 +27,8 @@ COMMANDS: dict[str, str] = {
     "reproduce": "the paper's figures with the RL policy, side by side with the paper (report.md; --scale smoke|full)",
     "sysid": "fit moment, drag scale, buoyancy and field gains to logged runs (MCAP/rollouts); "
              "writes a recipe fragment",
+    "policies": "the policy zoo: list trained policies with their figures; `policies add RUN --name NAME`; "
+                "use one anywhere as zoo:NAME",
     "replay": "summarise a rollout MCAP log (channels, episodes, final distances); PNG plots",
     "hw": "coil-driver firmware without a board: `hw sim` runs it in simavr on a pty; `hw build`",
     "rig": "`rig virtual`: emulated coils + MJPEG cameras on one sim world; `rig calibrate`: camera maps",

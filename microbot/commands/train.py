@@ -29,7 +29,8 @@ def run(args) -> int:
 def _run(args) -> int:
     cfg = load_recipe(args.recipe, args.overrides)
     target = Path(args.resume) if args.resume else (Path(args.run_dir) if args.run_dir else None)
-    kwargs = {"run": target, "resume": bool(args.resume), "progress": not args.quiet, "overwrite": args.overwrite}
+    kwargs = {"run": target, "resume": bool(args.resume), "progress": not args.quiet, "overwrite": args.overwrite,
+              "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}}
     if isinstance(cfg, ChainConfig):
         last, evaluate_after = train_chain(cfg, **kwargs)[-1], True
     else:

@@ -3,6 +3,8 @@ file cannot run code), with the run's config stored as plain data and read back 
 
 A checkpoint is a dict: ``actor``, ``critic`` (state dicts), ``optim`` (optimiser state), ``state`` (frames,
 batches, wall time, history, the logger's segment count), ``config`` (the resolved TrainConfig as plain data).
+A policy of the zoo (``zoo:NAME``, an entry's folder or one of its weights files, ``microbot.runs.zoo``) reads as a
+checkpoint with ``actor``, ``config`` and ``state`` only.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import torch
 from microbot import config
 from microbot.errors import CheckpointError, ConfigError
 from microbot.recipes import TrainConfig
+from microbot.runs import zoo
 
 REQUIRED = ("actor", "config")
 # env keys of checkpoints written before the observation became a list of terms (and the floor came from the scene)
@@ -31,8 +34,13 @@ def save_atomic(obj: dict, path: Path) -> None:
 
 
 def checkpoint_file(path_or_run: str | Path) -> Path:
-    """The ``.pt`` file: the path itself, or a run folder's ``checkpoints/final.pt`` (else ``latest.pt``)."""
+    """The ``.pt`` file: the path itself, a run folder's ``checkpoints/final.pt`` (else ``latest.pt``), or a zoo
+    entry's policy (``zoo:NAME`` or the entry's folder)."""
+    if zoo.is_ref(path_or_run):
+        return zoo.policy_file(zoo.entry_dir(str(path_or_run)))
     p = Path(path_or_run)
+    if p.is_dir() and zoo.is_entry(p):
+        return zoo.policy_file(p)
     if p.is_dir():
         for name in ("final.pt", "latest.pt"):
             if (p / "checkpoints" / name).is_file():
@@ -47,6 +55,8 @@ def load_checkpoint(path_or_run: str | Path, map_location: str | torch.device = 
     """A checkpoint (a ``.pt`` file or a run folder) as plain data; a CheckpointError if it is missing, truncated,
     not a torch file, holds anything but data, or is not a microbot checkpoint."""
     p = checkpoint_file(path_or_run)
+    if zoo.is_entry(p.parent):
+        return zoo.read_checkpoint(p, map_location)
     try:
         ck = torch.load(p, map_location=map_location, weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, ValueError, OSError) as e:

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from microbot.errors import RunDirError
+from microbot.runs import zoo
 
 LOGS_ENV = "MICROBOT_LOGS"
 # what a run writes; --overwrite removes exactly these, nothing else in the folder
@@ -82,3 +83,19 @@ def prepare_run_dir(path: Path | None, name: str, *, resume: bool = False, overw
     except OSError as e:
         raise RunDirError(f"cannot create the run folder {path}: {e.strerror or e}") from None
     return path
+
+
+def output_dir(source: str | Path, out: Path | None, what: str) -> Path:
+    """Where an app that reads a run writes (created): ``out``; for a zoo policy, a new ``<what>-<name>-<time>``
+    folder under :func:`logs_root` (never into the zoo); else the run folder, or a checkpoint's run folder."""
+    if out is None and zoo.entry_of(source) is not None:
+        return new_run_dir(f"{what}-{zoo.entry_of(source)}")
+    if out is None:
+        src = Path(source)
+        out = src if src.is_dir() else src.resolve().parent.parent
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RunDirError(f"cannot create the output folder {out}: {e.strerror or e}") from None
+    return out

@@ -1,0 +1,63 @@
+"""``microbot policies [list | show NAME | add RUN --name NAME]``: the policy zoo — trained policies shipped with the
+package, each with a card (provenance and held-out evaluation). Use one anywhere a run is accepted as ``zoo:NAME``
+(``microbot eval zoo:NAME``, ``microbot follow traj_spiral --policy zoo:NAME``)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from microbot.apps.zoo import add
+from microbot.runs import zoo
+
+
+def add_arguments(parser) -> None:
+    sub = parser.add_subparsers(dest="action", metavar="ACTION")
+    sub.add_parser("list", help="the entries with their headline figure and provenance (the default)")
+    show = sub.add_parser("show", help="an entry's card (JSON)")
+    show.add_argument("name", help="the entry (NAME or zoo:NAME)")
+    show.add_argument("--full", action="store_true", help="with every stage's config and training history")
+    add = sub.add_parser("add", help="make an entry from a finished run: evaluate it on held-out targets, then "
+                                     "write its weights and card")
+    add.add_argument("run", help="a run folder, a chain folder, a stage of a chain, or a packed run (.tar.gz)")
+    add.add_argument("--name", required=True, help="the entry's name, e.g. chain_fast-s0")
+    add.add_argument("--into", help="the zoo folder to write into (default: the zoo, $MICROBOT_ZOO or policies/)")
+    add.add_argument("--eval-n", type=int, help="held-out episodes (default: the run's eval.n)")
+    add.add_argument("--device", help="cpu | cuda | cuda:N for the evaluation (default: the run's)")
+    add.add_argument("--overwrite", action="store_true", help="replace an entry of the same name")
+    for p in (parser, *sub.choices.values()):
+        p.add_argument("--zoo", help="the zoo folder to read (default: $MICROBOT_ZOO, else the packaged policies/)")
+
+
+def run(args) -> int:
+    where = Path(args.zoo) if getattr(args, "zoo", None) else None
+    if args.action == "add":
+        dest = add(args.run, args.name, into=Path(args.into) if args.into else where, n=args.eval_n,
+                   device=args.device, overwrite=args.overwrite)
+        print(_line(zoo.read_card(dest)))
+        print(f"entry: {dest}")
+        return 0
+    if args.action == "show":
+        card = zoo.read_card(zoo.entry_dir(args.name, where))
+        if not args.full:
+            card["stages"] = [{k: v for k, v in s.items() if k not in ("config", "history")} for s in card["stages"]]
+        print(json.dumps(card, indent=1))
+        return 0
+    names = zoo.names(where)
+    if not names:
+        print(f"no policies in {where or zoo.root()}")
+        return 0
+    for name in names:
+        print(_line(zoo.read_card(zoo.entry_dir(name, where))))
+    return 0
+
+
+def _line(card: dict) -> str:
+    """One entry: name, error on held-out targets, its training and where it came from."""
+    e, t = card["eval"], card["training"]
+    d = e["final_distance_um"]
+    commit = (t.get("commit") or {}).get("sha") or "?"
+    where = t.get("device_name") or t.get("device") or "?"
+    return (f"{card['name']:<22} {d['mean']:8.1f} ± {d['std']:6.1f} µm (median {d['median']:.1f}, p95 "
+            f"{d['p95']:.1f}; n={e['n']}, {e['steps']} steps to {e['distance_m'] * 1e3:g}-mm targets)  "
+            f"{t['recipe']} seed {t['seed']}, {t['frames'] / 1e6:.2f} M frames in {t['wall_s']:.0f} s on {where}, "
+            f"commit {commit[:9]}")

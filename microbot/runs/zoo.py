@@ -1,0 +1,154 @@
+"""The policy zoo: trained policies shipped with the package (the source tree's ``policies/``, installed as
+``microbot._data.policies``), each with a card that says how it was made and how well it does.
+
+An entry is a folder ``<zoo>/<name>/``:
+
+- ``card.json``: the policy's provenance and its held-out evaluation (written by ``microbot policies add``, never by
+  hand; see ``microbot.apps.zoo``). ``stages`` lists, in training order, each stage's name, weights file, resolved
+  config, frames, wall time and training history; the last stage is the policy.
+- ``actor.pt``: the policy's actor weights, tensors only (read with ``torch.load(weights_only=True)``).
+- ``stage<k>.pt``: the earlier stages of a chain (the curriculum figures evaluate each on its own task).
+
+``zoo:NAME`` names an entry wherever a run or checkpoint is accepted (``load_checkpoint`` reads it as a checkpoint
+holding ``actor``, ``config`` and ``state``); ``$MICROBOT_ZOO`` replaces the packaged zoo folder.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from pathlib import Path
+
+import torch
+
+from microbot import config
+from microbot.errors import CheckpointError
+from microbot.resources import data_dir
+
+PREFIX = "zoo:"
+CARD = "card.json"
+POLICY_FILE = "actor.pt"
+ZOO_ENV = "MICROBOT_ZOO"
+FORMAT = 1
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+MAX_BYTES = 1_000_000  # one weights file: the repository keeps policies only up to this size
+
+
+def root() -> Path:
+    """The zoo folder: ``$MICROBOT_ZOO`` if set, else the packaged ``policies/``."""
+    return Path(os.environ[ZOO_ENV]) if os.environ.get(ZOO_ENV) else data_dir("policies")
+
+
+def check_name(name: str) -> str:
+    """``name`` if it is a valid entry name (letters, digits, ``_ . -``; at most 64), else a CheckpointError."""
+    if not NAME_RE.match(name):
+        raise CheckpointError(f"zoo entry name {name!r}: use letters, digits, '_', '.' and '-' (at most 64, "
+                              "starting with a letter or digit)")
+    return name
+
+
+def is_ref(source: str | Path) -> bool:
+    """Whether ``source`` is a ``zoo:NAME`` reference."""
+    return isinstance(source, str) and source.startswith(PREFIX)
+
+
+def names(zoo: Path | None = None) -> list[str]:
+    """The entries of the zoo (folders with a card), sorted."""
+    zoo = zoo or root()
+    return sorted(p.name for p in zoo.iterdir() if (p / CARD).is_file()) if zoo.is_dir() else []
+
+
+def entry_dir(ref: str, zoo: Path | None = None) -> Path:
+    """The folder of ``zoo:NAME`` (or a bare NAME); a CheckpointError naming the known entries if there is none."""
+    name = ref[len(PREFIX):] if is_ref(ref) else ref
+    zoo = zoo or root()
+    folder = zoo / check_name(name)
+    if not (folder / CARD).is_file():
+        known = ", ".join(names(zoo)) or "none"
+        raise CheckpointError(f"no policy {name!r} in the zoo ({zoo}); entries: {known}")
+    return folder
+
+
+def is_entry(folder: Path) -> bool:
+    return (Path(folder) / CARD).is_file()
+
+
+def entry_of(source: str | Path) -> str | None:
+    """The entry's name if ``source`` is a zoo policy (``zoo:NAME``, an entry's folder or weights file), else None."""
+    if is_ref(source):
+        return str(source)[len(PREFIX):]
+    p = Path(source)
+    folder = p if p.is_dir() else p.parent
+    return folder.name if is_entry(folder) else None
+
+
+def read_card(folder: Path) -> dict:
+    """An entry's card; a CheckpointError if it is missing, not JSON, or not a zoo card of this format."""
+    path = Path(folder) / CARD
+    try:
+        card = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{path}: not a readable zoo card ({e})") from None
+    if not isinstance(card, dict) or card.get("format") != FORMAT or not card.get("stages"):
+        raise CheckpointError(f"{path}: not a zoo card of format {FORMAT} with its stages")
+    return card
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _stage_of(card: dict, file: str) -> tuple[int, dict]:
+    for k, stage in enumerate(card["stages"]):
+        if stage["file"] == file:
+            return k, stage
+    raise CheckpointError(f"{file}: not a weights file of zoo entry {card.get('name')!r}")
+
+
+def read_weights(path: Path, stage: dict, map_location: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+    """An actor's weights (tensors only), checked against the card's checksum."""
+    if sha256(path) != stage.get("sha256"):
+        raise CheckpointError(f"{path}: its checksum differs from the card's (a changed or damaged file)")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # any unreadable file is one CheckpointError line
+        raise CheckpointError(f"{path}: not readable as weights ({str(e).splitlines()[0][:200]})") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{path}: holds more than tensors")
+    return state
+
+
+def read_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict:
+    """A zoo weights file as a checkpoint: ``actor``, ``config`` (the stage's), ``state`` (its history, frames,
+    wall time) and ``zoo`` (the entry's name and stage index)."""
+    path = Path(path)
+    card = read_card(path.parent)
+    k, stage = _stage_of(card, path.name)
+    state = {"history": stage.get("history", []), "frames": stage.get("frames"), "wall_s": stage.get("wall_s")}
+    return {"actor": read_weights(path, stage, map_location), "config": stage["config"], "state": state,
+            "zoo": {"name": card["name"], "stage": k}}
+
+
+def policy_file(folder: Path) -> Path:
+    """The policy's weights file of an entry (its last stage)."""
+    return Path(folder) / read_card(folder)["stages"][-1]["file"]
+
+
+def materialise(folder: Path, dest: Path) -> Path:
+    """An entry as run folders under ``dest``, for code that reads runs (``microbot reproduce``): a chain becomes
+    ``dest/<k>-<stage>/`` per stage, a single run ``dest`` itself; each with ``checkpoints/final.pt`` (actor, config,
+    state), ``config.yaml`` and ``summary.json``. Returns the policy's run folder."""
+    card = read_card(folder)
+    chain = len(card["stages"]) > 1
+    last = dest
+    for k, stage in enumerate(card["stages"]):
+        run = dest / f"{k + 1}-{stage['name']}" if chain else dest
+        (run / "checkpoints").mkdir(parents=True, exist_ok=True)
+        torch.save(read_checkpoint(Path(folder) / stage["file"]), run / "checkpoints" / "final.pt")
+        (run / "config.yaml").write_text(config.to_yaml(stage["config"]))
+        (run / "summary.json").write_text(json.dumps({"name": stage["name"], "zoo": card["name"],
+                                                      "frames": stage.get("frames"), "wall_s": stage.get("wall_s"),
+                                                      "history": stage.get("history", [])}, indent=1))
+        last = run
+    return last
