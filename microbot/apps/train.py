@@ -85,7 +85,9 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     try:
         if device.type == "cuda":
             torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
-        return _train(cfg, device, run, start, progress, origin or {"recipe": cfg.name, "overrides": None})
+        origin = origin or {"recipe": cfg.name, "overrides": None}
+        now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
+        return _train(cfg, device, run, start, progress, now)
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
 
@@ -153,6 +155,7 @@ def _finite(*modules: torch.nn.Module) -> bool:
 
 
 def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict) -> Path:
+    """The training proper; ``origin`` is the provenance collected at the start."""
     ranks, main = distributed.world_size(), distributed.is_main()
     seed = distributed.rank_seed(cfg.seed)  # the env's and the sampling's; rank 0 (or one process): cfg.seed
     torch.manual_seed(seed)
@@ -342,9 +345,9 @@ def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.devic
     path = run / "summary.json"
     old = read_json(path)  # keep what evaluation added
     old = old if isinstance(old, dict) else {}
-    now = provenance.collect(origin["recipe"], origin["overrides"], device)
     if "provenance" in old:
-        summary["resumes"] = [*old.get("resumes", []), {k: now[k] for k in ("started", "machine", "commit")}]
+        if old["provenance"].get("started") != origin["started"]:
+            summary["resumes"] = [*old.get("resumes", []), {k: origin[k] for k in ("started", "machine", "commit")}]
     else:
-        summary["provenance"] = now
+        summary["provenance"] = origin
     write_json(path, {**old, **summary})
