@@ -13,6 +13,10 @@ paper-faithful recipes/chain.yaml), ``ablation`` (step 4 alone, chain_fast's set
 (chain_fast with a 1.2 mm MR), ``flow``/``flow_velocity`` (flow_1mm_s from ``ours``). A missing run is trained
 once and reused where training can run at that scale (``smoke``: tiny sizes on a CPU; ``full``: sized for one
 H100, trained only on a GPU); otherwise the item's rows say which command would make it.
+
+From the zoo (``zoo``: ``microbot reproduce --zoo``): each kind reads the zoo's entry ``ZOO_ENTRIES[kind]`` of its
+seed (``ours``: ``chain_fast-s<seed>``, else the CPU ``quickstart-s<seed>``), unpacked into ``OUT/zoo-runs``, and
+trains nothing; a kind without its entry is reported as not in the zoo, with the GPU part that would fill it.
 """
 from __future__ import annotations
 
@@ -26,7 +30,7 @@ import torch
 from microbot.apps.chain import train_chain
 from microbot.apps.train import train
 from microbot.recipes import ChainConfig, load_recipe
-from microbot.runs import has_run
+from microbot.runs import has_run, zoo
 
 TINY = ["env.num_worlds=8", "ppo.rollout_steps=4", "ppo.minibatch_size=32", "ppo.epochs=1", "ppo.total_frames=64",
         "log.tensorboard=false", "log.mcap=false", "eval.n=4", "eval.heatmap=false", "env.device=cpu"]
@@ -38,6 +42,14 @@ ABLATION = ["stage.reward=log_progress", "stage.reward_scale=1.0", "stage.reward
             "ppo.total_frames=309329920"]
 # Supp. Fig. 11: a longer MR, aspect ratio 3 (the wall-contact shortcut is tested for the default MR only)
 OTHER_MR = ["env.mr.length=1.2e-3", "env.mr.diameter=4.0e-4", "env.wall_contacts=true"]
+# the zoo entries a kind reads (``<name>-s<seed>``), best first
+ZOO_ENTRIES = {"ours": ("chain_fast", "quickstart"), "paper": ("chain",), "ablation": ("ablation",),
+               "other_mr": ("other_mr",), "flow": ("flow",), "flow_velocity": ("flow_velocity",)}
+# what fills a kind's entries: the part of benchmarks/gpu_session.sh and its device time on one H100 (estimates from
+# BENCHMARKS.md's chain_fast timings: ~183 s of training plus start-up and the zoo's evaluation)
+GPU_PARTS = {"ours": ("ours", "~5 min"), "paper": ("paper", "~5-6 min (not yet measured)"),
+             "ablation": ("ablation", "~5 min"), "other_mr": ("other_mr", "~5 min"), "flow": ("flow", "~2 min"),
+             "flow_velocity": ("flow_velocity", "~2 min")}
 
 
 @dataclass(frozen=True)
@@ -94,6 +106,9 @@ class Context:
     device: str = "cpu"
     log: Callable[[str], None] = print
     trained: dict = field(default_factory=dict)
+    zoo: Path | None = None  # read the policies from this zoo (train nothing)
+    flags: str = ""  # how the runs were chosen (--runs, --zoo, --seeds), repeated in every row's command
+    used: set = field(default_factory=set)  # the policies the current item read (``zoo:NAME`` or ``<kind>-s<seed>``)
 
     @property
     def figures(self) -> Path:
@@ -104,17 +119,50 @@ class Context:
         return self.out / "mcap"
 
     def command(self, item: str) -> str:
-        return f"microbot reproduce --scale {self.scale.name} --only {item} --out {self.out}"
+        return f"microbot reproduce --scale {self.scale.name} --only {item} --out {self.out}{self.flags}"
 
     def can_train(self) -> bool:
-        return self.scale.tiny or torch.cuda.is_available()
+        return self.zoo is None and (self.scale.tiny or torch.cuda.is_available())
 
     def run(self, kind: str, seed: int) -> Path | None:
         """The trained run ``kind``-s``seed`` (its stage-4 folder for a chain), training it if it can."""
         key = (kind, seed)
         if key not in self.trained:
-            self.trained[key] = self._run(kind, seed)
+            self.trained[key] = self._from_zoo(kind, seed) if self.zoo is not None else self._run(kind, seed)
+        if self.trained[key] is not None:
+            self.used.add(self.label(kind, seed))
         return self.trained[key]
+
+    def zoo_entry(self, kind: str, seed: int) -> str | None:
+        """The zoo entry that stands for ``kind``-s``seed`` (None: none in the zoo)."""
+        have = set(zoo.names(self.zoo))
+        return next((f"{n}-s{seed}" for n in ZOO_ENTRIES.get(kind, ()) if f"{n}-s{seed}" in have), None)
+
+    def label(self, kind: str, seed: int) -> str:
+        """How a report names the policy of ``kind``-s``seed``."""
+        entry = self.zoo_entry(kind, seed) if self.zoo is not None else None
+        return f"zoo:{entry}" if entry else f"{kind}-s{seed}"
+
+    def fingerprint(self, kind: str, seed: int) -> str:
+        """What identifies the policy an item would read (an item is redone when this changes)."""
+        if self.zoo is not None:
+            entry = self.zoo_entry(kind, seed)
+            return f"zoo:{entry}:{zoo.read_card(self.zoo / entry)['stages'][-1]['sha256'][:16]}" if entry else "none"
+        done = final_folder(self.runs / f"{kind}-s{seed}")
+        if done is None:
+            return "none"
+        st = (done / "checkpoints" / "final.pt").stat()
+        return f"{done}:{st.st_size}:{st.st_mtime_ns}"
+
+    def _from_zoo(self, kind: str, seed: int) -> Path | None:
+        entry = self.zoo_entry(kind, seed)
+        if entry is None:
+            self.log(f"{kind}-s{seed}: not in the zoo ({self.zoo})")
+            return None
+        folder = self.zoo / entry
+        dest = self.out / "zoo-runs" / f"{entry}-{zoo.read_card(folder)['stages'][-1]['sha256'][:12]}"
+        done = final_folder(dest)
+        return done if done is not None else zoo.materialise(folder, dest)
 
     def _run(self, kind: str, seed: int) -> Path | None:
         folder = self.runs / f"{kind}-s{seed}"

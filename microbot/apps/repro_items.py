@@ -16,7 +16,7 @@ from microbot.apps.evaluate import final_distances, heatmap, rollout
 from microbot.apps.follow import run_trajectory
 from microbot.apps.navigate import navigate_recipe
 from microbot.apps.navigate_dynamic import run_recipe
-from microbot.apps.repro_base import Context, Row, mean_std, seeds, stage_folders
+from microbot.apps.repro_base import GPU_PARTS, ZOO_ENTRIES, Context, Row, mean_std, seeds, stage_folders
 from microbot.apps.repro_rig import image_map_navigation, sim_to_real, tune_stable_pid
 from microbot.curriculum import StageConfig
 from microbot.recipes import load_navigation, load_trajectory
@@ -72,7 +72,7 @@ def curriculum(ctx: Context, kind: str, label: str) -> tuple[list[Row], list[str
     cmd, n = ctx.command(f"curriculum_{kind}"), seeds(len(per_seed))
     if not per_seed:
         return [Row(f"Fig. 3b, {label}", "470.6 → 222.4 → 135 → 29.8 µm (rig, n = 20)", "not run", "", cmd,
-                    "needs the trained chain: " + _train_hint(kind))], []
+                    "needs the trained chain: " + _train_hint(ctx, kind))], []
     stages = list(zip(*per_seed))
     norm = [s[0] / 20e3 for s in per_seed]  # step 1 normalised over the 20-mm ROI (Fig. 2d)
     rows = [
@@ -133,7 +133,7 @@ def ablation(ctx: Context):
     return [Row("Curriculum ablation: step 4 alone vs after steps 1-3 (same frames and seeds)",
                 "(no ablation in the paper)", f"alone {mean_std(alone)} µm vs chained {mean_std(chained)} µm",
                 seeds(len(alone)), ctx.command("ablation"),
-                "" if alone else "needs the ablation runs: " + _train_hint("ablation"))], []
+                "" if alone else "needs the ablation runs: " + _train_hint(ctx, "ablation"))], []
 
 
 def rl_vs_pid(ctx: Context):
@@ -202,6 +202,7 @@ def navigation(ctx: Context):
     rows, figures = [], []
     folder = ctx.run("ours", ctx.scale.seeds[0])
     policy = str(folder) if folder is not None else "pid"
+    name = ctx.label("ours", ctx.scale.seeds[0]) if folder is not None else "pid"
     out = ctx.mcap
     for name, item in (("nav_vessel_phantom", "Fig. 5 vessel phantom"), ("nav_two_cylinders", "Fig. 6b two cylinders"),
                        ("nav_channel_3d", "Fig. 6c 3D channel")):
@@ -211,24 +212,24 @@ def navigation(ctx: Context):
         plots.navigation(path, np.asarray(r["path_mm"]), np.asarray(r["positions_mm"]), item)
         figures.append(path.name)
         rows.append(_nav_row(item, r["success_fraction"], min(r["clearance_mm_min"]), r["entered_occupied_cells"],
-                             r["time_s"][0], policy, ctx.command("navigation")))
+                             r["time_s"][0], name, ctx.command("navigation")))
     r = image_map_navigation(ctx, policy)
     figures += r.pop("figures")
     rows.append(_nav_row("Fig. 6d-f 2D map from a top-camera image (80 x 80, dilated), A*", r["success"],
-                         r["clearance_mm"], r["entered"], r["time_s"], policy, ctx.command("navigation")))
+                         r["clearance_mm"], r["entered"], r["time_s"], name, ctx.command("navigation")))
     for name, item in (("nav_dynamic_one", "Fig. 6g one moving obstacle"),
                        ("nav_dynamic", "Fig. 6h,i D* Lite, two moving + one static")):
         cfg = load_navigation(name, list(ctx.scale.dyn_overrides))
         r = run_recipe(cfg, policy, out, device=ctx.device)
         rows.append(_nav_row(item, float(r["success"]), r["clearance_mm_min"], r["entered_occupied_cells"],
-                             r["time_s"], policy, ctx.command("navigation")))
+                             r["time_s"], name, ctx.command("navigation")))
     return rows, figures
 
 
 def _nav_row(item, success, clearance_mm, entered, time_s, policy, cmd) -> Row:
     t = f"{time_s:.2f} s" if time_s is not None else "not reached"
     return Row(f"{item}: success, min clearance, occupied cells entered, time", "qualitative",
-               f"{100 * success:.0f} %, {clearance_mm:.2f} mm, {entered}, {t}", f"1 run ({Path(policy).name})", cmd)
+               f"{100 * success:.0f} %, {clearance_mm:.2f} mm, {entered}, {t}", f"1 run ({policy})", cmd)
 
 
 def flow(ctx: Context):
@@ -250,7 +251,8 @@ def flow(ctx: Context):
             rows.append(Row(f"Fig. 3g: final error in pulsatile flow at {speed * 1e3:g} mm/s, {label} the velocity "
                             "input (trained at 1 mm/s)", f"{paper} (rig, n = 30)",
                             f"{mean_std(got)} µm" if got else "not run", f"{seeds(len(got))}, {ctx.scale.flow_n} "
-                            "targets", ctx.command("flow"), "" if got else "needs the flow runs: " + _train_hint(kind)))
+                            "targets", ctx.command("flow"),
+                            "" if got else "needs the flow runs: " + _train_hint(ctx, kind)))
     return rows, []
 
 
@@ -260,7 +262,7 @@ def other_mr(ctx: Context):
     return [Row("Supp. Fig. 11: another MR (1.2 mm x 0.4 mm), retrained, step-4 error on 4-mm targets",
                 "other sizes retrained (qualitative)", f"{mean_std(heads)} µm" if heads else "not run",
                 seeds(len(heads)), ctx.command("other_mr"),
-                "" if heads else "needs the run: " + _train_hint("other_mr"))], []
+                "" if heads else "needs the run: " + _train_hint(ctx, "other_mr"))], []
 
 
 def sim2real(ctx: Context):
@@ -278,7 +280,12 @@ def sim2real(ctx: Context):
         r["figures"]
 
 
-def _train_hint(kind: str) -> str:
+def _train_hint(ctx: Context, kind: str) -> str:
+    if ctx.zoo is not None:
+        part, time = GPU_PARTS[kind]
+        names = " or ".join(f"{n}-s<seed>" for n in ZOO_ENTRIES[kind])
+        return (f"not in the zoo ({names}): on one GPU, `bash benchmarks/gpu_session.sh OUT {part}:<seed>` ({time} "
+                "of device time per seed) trains it and adds the entry")
     item = next(name for name, runs in RUNS.items() if any(k == kind for k, _ in runs))
     return f"train it on a GPU (microbot reproduce --scale full --only {item}) or pass --runs with {kind}-s<seed>"
 

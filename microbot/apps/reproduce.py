@@ -20,9 +20,11 @@ from microbot.runs import distributed
 
 def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list[str] | None = None,
               runs: Path | None = None, device: str = "cpu", force: bool = False,
-              log: Callable[[str], None] = print, seeds: list[int] | None = None) -> Path | None:
+              log: Callable[[str], None] = print, seeds: list[int] | None = None,
+              zoo_dir: Path | None = None) -> Path | None:
     """Run the items (all, or ``only``), then write ``out/report.md``; returns its path (None on ranks but 0).
-    ``seeds`` replaces the scale's seeds of the trained runs (``<kind>-s<seed>``)."""
+    ``seeds`` replaces the scale's seeds of the trained runs (``<kind>-s<seed>``); ``zoo_dir`` reads the policies
+    from that zoo instead (nothing is trained). An item done before is redone when the policies it reads change."""
     if scale not in SCALES:
         raise ValueError(f"scale must be one of {', '.join(SCALES)}, got {scale!r}")
     if seeds is not None and (not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0):
@@ -30,11 +32,15 @@ def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list
     unknown = sorted(set(only or []) - set(ITEMS))
     if unknown:
         raise ValueError(f"unknown item(s) {unknown}; choose from {', '.join(ITEMS)}")
+    if zoo_dir is not None and runs is not None:
+        raise ValueError("--zoo and --runs exclude each other: the policies come from one or the other")
     out = Path(out)
     if not distributed.is_main():
         log = lambda message: None  # rank 0 tells
     sizes = SCALES[scale] if seeds is None else dataclasses.replace(SCALES[scale], seeds=tuple(seeds))
-    ctx = Context(sizes, out, Path(runs) if runs else out / "runs", device, log)
+    flags = (f" --runs {runs}" if runs else "") + (" --zoo" if zoo_dir is not None else "") + (
+        f" --seeds {' '.join(map(str, seeds))}" if seeds is not None else "")
+    ctx = Context(sizes, out, Path(runs) if runs else out / "runs", device, log, zoo=zoo_dir, flags=flags)
     for d in (out / "items", ctx.figures, ctx.mcap, ctx.runs):
         d.mkdir(parents=True, exist_ok=True)
     todo = [name for name in ITEMS if not (only and name not in only)]
@@ -50,31 +56,43 @@ def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list
     for name in todo:
         fn = ITEMS[name]
         path = out / "items" / f"{name}.json"
-        if path.is_file() and not force:
-            log(f"{name}: done before (delete {path} to redo)")
+        inputs = _inputs(ctx, name)
+        done = read_json(path)
+        if isinstance(done, dict) and done.get("inputs") == inputs and not force:
+            log(f"{name}: done before with the same policies (--force redoes it)")
             continue
         t = time.perf_counter()
         log(f"{name} ...")
+        ctx.used = set()
         rows, figures = fn(ctx)
         write_json(path, {"item": name, "scale": scale, "seconds": round(time.perf_counter() - t, 1),
-                          "rows": [r.__dict__ for r in rows], "figures": figures})
+                          "inputs": inputs, "policies": sorted(ctx.used), "rows": [r.__dict__ for r in rows],
+                          "figures": figures})
         log(f"{name}: {len(rows)} rows in {time.perf_counter() - t:.0f} s")
     return write_report(out, scale)
+
+
+def _inputs(ctx: Context, item: str) -> dict:
+    """What an item's result depends on: the scale, the seeds and the policies it reads (their fingerprints)."""
+    kinds = {f"{kind}-s{seed}": ctx.fingerprint(kind, seed) for kind, count in RUNS[item]
+             for seed in ctx.scale.seeds[:count]}
+    return {"scale": ctx.scale.name, "seeds": list(ctx.scale.seeds), "policies": kinds}
 
 
 def write_report(out: Path, scale: str) -> Path:
     """``out/report.md`` from every ``out/items/*.json`` (in the order of the items)."""
     lines = [f"# Reproduction report (scale {scale})", "",
-             "| paper item | paper value | ours | n | command |", "|---|---|---|---|---|"]
+             "| paper item | paper value | ours | n | policy | command |", "|---|---|---|---|---|---|"]
     figures, notes, seconds = [], [], {}
     for name in ITEMS:
         data = read_json(out / "items" / f"{name}.json")
         if not isinstance(data, dict):
-            lines.append(f"| {name} | | not run | | `microbot reproduce --scale {scale} --only {name}` |")
+            lines.append(f"| {name} | | not run | | | `microbot reproduce --scale {scale} --only {name}` |")
             continue
         seconds[name] = data.get("seconds")
+        policies = ", ".join(data.get("policies", [])) or "none"
         for r in data["rows"]:
-            lines.append(f"| {r['item']} | {r['paper']} | {r['ours']} | {r['n']} | `{r['command']}` |")
+            lines.append(f"| {r['item']} | {r['paper']} | {r['ours']} | {r['n']} | {policies} | `{r['command']}` |")
             if r.get("note"):
                 notes.append(f"- **{r['item']}**: {r['note']}")
         figures += data.get("figures", [])

@@ -175,7 +175,9 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
     elif "init" in start:
         ck = start["init"]
         src, dst = checkpoint_config(ck, cfg.init_from).env.obs.layout(), cfg.env.obs.layout()
-        load_widened(actor, ck["actor"], src, dst), load_widened(critic, ck["critic"], src, dst)
+        load_widened(actor, ck["actor"], src, dst)
+        if "critic" in ck:  # a zoo policy holds its actor only: the critic then starts afresh
+            load_widened(critic, ck["critic"], src, dst)
     weights = [*actor.parameters(), *critic.parameters()]
     distributed.broadcast_(weights)  # every rank starts from rank 0's weights
     update = make_update(loss_fn, optim, cfg.ppo, device, average_grads=distributed.average_ if ranks > 1 else None)

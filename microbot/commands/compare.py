@@ -10,7 +10,7 @@ from microbot.jsonio import strict
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("run", help="a run folder (logs/<run>) or a checkpoint .pt")
+    parser.add_argument("run", help="a run folder (logs/<run>), a checkpoint .pt, or zoo:NAME")
     parser.add_argument("--out", help="write compare.json and figures here (default: the run folder)")
     parser.add_argument("--n", type=int, default=10, help="episodes per test (paper: 10)")
     parser.add_argument("--distance-mm", type=float, default=4.0, help="rise-time target distance (mm)")

@@ -12,7 +12,7 @@ from microbot.runs import checkpoint_config, distributed, load_checkpoint, migra
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("run", help="a run folder (logs/<run>) or a checkpoint .pt")
+    parser.add_argument("run", help="a run folder (logs/<run>), a checkpoint .pt, or zoo:NAME")
     parser.add_argument("overrides", nargs="*", help="dotted overrides of the run's config, e.g. eval.n=500")
     parser.add_argument("--out", help="write eval.json and figures here (default: the run folder)")
     parser.add_argument("--device", help="cpu | cuda | cuda:N (default: the run's)")

@@ -12,7 +12,7 @@ from microbot.jsonio import strict
 def add_arguments(parser) -> None:
     parser.add_argument("trajectory", help="traj_spiral, traj_scurve, ... (recipes/trajectories) or a .yaml path")
     parser.add_argument("overrides", nargs="*", help="dotted key=value overrides of the trajectory recipe")
-    parser.add_argument("--policy", default="pid", help="a run folder, a checkpoint .pt, or pid (default)")
+    parser.add_argument("--policy", default="pid", help="a run folder, a checkpoint .pt, zoo:NAME, or pid (default)")
     parser.add_argument("--out", default=".", help="folder for <name>.json and <name>.mcap (default: here)")
     parser.add_argument("--field-model", default="paper", help="the PID's world (a run uses its own)")
     parser.add_argument("--device", default="cpu")

@@ -17,7 +17,7 @@ from microbot.recipes import DynamicNavConfig, load_navigation
 def add_arguments(parser) -> None:
     parser.add_argument("recipe", nargs="?", help="recipes/navigation/<name> (e.g. nav_two_cylinders) or a .yaml path")
     parser.add_argument("overrides", nargs="*", help="dotted key=value overrides of the navigation recipe")
-    parser.add_argument("--policy", default="pid", help="a run folder, a checkpoint .pt, or pid (default)")
+    parser.add_argument("--policy", default="pid", help="a run folder, a checkpoint .pt, zoo:NAME, or pid (default)")
     parser.add_argument("--out", default=".", help="folder for <name>.json and <name>.mcap (default: here)")
     parser.add_argument("--no-replan", action="store_true", help="moving obstacles: follow the t = 0 plan only")
     parser.add_argument("--device", default="cpu")

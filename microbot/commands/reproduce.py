@@ -10,7 +10,7 @@ from microbot.apps.repro_base import SCALES
 from microbot.apps.repro_items import ITEMS
 from microbot.apps.reproduce import reproduce
 from microbot.errors import UserError
-from microbot.runs import distributed
+from microbot.runs import distributed, zoo
 
 
 def add_arguments(parser) -> None:
@@ -23,7 +23,17 @@ def add_arguments(parser) -> None:
     parser.add_argument("--device", default="cpu", help="device for the evaluations (default: cpu)")
     parser.add_argument("--seeds", type=int, nargs="+", metavar="S",
                         help="the seeds of the trained runs (default: the scale's: 0 1 2 at full, 0 otherwise)")
+    parser.add_argument("--zoo", nargs="?", const="", metavar="DIR",
+                        help="read the policies from the zoo (default: the packaged one; see `microbot policies`): "
+                             "ours = chain_fast-s<seed> (else quickstart-s<seed>), paper = chain-s<seed>, ...; "
+                             "trains nothing")
     parser.add_argument("--force", action="store_true", help="redo items that are done")
+
+
+def _zoo(arg: str | None) -> Path | None:
+    if arg is None:
+        return None
+    return Path(arg) if arg else zoo.root()
 
 
 def run(args) -> int:
@@ -31,7 +41,7 @@ def run(args) -> int:
         with distributed.session():  # torchrun: the runs train on every rank, then rank 0 runs the items
             report = reproduce(args.scale, Path(args.out), args.only, Path(args.runs) if args.runs else None,
                                args.device, args.force, log=lambda m: print(m, file=sys.stderr, flush=True),
-                               seeds=args.seeds)
+                               seeds=args.seeds, zoo_dir=_zoo(args.zoo))
     except ValueError as e:
         raise UserError(str(e)) from None
     if report is not None:

@@ -10,7 +10,7 @@ from microbot.jsonio import strict
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("run", help="a run folder or a checkpoint .pt")
+    parser.add_argument("run", help="a run folder, a checkpoint .pt, or a zoo policy zoo:NAME")
     parser.add_argument("--params", nargs="+", default=list(PARAMETERS), help=f"of {', '.join(PARAMETERS)}")
     parser.add_argument("--factors", nargs="+", type=float, default=[0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5],
                         help="test value / nominal")

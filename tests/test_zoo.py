@@ -1,0 +1,172 @@
+"""The policy zoo: ``microbot policies add`` makes an entry (weights + card with provenance and a held-out
+evaluation) from a run, a chain or a packed run; ``zoo:NAME`` loads it in every app, in the world it was trained in;
+bad input is one error that changes nothing; and every entry shipped in ``policies/`` loads, has a complete card and
+re-evaluates on this CPU in agreement with its card."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from microbot.apps.chain import train_chain
+from microbot.apps.evaluate import final_distances
+from microbot.apps.train import train
+from microbot.apps.zoo import add
+from microbot.commands import main as cli
+from microbot.errors import CheckpointError, RunDirError
+from microbot.recipes import ChainConfig, load_recipe
+from microbot.runs import actor_from, checkpoint_config, load_checkpoint, load_policy, zoo
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["env.field_model=paper", "env.num_worlds=4", "ppo.rollout_steps=4", "ppo.minibatch_size=16",
+        "ppo.epochs=1", "ppo.total_frames=16", "eval.n=4", "eval.heatmap=false", "eval.steps=3",
+        "log.mcap=false", "log.tensorboard=false", "env.device=cpu"]
+CARD_KEYS = {"format", "name", "policy", "training", "eval", "added", "stages"}
+TRAINING_KEYS = {"recipe", "overrides", "seed", "frames", "wall_s", "machine", "versions", "commit", "device",
+                 "device_name"}
+EVAL_KEYS = {"n", "seed", "steps", "target", "distance_m", "final_distance_um", "within_50um", "time_to_target",
+             "untrained_final_distance_um_mean", "device"}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    return train(load_recipe("quickstart", [*TINY, "env.obs.terms=[mr_pos,target_pos,target_error]"]),
+                 run=tmp_path_factory.mktemp("run") / "q", progress=False,
+                 origin={"recipe": "quickstart", "overrides": TINY})
+
+
+@pytest.fixture(scope="module")
+def entry(run, tmp_path_factory) -> Path:
+    return add(run, "quickstart-s0", into=tmp_path_factory.mktemp("zoo"), log=lambda m: None)
+
+
+def test_an_entry_holds_tensors_only_and_a_complete_card(entry, run):
+    card = zoo.read_card(entry)
+    assert set(card) >= CARD_KEYS and set(card["training"]) >= TRAINING_KEYS and set(card["eval"]) >= EVAL_KEYS
+    t, e = card["training"], card["eval"]
+    assert t["recipe"] == "quickstart" and t["overrides"] == TINY and t["seed"] == 0 and t["frames"] == 16
+    assert t["versions"]["torch"] == torch.__version__.split("+")[0] or t["versions"]["torch"] == torch.__version__
+    assert card["policy"]["observation"] == ["mr_pos", "target_pos", "target_error"]
+    assert card["policy"]["field_model"] == "paper" and card["policy"]["observation_width"] == 9
+    d = e["final_distance_um"]
+    assert e["n"] == 4 and e["seed"] == 12345 and d["median"] <= d["p95"] <= d["max"] and d["std"] > 0
+    assert e["within_50um"]["n"] == 4 and 0 <= e["within_50um"]["count"] <= 4
+    weights = torch.load(entry / "actor.pt", weights_only=True)
+    assert all(isinstance(v, torch.Tensor) for v in weights.values())
+    assert (entry / "actor.pt").stat().st_size <= zoo.MAX_BYTES
+    # the entry's weights are the run's actor, exactly
+    ck = load_checkpoint(run)
+    assert all(torch.equal(weights[k], v) for k, v in ck["actor"].items())
+
+
+def test_the_card_records_the_evaluation_it_ran(entry):
+    """Re-running the card's evaluation (same episodes, seed, device) gives the card's numbers."""
+    card = zoo.read_card(entry)
+    ck = load_checkpoint(f"{entry}")
+    cfg = checkpoint_config(ck)
+    d = final_distances(cfg, actor_from(cfg, ck["actor"]), "cpu").double() * 1e6
+    assert float(d.mean()) == pytest.approx(card["eval"]["final_distance_um"]["mean"], abs=0.01)
+
+
+def test_zoo_name_runs_in_the_apps_and_writes_outside_the_zoo(entry, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(zoo.ZOO_ENV, str(entry.parent))
+    monkeypatch.setenv("MICROBOT_LOGS", str(tmp_path / "logs"))
+    before = sorted(p.name for p in entry.iterdir())
+    source = load_policy("zoo:quickstart-s0")
+    assert source.observation.width == 9 and source.field_model == "paper" and not source.is_pid
+    assert cli(["eval", "zoo:quickstart-s0", "eval.n=2", "--no-figures"]) == 0
+    (out,) = (tmp_path / "logs").glob("eval-quickstart-s0-*")
+    assert json.loads((out / "eval.json").read_text())["n"] == 2
+    assert cli(["follow", "traj_spiral", "n=3", "max_steps=2", "--policy", "zoo:quickstart-s0",
+                "--out", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "traj_spiral.json").read_text())["policy"] == "zoo:quickstart-s0"
+    assert cli(["compare", "zoo:quickstart-s0", "--n", "2", "--steps", "3", "--random-steps", "3",
+                "--no-figures"]) == 0
+    assert list((tmp_path / "logs").glob("compare-quickstart-s0-*/compare.json"))
+    assert sorted(p.name for p in entry.iterdir()) == before  # nothing written into the zoo
+    assert cli(["policies"]) == 0
+    listed = capsys.readouterr().out
+    assert "quickstart-s0" in listed and "n=4" in listed
+
+
+def test_a_chain_keeps_every_stage_and_a_packed_run_adds_the_same(tmp_path):
+    chain = ChainConfig(name="c2", chain=["stage2_2d", "stage4_fixed_distance"], overrides=TINY)
+    stages = train_chain(chain, run=tmp_path / "c2", progress=False, origin={"recipe": "c2", "overrides": []})
+    e = add(tmp_path / "c2", "c2-s0", into=tmp_path / "zoo", log=lambda m: None)
+    card = zoo.read_card(e)
+    assert [s["name"] for s in card["stages"]] == ["stage2_2d", "stage4_fixed_distance"]
+    assert [s["file"] for s in card["stages"]] == ["stage1.pt", "actor.pt"]
+    first = load_checkpoint(e / "stage1.pt")
+    assert checkpoint_config(first).name == "stage2_2d" and first["zoo"] == {"name": "c2-s0", "stage": 0}
+    # as run folders again (reproduce reads those): every stage, in order, with its config and history
+    last = zoo.materialise(e, tmp_path / "again")
+    assert last.name == "2-stage4_fixed_distance" and (tmp_path / "again" / "1-stage2_2d" / "config.yaml").is_file()
+    mine, theirs = load_checkpoint(last)["actor"], load_checkpoint(stages[-1])["actor"]
+    assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
+    packed = tmp_path / "c2.tar.gz"
+    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "pack_runs.py"), str(packed), str(tmp_path / "c2")],
+                   check=True, capture_output=True, timeout=120)
+    p = add(packed, "c2-packed", into=tmp_path / "zoo", log=lambda m: None)
+    assert zoo.read_card(p)["eval"] == {**card["eval"], "wall_s": zoo.read_card(p)["eval"]["wall_s"],
+                                        "machine": card["eval"]["machine"]}
+    assert [s["sha256"] for s in zoo.read_card(p)["stages"]] == [s["sha256"] for s in card["stages"]]
+
+
+def test_bad_input_is_one_error_that_changes_nothing(entry, run, tmp_path, capsys):
+    snapshot = {p.name: p.read_bytes() for p in entry.iterdir()}
+    with pytest.raises(RunDirError, match="already exists"):
+        add(run, entry.name, into=entry.parent, log=lambda m: None)
+    with pytest.raises(CheckpointError, match="name"):
+        add(run, "../escape", into=entry.parent, log=lambda m: None)
+    with pytest.raises(CheckpointError, match="no finished run"):
+        add(tmp_path, "empty", into=entry.parent, log=lambda m: None)
+    assert {p.name: p.read_bytes() for p in entry.iterdir()} == snapshot
+    assert not [p for p in entry.parent.iterdir() if p.name.startswith(".")]  # no temporary folder left behind
+    assert cli(["policies", "show", "no-such-policy", "--zoo", str(entry.parent)]) == 2
+    assert "no policy 'no-such-policy'" in capsys.readouterr().err
+
+
+def test_a_changed_weights_file_is_refused(entry, tmp_path):
+    bad = tmp_path / "zoo" / entry.name
+    shutil.copytree(entry, bad)
+    w = torch.load(bad / "actor.pt", weights_only=True)
+    next(iter(w.values())).add_(1.0)
+    torch.save(w, bad / "actor.pt")
+    with pytest.raises(CheckpointError, match="checksum"):
+        load_checkpoint(bad)
+
+
+# --- the shipped zoo ---------------------------------------------------------------------------------------------
+SHIPPED = zoo.names(ROOT / "policies")
+RECHECK_N = 16  # held-out episodes re-evaluated per entry on this CPU
+
+
+def test_the_zoo_ships_policies():
+    assert SHIPPED, "policies/ holds no entry"
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_a_shipped_entry_loads_and_agrees_with_its_card(name):
+    folder = ROOT / "policies" / name
+    card = zoo.read_card(folder)
+    assert card["name"] == name and set(card) >= CARD_KEYS
+    assert set(card["training"]) >= TRAINING_KEYS and set(card["eval"]) >= EVAL_KEYS
+    assert card["training"]["commit"]["sha"], "a shipped policy names the commit that trained it"
+    assert sorted(p.name for p in folder.iterdir()) == sorted([zoo.CARD, *(s["file"] for s in card["stages"])])
+    for stage in card["stages"]:
+        assert (folder / stage["file"]).stat().st_size <= zoo.MAX_BYTES
+        load_checkpoint(folder / stage["file"])  # tensors only, checksum as on the card
+    ck = load_checkpoint(f"{zoo.PREFIX}{name}" if folder.parent == zoo.root() else folder)
+    cfg = checkpoint_config(ck)
+    assert cfg.env.obs.terms == card["policy"]["observation"] and cfg.seed == card["training"]["seed"]
+    small = replace(cfg, env=replace(cfg.env, device="cpu"), eval=replace(cfg.eval, n=RECHECK_N))
+    d = final_distances(small, actor_from(small, ck["actor"]), "cpu").double() * 1e6
+    e = card["eval"]["final_distance_um"]
+    # the mean of RECHECK_N episodes of the same task lies within 3 standard errors of the card's mean
+    assert abs(float(d.mean()) - e["mean"]) <= 3 * e["std"] / RECHECK_N ** 0.5, (float(d.mean()), e)
