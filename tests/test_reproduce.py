@@ -26,7 +26,7 @@ def test_every_item_has_rows_and_the_report_has_them(smoke):
         for row in data["rows"]:
             assert row["item"] in report and row["paper"] and row["ours"], (name, row)
             assert row["ours"] != "not run", (name, row)  # smoke trains every policy it needs
-    assert "| paper item | paper value | ours | n | command |" in report
+    assert "| paper item | paper value | ours | n | policy | command |" in report
 
 
 def test_figures_and_rollouts_are_written(smoke):

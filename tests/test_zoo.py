@@ -170,3 +170,29 @@ def test_a_shipped_entry_loads_and_agrees_with_its_card(name):
     e = card["eval"]["final_distance_um"]
     # the mean of RECHECK_N episodes of the same task lies within 3 standard errors of the card's mean
     assert abs(float(d.mean()) - e["mean"]) <= 3 * e["std"] / RECHECK_N ** 0.5, (float(d.mean()), e)
+
+
+def test_reproduce_reads_the_zoo_and_names_each_entry(tmp_path, capsys):
+    """``reproduce --zoo``: ``ours`` reads ``chain_fast-s<seed>`` (here a tiny two-stage chain), every row names the
+    entry, a kind the zoo lacks says which GPU part fills it, and an item is redone when its entry changes."""
+    chain = ChainConfig(name="chain_fast", chain=["stage2_2d", "stage4_fixed_distance"], overrides=TINY)
+    train_chain(chain, run=tmp_path / "cf", progress=False)
+    add(tmp_path / "cf", "chain_fast-s0", into=tmp_path / "zoo", log=lambda m: None)
+    out = tmp_path / "out"
+    args = ["reproduce", "--scale", "smoke", "--out", str(out), "--zoo", str(tmp_path / "zoo"),
+            "--only", "curriculum_ours", "curriculum_paper"]
+    assert cli(args) == 0
+    report = (out / "report.md").read_text()
+    ours = json.loads((out / "items" / "curriculum_ours.json").read_text())
+    assert ours["policies"] == ["zoo:chain_fast-s0"] and all(r["ours"] != "not run" for r in ours["rows"])
+    assert "| zoo:chain_fast-s0 |" in report and "--zoo" in ours["rows"][0]["command"]
+    paper = json.loads((out / "items" / "curriculum_paper.json").read_text())
+    assert paper["rows"][0]["ours"] == "not run" and "gpu_session.sh OUT paper:<seed>" in paper["rows"][0]["note"]
+    assert not (out / "runs").exists() or not any((out / "runs").iterdir())  # nothing trained
+    capsys.readouterr()
+    assert cli(args) == 0
+    assert "done before" in capsys.readouterr().err
+    add(tmp_path / "cf" / "1-stage2_2d", "chain_fast-s0", into=tmp_path / "zoo", overwrite=True, log=lambda m: None)
+    assert cli([*args[:-1]]) == 0  # the entry changed: curriculum_ours is redone (now a single stage: no chain)
+    redone = json.loads((out / "items" / "curriculum_ours.json").read_text())
+    assert redone["rows"][0]["ours"] == "not run"
