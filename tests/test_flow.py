@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from microbot.magnetics import ConstantActuation
-from microbot.sim import BatchedSim, MRParams, SimConfig
+from microbot.sim import BatchedSim, MRParams, MujocoSim, SimConfig
 from microbot.sim.flow import (
     SQUARE_CENTRE_TO_MEAN,
     DuctFlow,
@@ -18,6 +18,11 @@ from microbot.sim.flow import (
 
 CHANNEL = "channel"
 MR = MRParams()
+
+@pytest.fixture(scope="module", params=[BatchedSim, MujocoSim], ids=["warp", "mujoco"])
+def Sim(request):
+    """Each test runs on both physics backends (MuJoCo-Warp and MuJoCo's C engine)."""
+    return request.param
 
 
 def _cross_section_mean(flow: DuctFlow, n: int = 400) -> float:
@@ -113,9 +118,9 @@ def _still_model() -> ConstantActuation:
 
 
 @pytest.fixture(scope="module")
-def channel_sim() -> BatchedSim:
+def channel_sim(Sim) -> BatchedSim:
     flow = FlowConfig(mean_velocity=1e-3, rpm=0.0)
-    sim = BatchedSim(4, _still_model(), SimConfig(physics_dt=0.01, control_period=0.05, scene=CHANNEL, flow=flow))
+    sim = Sim(4, _still_model(), SimConfig(physics_dt=0.01, control_period=0.05, scene=CHANNEL, flow=flow))
     sim.buoyancy.fill_(MR.weight)  # neutrally buoyant
     return sim
 
@@ -133,16 +138,16 @@ def test_free_neutral_mr_drifts_at_local_flow_speed(channel_sim):
         sim.step()
     local = sim.flow.velocity(sim.position, sim.time)
     assert local[:, 0].min() > 0.3e-3
-    assert torch.allclose(sim.velocity[:, 0], local[:, 0], rtol=0.01)
+    assert torch.allclose(sim.velocity[:, 0].float(), local[:, 0].float(), rtol=0.01)
     assert sim.velocity[:, 1:].abs().max() < 1e-6
     assert sim.velocity[0, 0].item() == pytest.approx(SQUARE_CENTRE_TO_MEAN * 1e-3, rel=0.01)  # centre
     sim.drag_scale.fill_(1.0)
     sim.apply_params()
 
 
-def test_pulsing_flow_carries_mr_the_mean_distance_per_period():
+def test_pulsing_flow_carries_mr_the_mean_distance_per_period(Sim):
     flow = FlowConfig(mean_velocity=1e-3, rollers=2, rpm=30.0, duty=0.5, backflow=0.2)  # 1 Hz
-    sim = BatchedSim(2, _still_model(), SimConfig(physics_dt=0.01, control_period=0.05, scene=CHANNEL, flow=flow))
+    sim = Sim(2, _still_model(), SimConfig(physics_dt=0.01, control_period=0.05, scene=CHANNEL, flow=flow))
     sim.buoyancy.fill_(MR.weight)
     sim.flow.phase.copy_(torch.tensor([0.0, 0.5]))
     start = torch.tensor([[-4e-3, 0.0, 0.0]] * 2)

@@ -7,10 +7,15 @@ import pytest
 import torch
 
 from microbot.magnetics import ConstantActuation, dipole_wrench, field_at, gradient_at, load_field_model
-from microbot.sim import BatchedSim, MRParams, SimConfig
+from microbot.sim import BatchedSim, MRParams, MujocoSim, SimConfig
 
 MR = MRParams()
 FLOOR = -0.005
+
+@pytest.fixture(scope="module", params=[BatchedSim, MujocoSim], ids=["warp", "mujoco"])
+def Sim(request):
+    """Each test runs on both physics backends (MuJoCo-Warp and MuJoCo's C engine)."""
+    return request.param
 
 
 def _probe_model() -> ConstantActuation:
@@ -24,8 +29,8 @@ def _probe_model() -> ConstantActuation:
 
 
 @pytest.fixture(scope="module")
-def sim() -> BatchedSim:
-    return BatchedSim(4, _probe_model(), SimConfig(physics_dt=0.01, control_period=0.05))
+def sim(Sim) -> BatchedSim:
+    return Sim(4, _probe_model(), SimConfig(physics_dt=0.01, control_period=0.05))
 
 
 def _reset(sim, pos, axis):
@@ -89,9 +94,9 @@ def test_aligns_with_field_within_50ms(sim):
     assert (angle < 5.0).all()
 
 
-def test_rotation_follows_overdamped_closed_form():
+def test_rotation_follows_overdamped_closed_form(Sim):
     """Weak field: the angle obeys f_r dθ/dt = -|m||B| sin θ, i.e. tan(θ/2) = tan(θ0/2) exp(-|m||B| t / f_r)."""
-    sim = BatchedSim(1, _probe_model(), SimConfig(physics_dt=0.002, control_period=0.01))
+    sim = Sim(1, _probe_model(), SimConfig(physics_dt=0.002, control_period=0.01))
     b = 0.05e-3  # 50 uT along x: time constant f_r / (|m| B) ≈ 72 ms
     theta0 = math.radians(80)
     _reset(sim, [0.0, 0.0, 0.0], [math.cos(theta0), 0.0, math.sin(theta0)])
@@ -106,9 +111,9 @@ def test_rotation_follows_overdamped_closed_form():
         assert got == pytest.approx(expected, abs=math.radians(1.0))
 
 
-def test_wrench_equals_dipole_formula_from_field_model():
+def test_wrench_equals_dipole_formula_from_field_model(Sim):
     model = load_field_model("octomag")
-    sim = BatchedSim(3, model, SimConfig(physics_dt=0.01, control_period=0.01))
+    sim = Sim(3, model, SimConfig(physics_dt=0.01, control_period=0.01))
     pos = torch.tensor([[0.003, -0.002, 0.001], [-0.006, 0.004, -0.003], [0.0, 0.007, 0.002]])
     axis = torch.nn.functional.normalize(torch.tensor([[0.3, 0.4, 0.8], [1.0, 0.0, 0.0], [-0.2, 0.9, 0.1]]), dim=1)
     sim.reset(torch.ones(3, dtype=torch.bool), pos, axis)
@@ -133,9 +138,9 @@ def test_wrench_equals_dipole_formula_from_field_model():
                           atol=1e-2 * force.norm(dim=1).max().item())
 
 
-def test_force_uses_the_realigned_axis_after_a_field_flip():
+def test_force_uses_the_realigned_axis_after_a_field_flip(Sim):
     """After the field reverses, the MR turns in ~1 ms; over a 10 ms step the force must follow the new axis."""
-    sim = BatchedSim(1, _probe_model(), SimConfig(physics_dt=0.01, control_period=0.01))
+    sim = Sim(1, _probe_model(), SimConfig(physics_dt=0.01, control_period=0.01))
     _reset(sim, [0.0, 0.0, 0.0], [0.0, 0.0, -1.0])  # pointing down, field up: turns over at once
     sim.currents.zero_()
     sim.currents[:, 0] = 10e-3  # 10 mT up
@@ -155,8 +160,8 @@ def test_physics_dt_bound():
     assert SimConfig(physics_dt=0.01, control_period=0.05).substeps == 5
 
 
-def test_solver_iterations_reach_the_model_and_bad_ones_are_refused():
-    sim = BatchedSim(1, _probe_model(), SimConfig(solver_iterations=3, ls_iterations=2))
+def test_solver_iterations_reach_the_model_and_bad_ones_are_refused(Sim):
+    sim = Sim(1, _probe_model(), SimConfig(solver_iterations=3, ls_iterations=2))
     assert (sim.mjm.opt.iterations, sim.mjm.opt.ls_iterations) == (3, 2)
     for bad in (0, 2.5, -1):
         with pytest.raises(ValueError, match="solver_iterations"):

@@ -13,10 +13,15 @@ import torch
 from microbot import spec as S
 from microbot.magnetics import ConstantActuation, load_field_model
 from microbot.recipes import EnvConfig
-from microbot.sim import BatchedSim, MRParams, SimConfig, scene_path
+from microbot.sim import BatchedSim, MRParams, MujocoSim, SimConfig, scene_path
 
 MR = MRParams()
 WALL_X = 0.0125  # m, inner face of the container's +x wall (assets/scenes/workspace.xml)
+
+@pytest.fixture(scope="module", params=[BatchedSim, MujocoSim], ids=["warp", "mujoco"])
+def Sim(request):
+    """Each test runs on both physics backends (MuJoCo-Warp and MuJoCo's C engine)."""
+    return request.param
 
 
 def _push_x() -> ConstantActuation:
@@ -28,8 +33,8 @@ def _push_x() -> ConstantActuation:
     return ConstantActuation(f, g, name="push-x")
 
 
-def _run_against_wall(wall_contacts: bool) -> torch.Tensor:
-    sim = BatchedSim(2, _push_x(), SimConfig(wall_contacts=wall_contacts))
+def _run_against_wall(Sim, wall_contacts: bool) -> torch.Tensor:
+    sim = Sim(2, _push_x(), SimConfig(wall_contacts=wall_contacts))
     start = torch.tensor([[0.0115, 0.0, 0.0], [0.002, -0.003, -0.0045]])
     sim.reset(torch.ones(2, dtype=torch.bool), start, torch.tensor([[0.0, 0.0, 1.0]] * 2))
     sim.currents.zero_()
@@ -39,8 +44,8 @@ def _run_against_wall(wall_contacts: bool) -> torch.Tensor:
     return sim.position
 
 
-def test_walls_stop_the_mr_only_with_wall_contacts():
-    with_walls, without = _run_against_wall(True), _run_against_wall(False)
+def test_walls_stop_the_mr_only_with_wall_contacts(Sim):
+    with_walls, without = _run_against_wall(Sim, True), _run_against_wall(Sim, False)
     # held at the wall (radius facing it); pressed at ~5 mm/s the soft contact lets it in by up to ~55 um
     assert with_walls[0, 0] < WALL_X - MR.radius + 1e-4
     assert without[0, 0] > WALL_X + 1e-3  # passed through it
@@ -48,8 +53,8 @@ def test_walls_stop_the_mr_only_with_wall_contacts():
         assert pos[1, 2].item() == pytest.approx(-0.005 + MR.length / 2, abs=2e-5)  # standing on its end
 
 
-def test_only_planes_that_do_not_face_up_are_switched_off():
-    sim = BatchedSim(1, _push_x(), SimConfig(wall_contacts=False))
+def test_only_planes_that_do_not_face_up_are_switched_off(Sim):
+    sim = Sim(1, _push_x(), SimConfig(wall_contacts=False))
     m = sim.mjm
     off = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(m.ngeom) if m.geom_contype[g] == 0}
     assert off == {"wall_px", "wall_nx", "wall_py", "wall_ny", "oil_surface"}

@@ -15,7 +15,7 @@ from torchrl.envs import EnvBase
 
 from microbot import spec as S
 from microbot.magnetics import FieldModel, load_field_model, max_current
-from microbot.sim import BatchedSim, SimConfig
+from microbot.sim import SimConfig, make_batched_sim
 
 STARTS = ("roi", "floor")
 
@@ -67,7 +67,7 @@ class SimEAS(EnvBase):
         self.cfg = config or SimEASConfig()
         self.roi = roi or S.ROI()
         self.field_model = field_model or load_field_model(self.cfg.field_model)
-        self.sim = BatchedSim(num_worlds, self.field_model, self.cfg, device=device)
+        self.sim = make_batched_sim(num_worlds, self.field_model, self.cfg, device=device)
         W = num_worlds
         self.obs_noise = torch.full((W, 1), self.cfg.obs_noise_std, device=device)
         self._noisy = self.cfg.obs_noise_std > 0  # host-side flag: no device sync per step to test it

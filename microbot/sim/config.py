@@ -13,6 +13,7 @@ from microbot.sim.flow import FlowConfig
 from microbot.sim.physics import MRParams
 
 MAX_PHYSICS_DT = 0.02  # s: implicitfast + the exact alignment torque are checked stable up to here
+BACKENDS = ("auto", "warp", "mujoco")  # auto: MuJoCo-Warp on CUDA, MuJoCo's C engine on the CPU
 
 
 def scenes_dir() -> Path:
@@ -51,8 +52,14 @@ class SimConfig:
     # scene's MJCF <option>, MuJoCo's defaults 100 / 50; the solver stops early once it converges)
     solver_iterations: int | None = None
     ls_iterations: int | None = None
+    # the physics engine: warp (MuJoCo-Warp, batched kernels; the GPU path), mujoco (MuJoCo's C engine on a thread
+    # pool; CPU only, several times faster there) or auto (warp on CUDA, mujoco on the CPU). Same scene, field grid
+    # and wrench kernel on both (tests/test_backends.py)
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if not 0 < self.physics_dt <= MAX_PHYSICS_DT + 1e-12:
             raise ValueError(f"physics_dt must be in (0, {MAX_PHYSICS_DT}] s (stability is checked up to there), "
                              f"got {self.physics_dt}")
@@ -69,6 +76,15 @@ class SimConfig:
             if v is not None and not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"{name} must be a whole number >= 1 (or None: the scene's value), got {v!r}")
         scene_path(self.scene)
+
+    def engine(self, device_type: str) -> str:
+        """The backend that runs on a device of type ``device_type`` (``cpu`` or ``cuda``)."""
+        if self.backend == "auto":
+            return "warp" if device_type == "cuda" else "mujoco"
+        if self.backend == "mujoco" and device_type != "cpu":
+            raise ValueError("backend mujoco runs on the CPU: use device cpu with it, or backend warp (or auto) on "
+                             "a GPU")
+        return self.backend
 
     @property
     def substeps(self) -> int:
