@@ -25,7 +25,7 @@ import torch
 
 from microbot.control import PIDController
 from microbot.magnetics import load_field_model
-from microbot.sim import BatchedSim, SimConfig
+from microbot.sim import SimConfig, make_batched_sim
 from microbot.sim import config as sim_config
 
 
@@ -47,11 +47,13 @@ def episodes(n: int, steps: int, seed: int, floor_share: float) -> tuple[torch.T
 
 
 def run(dt: float, pos, axis, amps, model, device, targets=None,
-        kd: float = 20.0, iterations: int | None = None) -> tuple[torch.Tensor, torch.Tensor, float]:
+        kd: float = 20.0, iterations: int | None = None, backend: str = "auto",
+        ) -> tuple[torch.Tensor, torch.Tensor, float]:
     """End positions (n, 3) m, whether each episode touched the floor (n,), seconds per batch. With
     ``targets`` (n, 3) m the PID drives (on the sim's own baked field), else ``amps`` (steps, n, 8) A."""
-    cfg = SimConfig(physics_dt=dt, control_period=0.05, solver_iterations=iterations, ls_iterations=iterations)
-    sim = BatchedSim(pos.shape[0], model, cfg, device=device)
+    cfg = SimConfig(physics_dt=dt, control_period=0.05, solver_iterations=iterations, ls_iterations=iterations,
+                    backend=backend)
+    sim = make_batched_sim(pos.shape[0], model, cfg, device=device)
     sim.reset(torch.ones(pos.shape[0], dtype=torch.bool, device=device), pos.to(device), axis.to(device))
     pid = PIDController(sim.grid, kd=kd, dt=0.05) if targets is not None else None
     floor = torch.zeros(pos.shape[0], dtype=torch.bool, device=device)
@@ -82,6 +84,8 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, nargs="+", default=[0],
                     help="MuJoCo solver and line-search iterations of the runs under test (0: the scene's); the "
                          "reference keeps the scene's")
+    ap.add_argument("--backend", choices=("auto", "warp", "mujoco"), default="auto",
+                    help="physics engine of every run (SimConfig.backend)")
     ap.add_argument("--out")
     a = ap.parse_args()
     sim_config.MAX_PHYSICS_DT = max(sim_config.MAX_PHYSICS_DT, *a.dts)  # the study is what sets that bound
@@ -93,10 +97,10 @@ def main() -> None:
     if a.mode == "pid":
         lo, hi = torch.tensor([-0.008, -0.008, -0.004]), torch.tensor([0.008, 0.008, 0.004])
         targets = lo + torch.rand(a.n, 3, generator=g) * (hi - lo)
-    ref, floor, ref_s = run(a.reference, pos, axis, amps, model, device, targets, a.kd)
+    ref, floor, ref_s = run(a.reference, pos, axis, amps, model, device, targets, a.kd, backend=a.backend)
     rows = []
     for dt, it in ((dt, it) for dt in a.dts for it in a.iterations):
-        end, _, s = run(dt, pos, axis, amps, model, device, targets, a.kd, it or None)
+        end, _, s = run(dt, pos, axis, amps, model, device, targets, a.kd, it or None, a.backend)
         err = (end - ref).norm(dim=-1) * 1e6
         row = {"mode": a.mode, "physics_dt_s": dt, "substeps": round(0.05 / dt), "solver_iterations": it or "scene",
                "n": a.n, "steps": a.steps,
@@ -107,6 +111,7 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row), flush=True)
     result = {"reference_dt_s": a.reference, "reference_seconds": round(ref_s, 3), "device": str(device),
+              "backend": a.backend,
               "rows": rows}
     if a.out:
         with open(a.out, "w") as f:

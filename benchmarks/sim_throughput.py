@@ -4,6 +4,7 @@
     python benchmarks/sim_throughput.py --device cpu --worlds 1 16 64
     python benchmarks/sim_throughput.py --worlds 131072 --walls on off   # env.wall_contacts, side by side
     python benchmarks/sim_throughput.py --worlds 131072 --iterations 0 1 3   # solver iterations (0: the scene's)
+    python benchmarks/sim_throughput.py --device cpu --backends warp mujoco --worlds 16 128 1024 4096  # side by side
 
 Reports, per size: the bare BatchedSim control step (graph replay on CUDA) and the full TorchRL
 ``env.step`` path (action clamp, latency buffer, observation, reward, TensorDict), as env-steps/s and
@@ -51,7 +52,7 @@ def bench(n: int, device: torch.device, cfg: SimEASConfig, steps: int) -> dict:
     env_s = (time.perf_counter() - t) / steps
     sub = cfg.substeps
     return {
-        "worlds": n, "device": str(device), "substeps": sub, "physics_dt": cfg.physics_dt,
+        "worlds": n, "device": str(device), "backend": env.sim.backend, "substeps": sub, "physics_dt": cfg.physics_dt,
         "wall_contacts": cfg.wall_contacts, "solver_iterations": env.sim.mjm.opt.iterations,
         "ls_iterations": env.sim.mjm.opt.ls_iterations, "build_s": round(build, 2),
         "sim_env_steps_per_s": n / sim_s, "sim_physics_steps_per_s": n * sub / sim_s,
@@ -69,14 +70,16 @@ def main() -> None:
                     help="wall and oil-surface contacts (SimEASConfig.wall_contacts); off: only the floor collides")
     ap.add_argument("--iterations", type=int, nargs="+", default=[0],
                     help="MuJoCo solver iterations (SimConfig.solver_iterations, line search the same); 0: the scene's")
+    ap.add_argument("--backends", nargs="+", choices=["auto", "warp", "mujoco"], default=["auto"],
+                    help="physics engines (SimConfig.backend), side by side")
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     device = torch.device(args.device)
     rows = []
-    for dt, walls, it in itertools.product(args.physics_dt, args.walls, args.iterations):
+    for dt, walls, it, backend in itertools.product(args.physics_dt, args.walls, args.iterations, args.backends):
         cfg = SimEASConfig(field_model=args.field_model, physics_dt=dt, wall_contacts=walls == "on",
-                           solver_iterations=it or None, ls_iterations=it or None)
+                           solver_iterations=it or None, ls_iterations=it or None, backend=backend)
         for n in args.worlds:
             r = bench(n, device, cfg, args.steps)
             rows.append(r)
@@ -86,11 +89,12 @@ def main() -> None:
                     f.write(json.dumps(r) + "\n")
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
     print(f"\n{name}  field={args.field_model}")
-    print(f"{'dt ms':>6} {'sub':>4} {'walls':>5} {'iter':>4} {'worlds':>8} "
+    print(f"{'backend':>7} {'dt ms':>6} {'sub':>4} {'walls':>5} {'iter':>4} {'worlds':>8} "
           f"{'sim env-steps/s':>16} {'physics steps/s':>16} {'env.step steps/s':>17}")
     for r in rows:
         walls = "on" if r["wall_contacts"] else "off"
-        print(f"{r['physics_dt']*1e3:6.1f} {r['substeps']:4d} {walls:>5} {r['solver_iterations']:4d} {r['worlds']:8d} "
+        print(f"{r['backend']:>7} "
+              f"{r['physics_dt']*1e3:6.1f} {r['substeps']:4d} {walls:>5} {r['solver_iterations']:4d} {r['worlds']:8d} "
               f"{r['sim_env_steps_per_s']:16.3e} {r['sim_physics_steps_per_s']:16.3e} {r['env_steps_per_s']:17.3e}")
 
 

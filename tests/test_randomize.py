@@ -53,9 +53,9 @@ def test_reset_draws_per_world_parameters_in_range():
     assert p["latency"].unique().numel() == 3
     assert p["field_gain"].std(dim=1).min() > 0  # per coil
     # MuJoCo sees the new drag and friction
-    dmp = env.base_env.sim.dof_damping[:, 0]
-    assert torch.allclose(dmp, p["drag_scale"] * MR.drag_perpendicular, rtol=1e-5)
-    assert torch.allclose(env.base_env.sim.geom_friction[:, 0, 0], p["friction"])
+    dmp = env.base_env.sim.dof_damping[:, 0].double()
+    assert torch.allclose(dmp, p["drag_scale"].double() * MR.drag_perpendicular, rtol=1e-5)
+    assert torch.allclose(env.base_env.sim.geom_friction[:, 0, 0].double(), p["friction"].double(), rtol=1e-6)
 
 
 def test_partial_reset_redraws_only_reset_worlds_and_seed_reproduces():

@@ -55,8 +55,8 @@ class MujocoSim(SimBase):
         self.qpos = torch.from_numpy(self.batch.bind("qpos"))  # (W, nq) float64, live views of the state rows
         self.qvel = torch.from_numpy(self.batch.bind("qvel"))
         self.xfrc = torch.from_numpy(self.batch.bind("xfrc_applied"))  # (W, nbody, 6): force N, torque N m
-        self._damping = self.batch.expand("dof_damping")  # (W, nv), per-world model fields
-        self._friction = self.batch.expand("geom_friction")  # (W, ngeom, 3)
+        self.dof_damping = torch.from_numpy(self.batch.expand("dof_damping"))  # (W, nv) per-world model fields
+        self.geom_friction = torch.from_numpy(self.batch.expand("geom_friction"))  # (W, ngeom, 3)
         self._qpos32 = wp.zeros((W, m.nq), dtype=wp.float32)
         self._qvel32 = wp.zeros((W, m.nv), dtype=wp.float32)
         self._xfrc32 = wp.zeros((W, m.nbody), dtype=wp.spatial_vector)
@@ -64,8 +64,8 @@ class MujocoSim(SimBase):
         self._xfrc32_t = wp.to_torch(self._xfrc32)  # (W, nbody, 6)
 
     def _set_engine_params(self, damping: torch.Tensor, friction: torch.Tensor) -> None:
-        self._damping[:] = damping.double().numpy()
-        self._friction[:, :, 0] = friction.double().numpy()[:, None]
+        self.dof_damping.copy_(damping)
+        self.geom_friction[:, :, 0] = friction[:, None].to(self.geom_friction.dtype)
 
     def _wrench_now(self) -> None:
         self._qpos32_t.copy_(self.qpos)
