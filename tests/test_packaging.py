@@ -31,7 +31,7 @@ def wheel(tmp_path_factory) -> Path:
     """The wheel, built from a copy of what a source distribution holds (no build/ leftovers, no local outputs)."""
     src, out = tmp_path_factory.mktemp("src"), tmp_path_factory.mktemp("dist")
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "build", "*.egg-info", "*.elf", "*.hex", "*.o")
-    for item in ("pyproject.toml", "README.md", "microbot", "recipes", "assets", "hw"):
+    for item in ("pyproject.toml", "README.md", "microbot", "recipes", "assets", "hw", "policies"):
         (shutil.copytree if (ROOT / item).is_dir() else shutil.copy)(ROOT / item, src / item, **(
             {"ignore": ignore} if (ROOT / item).is_dir() else {}))
     res = subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(out), str(src)],
@@ -48,6 +48,9 @@ def test_wheel_carries_the_package_data(wheel):
                 "microbot/_data/assets/fields/paper_coils.yaml", "microbot/_data/assets/foxglove/microbot-layout.json",
                 "microbot/_data/hw/firmware/coils.c", "microbot/_data/hw/Makefile"):
         assert rel in names, rel
+    for entry in sorted(p for p in (ROOT / "policies").iterdir() if (p / "card.json").is_file()):  # the zoo
+        for f in entry.iterdir():
+            assert f"microbot/_data/policies/{entry.name}/{f.name}" in names, f
     assert not any(n.startswith(("tests/", "logs/", "benchmarks/")) or "/build/" in n for n in names)
 
 
@@ -78,3 +81,13 @@ def test_installed_wheel_trains_and_evaluates_from_another_folder(wheel, tmp_pat
     assert len(runs) == 1 and (runs[0] / "checkpoints" / "final.pt").is_file()
     e = json.loads((runs[0] / "eval.json").read_text())
     assert e["n"] == 2 and e["final_distance_um_mean"] > 0
+    # the zoo ships inside the wheel: listed, and a policy of it drives the follower from here
+    zoo = subprocess.run([py, "-m", "microbot", "policies"], cwd=work, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert zoo.returncode == 0, zoo.stderr[-3000:]
+    shipped = sorted(p.name for p in (ROOT / "policies").iterdir() if (p / "card.json").is_file())
+    assert shipped and all(name in zoo.stdout for name in shipped), zoo.stdout
+    res = subprocess.run([py, "-m", "microbot", "follow", "traj_spiral", "n=3", "max_steps=2", "--policy",
+                          f"zoo:{shipped[0]}", "--out", str(work / "follow")], cwd=work, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
