@@ -170,6 +170,7 @@ class SimBase:
         self.friction = torch.full((W,), float(self.cfg.friction), device=self.device)  # sliding, all contacts
         self.time = torch.zeros(W, device=self.device)  # s since each world's reset (drives the pump phase)
         self.flow = DuctFlow(self.cfg.flow, W, self.device) if self.cfg.flow.active else None
+        self._launches: dict = {}  # recorded wrench launches, by the arrays they read and write
 
     def _build(self) -> None:
         """The engine's worlds; sets ``qpos`` and ``qvel`` (torch views of the engine's state)."""
@@ -193,21 +194,33 @@ class SimBase:
     # --- stepping -----------------------------------------------------------------------------------------
     def launch_wrench(self, qpos: wp.array, qvel: wp.array, xfrc: wp.array) -> None:
         """The magnetic wrench kernel on the backend's device: reads ``qpos`` (W, nq) and ``qvel`` (W, nv)
-        (float32), writes ``xfrc`` (W, nbody) (spatial vectors: force N, torque N m) and field/force/torque."""
-        mr, grid = self.cfg.mr, self.grid
-        inv_h = (1.0 / grid.spacing).tolist()
-        wp.launch(
-            kernels.magnetic_wrench,
-            dim=self.num_worlds,
-            inputs=[
-                qpos, qvel, self._currents, self._gain, self._moment, self._buoyancy, self._drag_scale,
-                self._flow, self._table, wp.vec3(*grid.low.tolist()), wp.vec3(*inv_h), *grid.shape, self.num_coils,
-                mr.drag_perpendicular - mr.drag_parallel, mr.drag_perpendicular, mr.drag_rotation,
-                mr.inertia_perpendicular, mr.weight,
-                self.cfg.physics_dt, self.body,
-            ],
-            outputs=[xfrc, self._field, self._force, self._torque],
-        )
+        (float32), writes ``xfrc`` (W, nbody) (spatial vectors: force N, torque N m) and field/force/torque.
+
+        On the CPU the launch is recorded once per set of arrays and replayed (its ~25 arguments are packed once:
+        that packing cost more than the kernel itself at a hundred worlds); on CUDA the control step is a captured
+        graph anyway."""
+        key = (qpos.ptr, qvel.ptr, xfrc.ptr)
+        cmd = self._launches.get(key)
+        if cmd is None:
+            mr, grid = self.cfg.mr, self.grid
+            inv_h = (1.0 / grid.spacing).tolist()
+            cmd = wp.launch(
+                kernels.magnetic_wrench,
+                dim=self.num_worlds,
+                inputs=[
+                    qpos, qvel, self._currents, self._gain, self._moment, self._buoyancy, self._drag_scale,
+                    self._flow, self._table, wp.vec3(*grid.low.tolist()), wp.vec3(*inv_h), *grid.shape,
+                    self.num_coils, mr.drag_perpendicular - mr.drag_parallel, mr.drag_perpendicular, mr.drag_rotation,
+                    mr.inertia_perpendicular, mr.weight,
+                    self.cfg.physics_dt, self.body,
+                ],
+                outputs=[xfrc, self._field, self._force, self._torque],
+                record_cmd=self.device.type == "cpu",
+            )
+            if self.device.type != "cpu":
+                return  # launched
+            self._launches[key] = cmd
+        cmd.launch()
 
     def step(self) -> None:
         """Advance every world by one control period with the currents in ``self.currents`` (A)."""
