@@ -9,13 +9,14 @@ after the file, so a bad override never blames the file.
 """
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import difflib
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from omegaconf import BooleanNode, DictConfig, FloatNode, IntegerNode, ListConfig, OmegaConf, StringNode
+from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 from microbot.errors import ConfigError
 
@@ -44,6 +45,8 @@ def merge(schema: Any, data: Any, where: str) -> DictConfig:
     base = OmegaConf.structured(schema) if not isinstance(schema, DictConfig) else schema
     try:
         return OmegaConf.merge(base, data)
+    except ConfigKeyError as e:  # an unknown key: name the closest known ones
+        raise ConfigError(f"{where}: unknown key '{_key(e)}'{did_you_mean(_key(e), key_kinds(base))}") from None
     except OmegaConfBaseException as e:
         raise ConfigError(f"{where}: key '{_key(e)}': {_first_line(e)}") from None
 
@@ -102,6 +105,52 @@ def to_yaml(obj: Any) -> str:
 def to_container(obj: Any) -> dict:
     """A config dataclass as plain data (dicts, lists, numbers, strings): safe to store in a checkpoint."""
     return OmegaConf.to_container(OmegaConf.structured(obj), resolve=True)
+
+
+_KINDS = ((BooleanNode, "bool"), (IntegerNode, "int"), (FloatNode, "float"), (StringNode, "str"), (ListConfig, "list"),
+          (DictConfig, "dict"))
+
+
+def key_kinds(cls_or_cfg: Any) -> dict[str, str]:
+    """Every dotted key of a config class (or structured DictConfig) -> its kind: ``int``, ``float``, ``bool``,
+    ``str``, ``list``, ``dict`` (a mapping whose keys are free) or ``any``; ``?`` appended when it may be null."""
+    node = cls_or_cfg if isinstance(cls_or_cfg, DictConfig) else OmegaConf.structured(cls_or_cfg)
+    out: dict[str, str] = {}
+    for key in node.keys():  # noqa: SIM118 - a DictConfig iterates its keys only through keys()
+        child = node._get_node(key)
+        if isinstance(child, DictConfig) and not child._is_none() and OmegaConf.get_type(child) not in (dict, None):
+            out.update({f"{key}.{k}": v for k, v in key_kinds(child).items()})
+            continue
+        kind = next((name for cls, name in _KINDS if isinstance(child, cls)), "any")
+        out[str(key)] = kind + ("?" if child._is_optional() else "")
+    return out
+
+
+def did_you_mean(key: str, known: Iterable[str]) -> str:
+    """``"; did you mean 'a' or 'b'?"`` naming up to three of the ``known`` dotted keys (or their sections) closest to
+    ``key``: in its own section, a similar name, its initials or a prefix; elsewhere, the same or a very similar
+    name. ``""`` if none is close."""
+    names = set(known)
+    names |= {k.rsplit(".", i)[0] for k in list(names) for i in range(1, k.count(".") + 1)}  # the sections too
+    section, _, leaf = key.rpartition(".")
+    split = [(k, *k.rpartition(".")[::2]) for k in sorted(names)]
+    picks = [k for k, s, name in split if s == section and _alike(leaf, name)]
+    picks += [k for k, s, name in split if s != section and name == leaf]
+    if not picks:
+        picks = [k for k, s, name in split if difflib.SequenceMatcher(None, leaf, name).ratio() >= 0.8]
+    picks = picks[:3]
+    return "; did you mean " + " or ".join(f"'{k}'" for k in picks) + "?" if picks else ""
+
+
+def _alike(a: str, b: str) -> bool:
+    """Whether the name ``a`` someone wrote may mean the setting ``b``: close spellings, one the initials of the
+    other's words (``lr``, ``learning_rate``), ``b`` a start of ``a`` (``n``, ``num``) or ``a`` of ``b`` (from two
+    letters)."""
+    def initials(s: str) -> str:
+        return "".join(w[0] for w in s.split("_") if w) if "_" in s else ""
+
+    return (difflib.SequenceMatcher(None, a, b).ratio() >= 0.75 or a == initials(b) or b == initials(a)
+            or a.startswith(b) or (len(a) >= 2 and b.startswith(a)))
 
 
 def _validate(node: DictConfig, cls: type, path: str, where: str) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 import zipfile
 from pathlib import Path
 
@@ -17,10 +18,13 @@ import torch
 
 from microbot import config
 from microbot.errors import CheckpointError, ConfigError
+from microbot.folders import run_checkpoint
 from microbot.recipes import TrainConfig
 from microbot.runs import zoo
 
 REQUIRED = ("actor", "config")
+MCAP_MAGIC = b"\x89MCAP"
+_GLOBAL = re.compile(r"unsupported GLOBAL ([\w.]+)")
 # env keys of checkpoints written before the observation became a list of terms (and the floor came from the scene)
 _OLD_OBS_KEYS = ("obs_extension", "obs_history", "obs_velocity_scale", "obs_target_error", "obs_error_scale")
 
@@ -34,18 +38,15 @@ def save_atomic(obj: dict, path: Path) -> None:
 
 
 def checkpoint_file(path_or_run: str | Path) -> Path:
-    """The ``.pt`` file: the path itself, a run folder's ``checkpoints/final.pt`` (else ``latest.pt``), or a zoo
-    entry's policy (``zoo:NAME`` or the entry's folder)."""
+    """The ``.pt`` file: the path itself, a run folder's (or its ``checkpoints`` folder's) ``final.pt`` (else
+    ``latest.pt``), or a zoo entry's policy (``zoo:NAME`` or the entry's folder)."""
     if zoo.is_ref(path_or_run):
         return zoo.policy_file(zoo.entry_dir(str(path_or_run)))
     p = Path(path_or_run)
     if p.is_dir() and zoo.is_entry(p):
         return zoo.policy_file(p)
     if p.is_dir():
-        for name in ("final.pt", "latest.pt"):
-            if (p / "checkpoints" / name).is_file():
-                return p / "checkpoints" / name
-        raise CheckpointError(f"{path_or_run}: no checkpoints/final.pt or checkpoints/latest.pt in this run")
+        return run_checkpoint(p)  # a run folder, or its checkpoints folder
     if not p.is_file():
         raise CheckpointError(f"checkpoint not found: {p}")
     return p
@@ -57,14 +58,42 @@ def load_checkpoint(path_or_run: str | Path, map_location: str | torch.device = 
     p = checkpoint_file(path_or_run)
     if zoo.is_entry(p.parent):
         return zoo.read_checkpoint(p, map_location)
+    if _head(p).startswith(MCAP_MAGIC):
+        run = p.parent.parent if p.parent.name == "rollouts" else None
+        raise CheckpointError(f"{p}: not a readable microbot checkpoint (an MCAP log, which `microbot replay` reads; "
+                              f"evaluate {'its run ' + str(run) if run else 'a run folder'})")
     try:
         ck = torch.load(p, map_location=map_location, weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, ValueError, OSError) as e:
-        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(f"{p}: not a readable microbot checkpoint ({reason[:200]})") from None
+        raise CheckpointError(f"{p}: not a readable microbot checkpoint ({_why(e)})") from None
     if not isinstance(ck, dict) or any(k not in ck for k in REQUIRED):
         raise CheckpointError(f"{p}: not a microbot checkpoint (needs {', '.join(REQUIRED)})")
     return ck
+
+
+def _head(path: Path, n: int = 8) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            return f.read(n)
+    except OSError:
+        return b""
+
+
+def _why(e: BaseException) -> str:
+    """Why torch could not read a file, in our words: torch's own message advises loading with ``weights_only``
+    off, which would run whatever code the file holds, so it is never passed on."""
+    text = str(e)
+    found = _GLOBAL.search(text)
+    if found:
+        return f"it holds {found.group(1)}, not only tensors and plain data; such files are refused, never unpickled"
+    if isinstance(e, pickle.UnpicklingError):
+        return "not a torch checkpoint file"
+    if isinstance(e, EOFError) or "central directory" in text or isinstance(e, zipfile.BadZipFile):
+        return "empty, truncated or damaged"
+    if isinstance(e, OSError):
+        return e.strerror or type(e).__name__
+    line = text.strip().splitlines()[0] if text.strip() else type(e).__name__
+    return "unreadable" if "weights_only" in line else line[:200]
 
 
 def migrate_config(data: dict) -> dict:

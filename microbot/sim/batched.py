@@ -8,6 +8,9 @@ to the host.
 """
 from __future__ import annotations
 
+import ctypes
+import os
+import sys
 from pathlib import Path
 
 import mujoco
@@ -20,6 +23,37 @@ from microbot.magnetics.grid import FieldGrid
 from microbot.sim import kernels
 from microbot.sim.config import SimConfig
 from microbot.sim.flow import DuctFlow
+
+
+def has_cuda_driver() -> bool:
+    """Whether this machine has an NVIDIA driver for Warp to load (``libcuda``; on other systems: assumed so)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    for name in ("libcuda.so.1", "libcuda.so"):
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            continue
+    return False
+
+
+def init_warp() -> None:
+    """``wp.init()``; on a machine without an NVIDIA driver, without the line Warp prints there ("Warp CUDA
+    warning: Could not find or load the NVIDIA CUDA driver"): Warp then runs on the CPU, as microbot asks it to.
+    Warp writes that line from C to the process's stderr, so stderr is pointed at /dev/null while it starts."""
+    if has_cuda_driver():
+        wp.init()
+        return
+    sys.stderr.flush()
+    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        wp.init()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
 
 
 def _warp_device(device: torch.device) -> str:
@@ -44,7 +78,7 @@ class BatchedSim:
         wp.config.quiet = True
         # no per-module load lines
         wp.config.log_level = max(wp.config.log_level, getattr(wp, "LOG_WARNING", wp.config.log_level))
-        wp.init()
+        init_warp()
         self.mjm = self._load_model()
         self.floor_z = self.floor_height(self.mjm)  # m
         self.body = mujoco.mj_name2id(self.mjm, mujoco.mjtObj.mjOBJ_BODY, "mr")

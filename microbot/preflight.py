@@ -1,0 +1,159 @@
+"""The checks a command runs on its input before it imports torch and the simulator (about 0.3 s instead of ~10 s):
+recipes and trajectories that resolve, override keys that exist (with the closest keys when one does not), values
+of the right kind, and a run, checkpoint or zoo policy that is there. Each failure is the same one-line
+:class:`~microbot.errors.UserError` the full loaders would raise later; what only the config classes can judge (a
+value's range, a field model's rating) is still checked by them.
+
+The keys come from ``microbot/config_keys.json``, the config tree's copy that ``microbot.recipes.keys`` writes from
+the classes (a test keeps the two equal).
+"""
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from microbot import config, folders
+from microbot.errors import CheckpointError, ConfigError, UserError
+from microbot.resources import data_dir, find_named
+
+KEYS_FILE = Path(__file__).with_name("config_keys.json")
+# where each kind of recipe lives in the packaged recipes, and what it is called in an error
+FOLDERS = {"train": ("", "recipe"), "navigation": ("navigation", "navigation recipe"),
+           "trajectory": ("trajectories", "trajectory recipe")}
+_CHECKS = {"int": lambda v: isinstance(v, int) and not isinstance(v, bool), "bool": lambda v: isinstance(v, bool),
+           "float": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+           "str": lambda v: isinstance(v, (str, int, float, bool)), "list": lambda v: isinstance(v, (list, ListConfig)),
+           "dict": lambda v: isinstance(v, (dict, DictConfig)), "any": lambda v: True}
+_NAMES = {"int": "a whole number", "float": "a number", "bool": "true or false", "str": "a text",
+          "list": "a list like [a,b]", "dict": "a mapping"}
+
+
+@cache
+def keys(kind: str) -> dict[str, str]:
+    """Dotted key -> kind of value for a kind of recipe (``train``, ``chain``, ``navigation``,
+    ``navigation_dynamic``, ``trajectory``)."""
+    return json.loads(KEYS_FILE.read_text())[kind]
+
+
+def recipe_file(kind: str, name_or_path: str | Path) -> Path:
+    """The YAML file of a recipe of ``kind`` (``train``, ``navigation``, ``trajectory``): a path, or a packaged name."""
+    sub, what = FOLDERS[kind]
+    try:
+        return find_named(name_or_path, data_dir("recipes") / sub if sub else data_dir("recipes"), what)
+    except FileNotFoundError as e:
+        raise ConfigError(str(e)) from None
+
+
+def check_overrides(kind: str, overrides: Sequence[str], where: str = config.COMMAND_LINE) -> None:
+    """Every ``key=value`` names a key of ``kind``'s config tree and gives a value of its kind."""
+    if not overrides:
+        return
+    flat = _flatten(OmegaConf.to_container(config.dotlist(list(overrides), where)), kind)
+    _check(flat, kind, where)
+
+
+def check_train_recipe(name_or_path: str | Path, overrides: Sequence[str] = ()) -> bool:
+    """A training recipe or chain: the file resolves, its keys (and each stage's) exist, and so do the overrides'.
+    Returns whether it is a chain."""
+    path = recipe_file("train", name_or_path)
+    data = _mapping(path)
+    if "chain" not in data:
+        _check(_flatten(data, "train"), "train", str(path))
+        check_overrides("train", overrides)
+        return False
+    _check(_flatten(data, "chain"), "chain", str(path))
+    for stage in data.get("chain") or []:
+        stage_path = recipe_file("train", str(stage))
+        _check(_flatten(_mapping(stage_path), "train"), "train", f"{stage_path} (chain stage {stage!r})")
+    check_overrides("train", [*(data.get("overrides") or []), *overrides])
+    return True
+
+
+def check_kind_recipe(kind: str, name_or_path: str | Path, overrides: Sequence[str] = ()) -> None:
+    """A navigation or trajectory recipe: the file resolves, its keys and the overrides' exist (a navigation
+    recipe with ``kind: dynamic`` has the moving-obstacle keys)."""
+    path = recipe_file(kind, name_or_path)
+    data = _mapping(path)
+    if kind == "navigation" and data.get("kind") == "dynamic":
+        kind = "navigation_dynamic"
+    _check(_flatten(data, kind), kind, str(path))
+    check_overrides(kind, overrides)
+
+
+def check_source(source: str | Path) -> None:
+    """A policy source is there: ``pid``, ``zoo:NAME`` with a card, a run folder (or its ``checkpoints`` folder) with
+    a checkpoint, or a file. Reading it (a CheckpointError if it is not a checkpoint) is left to the loader."""
+    text = str(source)
+    if text == "pid":
+        return
+    if text.startswith("zoo:"):
+        zoo = Path(os.environ["MICROBOT_ZOO"]) if os.environ.get("MICROBOT_ZOO") else data_dir("policies")
+        if not (zoo / text[4:] / "card.json").is_file():
+            known = sorted(p.parent.name for p in zoo.glob("*/card.json")) if zoo.is_dir() else []
+            raise CheckpointError(f"no policy {text[4:]!r} in the zoo ({zoo}); entries: {', '.join(known) or 'none'}")
+        return
+    p = Path(source)
+    if p.is_dir():
+        if not (p / "card.json").is_file():
+            folders.run_checkpoint(p)
+        return
+    if not p.is_file():
+        raise CheckpointError(f"checkpoint not found: {p}")
+
+
+def _mapping(path: Path) -> dict:
+    data = OmegaConf.to_container(config.read_yaml(path))
+    return data if isinstance(data, dict) else {}
+
+
+def _flatten(data: Mapping, kind: str, prefix: str = "") -> dict[str, Any]:
+    """Dotted key -> value; a mapping is entered where the tree has keys below it (not under a free ``dict``)."""
+    tree = keys(kind)
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping) and tree.get(key, "").rstrip("?") != "dict" and _is_section(key, tree):
+            out.update(_flatten(v, kind, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _is_section(key: str, tree: Mapping[str, str]) -> bool:
+    return any(k.startswith(key + ".") for k in tree) or key not in tree
+
+
+def _check(flat: Mapping[str, Any], kind: str, where: str) -> None:
+    """Each key is in the tree (or below a free ``dict``) and its value of the key's kind (null where allowed)."""
+    tree = keys(kind)
+    for key, value in flat.items():
+        bare = key.split("[", 1)[0]
+        if bare not in tree:
+            if any(bare.startswith(k + ".") and tree[k].rstrip("?") in ("dict", "any") for k in tree):
+                continue
+            raise ConfigError(f"{where}: unknown key '{bare}'{config.did_you_mean(bare, tree)}")
+        want = tree[bare]
+        if bare != key or (value is None and want.endswith("?")):
+            continue
+        if value is None or not _CHECKS[want.rstrip("?")](value):
+            raise ConfigError(f"{where}: key '{bare}': {value!r} is not {_NAMES.get(want.rstrip('?'), want)}")
+
+
+def check_device(name: str | None) -> None:
+    """``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (whether it is on this machine is checked when it is used)."""
+    if name is None or name in ("auto", "cpu", "cuda") or (name.startswith("cuda:") and name[5:].isdigit()):
+        return
+    raise UserError(f"device {name!r}: not a device (use auto, cpu, cuda or cuda:N)")
+
+
+def check_positive(**values: float | None) -> None:
+    """Each named number is > 0 (None: not given)."""
+    for name, v in values.items():
+        if v is not None and not v > 0:
+            raise UserError(f"--{name.replace('_', '-')} must be > 0, got {v:g}")
