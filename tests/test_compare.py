@@ -20,8 +20,13 @@ def run_dir(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def result(run_dir):
-    return compare(run_dir, n=4, steps=40, random_steps=20, seed=7, figures=True)
+def out(tmp_path_factory):
+    return tmp_path_factory.mktemp("compare")
+
+
+@pytest.fixture(scope="module")
+def result(run_dir, out):
+    return compare(run_dir, out=out, n=4, steps=40, random_steps=20, seed=7, figures=True)
 
 
 def test_first_time_below_closed_form():
@@ -30,27 +35,39 @@ def test_first_time_below_closed_form():
     assert t[0].item() == pytest.approx(0.15) and torch.isnan(t[1])
 
 
-def test_json_structure(result, run_dir):
+def test_json_structure(result, out):
     from microbot.jsonio import strict
 
     def no_nan(name):
         raise AssertionError(f"compare.json holds a bare {name}: not strict JSON")
 
-    on_disk = json.loads((run_dir / "compare.json").read_text(), parse_constant=no_nan)
+    on_disk = json.loads((out / "compare.json").read_text(), parse_constant=no_nan)
     assert on_disk["n"] == 4 and on_disk == json.loads(json.dumps(strict(result)))
     for name in ("rl", "pid"):
         rise = result["rise"][name]
         assert len(rise["curve_mean_um"]) == 41 == len(result["rise"]["t_s"])
         assert rise["curve_mean_um"][0] == pytest.approx(4000.0, rel=1e-4)  # both start 4 mm from the target
-        assert 0.0 <= rise["rise_fraction"] <= 1.0
+        got = rise["rise_reached"]
+        assert got["n"] == 4 and 0 <= got["count"] <= 4 and got["fraction"] == got["count"] / 4
         md = result["min_distance"][name]
         assert len(md["values_um"]) == 4 and md["mean_um"] > 0 and md["median_um"] > 0
         assert md["mean_um"] == pytest.approx(sum(md["values_um"]) / 4, rel=1e-5)
-    h = result["half_time_ratio_rl_over_pid"]
-    assert h is None or h == pytest.approx(
-        result["rise"]["rl"]["half_time_s_mean"] / result["rise"]["pid"]["half_time_s_mean"], nan_ok=True)
+    h = result["ratios"]["half_time_rl_over_pid"]
+    assert h["value"] is None and "fewer than 5 episodes" in h["reason"]  # 4 episodes a side: no ratio
     assert len(result["rise"]["targets_mm"]) == 4 and len(result["min_distance"]["targets_mm"]) == 4
-    assert (run_dir / "compare_rise.png").is_file() and (run_dir / "compare_min_distance.png").is_file()
+    assert (out / "compare_rise.png").is_file() and (out / "compare_min_distance.png").is_file()
+
+
+def test_a_ratio_needs_enough_episodes_on_both_sides():
+    from microbot.apps.compare import ratios
+
+    def side(t, count):
+        return {"rise_time_s_mean": t, "rise_reached": {"count": count}, "half_time_s_mean": t,
+                "half_reached": {"count": 10}}
+
+    r = ratios({"rl": side(0.6, 10), "pid": side(1.0, 1)}, ["rl", "pid"])
+    assert r["rise_time_rl_over_pid"] == {"value": None, "reason": "fewer than 5 episodes: pid over 1"}
+    assert r["half_time_rl_over_pid"] == {"value": 0.6, "reason": None}
 
 
 def test_pid_numbers_are_sane(result):
@@ -75,8 +92,10 @@ def test_cli(run_dir, tmp_path, capsys):
 
     assert main(["compare", str(run_dir), "--out", str(tmp_path), "--n", "2", "--steps", "3",
                  "--random-steps", "3", "--no-figures"]) == 0
-    printed = json.loads(capsys.readouterr().out)
-    assert set(printed) == {"rl", "pid"} and (tmp_path / "compare.json").is_file()
+    first, rest = capsys.readouterr().out.split("\n", 1)
+    printed = json.loads(rest)
+    assert first == f"out: {tmp_path}" and set(printed) == {"rl", "pid", "ratios"}
+    assert (tmp_path / "compare.json").is_file()
     assert not (tmp_path / "compare_rise.png").exists()
     assert main(["compare", str(tmp_path / "nothing")]) == 2
 
@@ -92,5 +111,5 @@ def test_run_with_extra_observation_terms(tmp_path):
 def test_compare_with_a_second_pid(run_dir, tmp_path):
     r = compare(run_dir, out=tmp_path, n=2, steps=5, random_steps=5, figures=False,
                 pids={"pid": {"kp": 50.0, "ki": 10.0, "kd": 20.0}, "pid_stable": {"kp": 50.0, "ki": 10.0, "kd": 5.0}})
-    assert r["controllers"] == ["rl", "pid", "pid_stable"] and "rise_time_ratio_rl_over_pid_stable" in r
+    assert r["controllers"] == ["rl", "pid", "pid_stable"] and "rise_time_rl_over_pid_stable" in r["ratios"]
     assert r["rise"]["pid"]["curve_mean_um"] != r["rise"]["pid_stable"]["curve_mean_um"]  # the gains matter

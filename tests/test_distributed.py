@@ -169,7 +169,7 @@ def test_rank_0_alone_writes_the_run_and_evaluation_gathers_every_episode(launch
     runs = list(logs.iterdir())
     assert len(runs) == 1, runs  # one run folder, not one per rank
     run = runs[0]
-    assert p.stdout.count("run: ") == 1 and p.stdout.count("eval: ") == 1  # rank 0 alone reports
+    assert p.stdout.count("out: ") == 1 and p.stdout.count("eval: ") == 1  # rank 0 alone reports
     assert sorted(x.name for x in (run / "checkpoints").iterdir()) == ["final.pt", "latest.pt"]
     s = json.loads((run / "summary.json").read_text())
     assert s["ranks"] == 2 and s["frames"] == 64 and s["num_worlds"] == 8 and s["n"] == 5

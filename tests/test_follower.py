@@ -159,7 +159,7 @@ def test_follower_steps_match_the_geometric_closed_form():
     assert r.rollout.shape == (2, int(r.steps[0].sum()))
     assert r.reach_time_s[0].sum().item() == pytest.approx(0.05 * r.steps[0].sum().item())
     assert (r.index[0, : n[0]] == 0).all() and r.index[0, n[0]] == 1  # the transform switched right then
-    assert r.summary()["reached_fraction"] == 1.0
+    assert r.summary()["reached"]["fraction"] == 1.0
 
 
 def test_follower_gives_up_a_waypoint_after_max_steps():

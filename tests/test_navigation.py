@@ -73,7 +73,7 @@ def test_pid_astar_navigates_two_cylinders(tmp_path):
     assert r["entered_occupied_cells"] == 0 and r["left_roi_steps"] == 0
     assert r["check_margin_mm"] == pytest.approx(0.5)
     assert r["clearance_mm_min"][0] > 0.5  # the MR's centre never came within the safety margin of a cylinder
-    assert r["follower"]["finished_fraction"] == 1.0
+    assert r["follower"]["finished"]["fraction"] == 1.0
     json.dumps(r)  # JSON-ready
     from mcap.reader import make_reader
 
@@ -99,4 +99,4 @@ def test_checkpoint_policy_drives_on_its_own_field_model(tmp_path):
     cfg = replace(load_navigation("nav_two_cylinders"), field_model="paper", max_steps=2)
     r = navigate(load_scene_spec(cfg.scene), cfg, policy=run)
     assert r["field_model"] == "paper_centre"  # not the recipe's: the policy was trained on the run's
-    assert r["steps"] <= 2 * r["waypoints"] and r["follower"]["finished_fraction"] == 1.0
+    assert r["steps"] <= 2 * r["waypoints"] and r["follower"]["finished"]["fraction"] == 1.0

@@ -96,11 +96,11 @@ def test_mcap_round_trip_and_cli_writes_a_usable_recipe_fragment(hidden, tmp_pat
     assert len(from_mcap) == td.numel()
     r = fit(from_mcap, env.sim.grid)
     _check(r, 1.12, 1.3, 1.0)
-    out = tmp_path / "fit.yaml"
-    rc = cli_main(["sysid", str(path), "--spread", "0.05", "--out", str(out)])
+    rc = cli_main(["sysid", str(path), "--spread", "0.05", "--out", str(tmp_path / "fit")])
     assert rc == 0
+    out = tmp_path / "fit" / "sysid.yaml"
     frag = yaml.safe_load(out.read_text())
-    fit_json = json.loads(out.with_suffix(".json").read_text())
+    fit_json = json.loads((tmp_path / "fit" / "sysid.json").read_text())
     assert abs(fit_json["drag_scale"] / 1.3 - 1) < 0.05
     lo, hi = frag["randomize"]["drag_scale"]
     assert lo < 1.3 < hi

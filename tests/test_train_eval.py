@@ -9,7 +9,7 @@ import torch
 from microbot.apps.chain import train_chain
 from microbot.apps.evaluate import evaluate
 from microbot.apps.train import train
-from microbot.errors import CheckpointError
+from microbot.errors import CheckpointError, RunDirError
 from microbot.recipes import load_recipe
 from microbot.runs import load_checkpoint
 
@@ -55,9 +55,12 @@ def test_resume_continues_frames(run_dir):
 
 
 def test_eval_json(run_dir):
-    r = evaluate(run_dir, figures=True)
+    r = evaluate(run_dir, figures=True, record=True)  # the training's own evaluation: into the run's record
     assert r["n"] == 6 and r["final_distance_um_mean"] > 0 and r["final_distance_um_std"] >= 0
     assert r["untrained_final_distance_um_mean"] > 0
+    assert r["within_50um"]["n"] == 6 and r["within_50um"]["fraction"] == r["within_50um"]["count"] / 6
+    ttt = r["time_to_target"]
+    assert ttt["rise"]["n"] == ttt["reach"]["n"] == ttt["episodes"] == 6 and len(ttt["t_s"]) == ttt["steps"]
     assert (run_dir / "eval.json").is_file() and (run_dir / "time_to_target.png").is_file()
     assert (run_dir / "distance_over_training.png").is_file()
     from microbot.logging.replay import summarize
@@ -65,6 +68,17 @@ def test_eval_json(run_dir):
     logged = summarize([run_dir / "rollouts" / "eval.mcap"])  # every evaluation world is logged
     assert logged.complete and len({world for world, _ in logged.episodes}) == 6
     assert json.loads((run_dir / "summary.json").read_text())["untrained_final_distance_um_mean"] > 0
+
+
+def test_a_re_evaluation_writes_beside_the_record_and_leaves_it(run_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("MICROBOT_LOGS", str(tmp_path / "logs"))
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    r = evaluate(run_dir, figures=False)
+    (out,) = (tmp_path / "logs").glob(f"eval-{run_dir.name}-*")
+    assert json.loads((out / "eval.json").read_text())["n"] == r["n"] and (out / "rollouts" / "eval.mcap").is_file()
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+    with pytest.raises(RunDirError, match="run's own folder"):
+        evaluate(run_dir, out=run_dir)
 
 
 def test_chain_starts_each_stage_from_the_previous(tmp_path, monkeypatch):
@@ -77,6 +91,7 @@ def test_chain_starts_each_stage_from_the_previous(tmp_path, monkeypatch):
     assert cfg2.init_from == str(runs[0] / "checkpoints" / "final.pt")
 
 
-def test_missing_checkpoint_is_clear(tmp_path):
+def test_missing_checkpoint_is_clear(tmp_path, run_dir):
     with pytest.raises(CheckpointError, match="no checkpoints"):
         load_checkpoint(tmp_path)
+    assert load_checkpoint(run_dir / "checkpoints")["state"]["frames"] > 0  # a run's checkpoints folder: its run

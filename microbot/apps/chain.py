@@ -6,6 +6,7 @@ unfinished one continues from its latest checkpoint.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,12 +22,13 @@ def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
 
 
 def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
-                overwrite: bool = False, origin: dict | None = None) -> list[Path]:
+                overwrite: bool = False, origin: dict | None = None,
+                on_run_dir: Callable[[Path], None] | None = None) -> list[Path]:
     """Train a chain's stages in order; returns the stage run folders. Under ``torchrun`` rank 0 reads the folders
     and decides what is left to train, and every rank trains it. ``origin`` (the chain's ``recipe`` and
-    ``overrides``) goes into each stage's provenance."""
+    ``overrides``) goes into each stage's provenance; ``on_run_dir`` is told the chain folder once it is made."""
     configs = stage_configs(chain)  # every stage checked before anything is written
-    root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite)
+    root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite, on_run_dir)
     runs, previous = [], None
     for cfg, stage_dir, again in zip(configs, stage_dirs(root, chain), todo):
         if previous is not None:
@@ -39,7 +41,7 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
     return runs
 
 
-def _plan(chain: ChainConfig, configs: list, run: Path | None, resume: bool, overwrite: bool):
+def _plan(chain: ChainConfig, configs: list, run: Path | None, resume: bool, overwrite: bool, on_run_dir=None):
     """The chain folder (created) and, per stage, None (finished, kept by ``resume``) or whether to resume it."""
     if configs[0].init_from:
         checkpoint_file(configs[0].init_from)
@@ -48,6 +50,8 @@ def _plan(chain: ChainConfig, configs: list, run: Path | None, resume: bool, ove
     if run is not None and not resume and not overwrite and any(has_run(d) for d in stage_dirs(Path(run), chain)):
         raise RunDirError(f"{run} already holds this chain's runs: continue with --resume, or --overwrite")
     root = prepare_run_dir(run, chain.name, overwrite=overwrite) if not resume else Path(run)
+    if on_run_dir is not None:
+        on_run_dir(root)
     todo = []
     for stage_dir in stage_dirs(root, chain):
         done = (stage_dir / "checkpoints" / "final.pt").is_file()

@@ -1,10 +1,11 @@
 """Evaluation in sim (the paper's figures): the deterministic policy on held-out targets.
 
 Writes ``eval.json`` (``final_distance_um_mean``/``_std``/``_median``, ``n``, the untrained policy's error on the
-same targets, time-to-target numbers, heat-map values; strict JSON), every evaluation world's rollout as
-``rollouts/eval.mcap``, and PNG figures into the run folder (or ``out``): ``distance_over_training.png``,
-``heatmap_xy.png`` (mean final error over a 10 x 10 grid of xy cells at three heights, paper Fig. 2e/3c) and
-``time_to_target.png`` (distance vs time to a 4 mm target).
+same targets, time-to-target numbers, heat-map values; strict JSON; every key in RESULTS.md), every evaluation
+world's rollout as ``rollouts/eval.mcap``, and PNG figures into a new evaluation folder (or ``out``; the training's
+own evaluation into the run folder): ``distance_over_training.png``, ``heatmap_xy.png`` (mean final error over a
+10 x 10 grid of xy cells at three heights, paper Fig. 2e/3c) and ``time_to_target.png`` (distance vs time to a 4 mm
+target).
 
 Under ``torchrun`` every rank runs its share of each set of episodes (``microbot.runs.distributed.share``) with its
 own seed (``eval.seed + 10007 * rank``; rank 0 keeps a single process's), and the results are gathered, so the
@@ -20,16 +21,17 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from microbot import spec as S
-from microbot.apps import plots
+from microbot.apps import plots, results
 from microbot.control import make_actor
 from microbot.curriculum import FixedTargets, StageConfig
 from microbot.jsonio import read_json, write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import TrainConfig
-from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir
+from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir, source_label
 from microbot.task import build_env, eval_stage, evaluation_config, resolve_device
 
 HEIGHTS = (-0.0025, 0.0, 0.0025)  # m, the heat map's three planes
+OUTPUTS = ("eval.json", "rollouts", "heatmap_xy.png", "time_to_target.png", "distance_over_training.png")
 SEED_STRIDE = 10007  # rank r evaluates with seed + SEED_STRIDE * r
 
 
@@ -102,25 +104,37 @@ def first_time_below(d: torch.Tensor, threshold: torch.Tensor | float, t: torch.
 
 
 def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, steps: int = 60) -> dict:
+    """``eval.n`` episodes of ``steps`` steps from ``distance`` (m) to the target: the mean and std distance per step
+    (µm), how many fell below 10 % of ``distance`` (rise) and below ``eval.reach_radius`` (reach), and when (the
+    means are over the episodes that got there)."""
     stage = replace(eval_stage(cfg), target="fixed_distance", target_distance=distance, max_steps=steps)
     r = spread_rollout(cfg, actor, stage, cfg.eval.n, steps, cfg.eval.seed + 7, device)
     d = _gathered(r, lambda r: r["next", "distance"][..., 0], (steps,)).cpu()  # (n, steps)
     t = (torch.arange(steps) + 1) * cfg.env.control_period
     rise = first_time_below(d, 0.1 * distance, t)
     reach = first_time_below(d, cfg.eval.reach_radius, t)
-    return {"curve_mean_um": (d.mean(0) * 1e6).tolist(), "curve_std_um": (d.std(0) * 1e6).tolist(),
-            "t_s": t.tolist(), "rise_time_s_mean": float(rise.nanmean()),
-            "rise_fraction": float((~rise.isnan()).float().mean()), "reach_time_s_mean": float(reach.nanmean()),
-            "reach_fraction": float((~reach.isnan()).float().mean())}
+    n = int(d.shape[0])
+    return {"distance_m": distance, "steps": steps, "episodes": n, "t_s": [results.seconds(x) for x in t.tolist()],
+            "curve_mean_um": results.ums((d.mean(0) * 1e6).tolist()),
+            "curve_std_um": results.ums((d.std(0) * 1e6).tolist()) if n > 1 else [0.0] * steps,
+            "rise_threshold_m": results.metres(0.1 * distance), "rise": results.rate(int((~rise.isnan()).sum()), n),
+            "rise_time_s_mean": results.seconds(float(rise.nanmean())),
+            "reach_radius_m": results.metres(cfg.eval.reach_radius),
+            "reach": results.rate(int((~reach.isnan()).sum()), n),
+            "reach_time_s_mean": results.seconds(float(reach.nanmean()))}
 
 
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
-             device: str | None = None, figures: bool = True) -> dict:
-    """Evaluate a run folder or checkpoint; writes eval.json (+ figures) and returns its content (on every rank)."""
+             device: str | None = None, figures: bool = True, record: bool = False) -> dict:
+    """Evaluate a run folder, checkpoint or zoo policy; writes eval.json, the figures and ``rollouts/eval.mcap``
+    into ``out`` (default: a new ``eval-<run>-<time>`` folder under the logs root; a run's own folder is refused)
+    and returns eval.json's content (on every rank). ``record``: the training's own evaluation, written into the
+    run folder with its summary.json updated: only the training that made a run writes its record."""
     ck = distributed.on_main(load_checkpoint, run_or_checkpoint)
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
     dev = distributed.rank_device(resolve_device(device or cfg.env.device))
-    out = distributed.on_main(output_dir, run_or_checkpoint, out, "eval")
+    label = source_label(run_or_checkpoint)
+    out = Path(run_or_checkpoint) if record else distributed.on_main(output_dir, "eval", label, out)
     actor = actor_from(cfg, ck["actor"], dev)
     torch.manual_seed(cfg.seed)
     untrained = make_actor(cfg.ppo, dev, in_features=cfg.env.obs.width)
@@ -128,18 +142,18 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     d0 = final_distances(cfg, untrained, dev)
     ttt = time_to_target(cfg, actor, dev)
     heat = heatmap(cfg, actor, dev) if cfg.eval.heatmap else None
-    result = summarise(cfg, d, d0, ttt, heat)
+    result = {"source": str(run_or_checkpoint), **summarise(cfg, d, d0, ttt, heat)}
     if distributed.is_main():
-        _write(out, ck, result, heat, ttt, figures)
+        _write(out, ck, result, heat, figures, record)
     return result
 
 
-def _write(out: Path, ck: dict, result: dict, heat: torch.Tensor | None, ttt: dict, figures: bool) -> None:
-    """eval.json, the figures and the run's summary.json."""
+def _write(out: Path, ck: dict, result: dict, heat: torch.Tensor | None, figures: bool, record: bool) -> None:
+    """eval.json, the figures and (the training's own evaluation) the run's summary.json."""
     write_json(out / "eval.json", result)
     if figures:
-        plots.evaluation(out, ck["state"].get("history", []), heat, ttt, result["untrained_final_distance_um_mean"])
-    summary = read_json(out / "summary.json")
+        plots.evaluation(out, ck["state"].get("history", []), heat, result)
+    summary = read_json(out / "summary.json") if record else None
     if isinstance(summary, dict):
         summary.update({k: result[k] for k in ("final_distance_um_mean", "final_distance_um_std", "n",
                                                "untrained_final_distance_um_mean", "improvement_factor")})
@@ -147,16 +161,20 @@ def _write(out: Path, ck: dict, result: dict, heat: torch.Tensor | None, ttt: di
 
 
 def summarise(cfg: TrainConfig, d: torch.Tensor, d0: torch.Tensor, ttt: dict, heat: torch.Tensor | None) -> dict:
-    """eval.json's content from the final distances (m) of the trained and untrained policies."""
-    um = d.cpu() * 1e6
+    """eval.json's content from the final distances (m) of the trained and untrained policies (keys: RESULTS.md)."""
+    um = d.cpu().double() * 1e6
+    n = int(d.numel())
     return {
-        "n": int(d.numel()), "target": cfg.eval.target, "steps": cfg.eval.steps, "distance_m": cfg.eval.distance,
-        "final_distance_um_mean": float(um.mean()), "final_distance_um_std": float(um.std()),
-        "final_distance_um_median": float(um.median()), "final_distance_um_p95": float(um.quantile(0.95)),
-        "final_distance_um_max": float(um.max()), "within_50um_fraction": float((um < 50).float().mean()),
-        "untrained_final_distance_um_mean": float(d0.mean() * 1e6),
-        "improvement_factor": float(d0.mean() / d.mean()),
+        "n": n, "target": cfg.eval.target, "steps": cfg.eval.steps, "distance_m": cfg.eval.distance,
+        "control_period_s": cfg.env.control_period, "seed": cfg.eval.seed,
+        "final_distance_um_mean": results.um(um.mean()), "final_distance_um_std": results.um(um.std()),
+        "final_distance_um_median": results.um(um.median()), "final_distance_um_p95": results.um(um.quantile(0.95)),
+        "final_distance_um_max": results.um(um.max()), "within_50um": results.rate(int((um < 50).sum()), n),
+        "untrained_final_distance_um_mean": results.um(d0.double().mean() * 1e6),
+        "improvement_factor": results.sig(float(d0.double().mean() / d.double().mean())),
         "time_to_target": ttt, "obs_noise_std_m": cfg.env.obs_noise_std, "obs_quantum_m": cfg.env.obs_quantum,
-        "heatmap_um_mean": float(heat.mean() * 1e6) if heat is not None else None,
-        "heatmap_um": (heat * 1e6).tolist() if heat is not None else None,
+        "heatmap": None if heat is None else {
+            "steps": cfg.eval.heatmap_steps, "cells": list(heat.shape[1:]), "heights_m": list(HEIGHTS),
+            "targets_per_height": int(heat[0].numel()), "mean_um": results.um(heat.mean() * 1e6),
+            "values_um": [[results.ums(row) for row in plane] for plane in (heat * 1e6).tolist()]},
     }

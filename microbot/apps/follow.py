@@ -18,12 +18,13 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from microbot.apps import results
 from microbot.control import reset_policy_state
 from microbot.curriculum import ObservationConfig, WaypointTargets
 from microbot.jsonio import write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import TrajectoryConfig, load_trajectory
-from microbot.runs import PolicySource, load_policy
+from microbot.runs import PolicySource, load_policy, output_dir, source_label
 from microbot.task import sim_for, with_observation
 
 
@@ -68,18 +69,19 @@ class FollowResult:
         return self.steps.to(torch.float32) * self.control_period
 
     def summary(self) -> dict:
-        """JSON-ready numbers (um, s): reach fraction, mean/max error, mean time per waypoint, total time."""
+        """JSON-ready numbers (µm, s; keys in RESULTS.md): worlds that finished the last waypoint, waypoints reached
+        of those started, mean/max error, mean time per waypoint, total time."""
         done = self.steps > 0
-        err = self.error[done] * 1e6
+        err = self.error[done].double() * 1e6
         return {
             "worlds": int(self.steps.shape[0]), "waypoints": int(self.waypoints.shape[0]),
-            "reach_radius_um": self.reach_radius * 1e6, "max_steps_per_waypoint": self.max_steps,
-            "finished_fraction": float(self.finished.float().mean()),
-            "reached_fraction": float(self.reached[done].float().mean()) if done.any() else 0.0,
-            "error_um_mean": float(err.mean()) if err.numel() else float("nan"),
-            "error_um_max": float(err.max()) if err.numel() else float("nan"),
-            "time_per_waypoint_s_mean": float(self.reach_time_s[done].mean()) if done.any() else float("nan"),
-            "total_time_s_mean": float(self.reach_time_s.sum(1).mean()),
+            "reach_radius_um": results.um(self.reach_radius * 1e6), "max_steps_per_waypoint": self.max_steps,
+            "finished": results.rate(int(self.finished.sum()), int(self.finished.numel())),
+            "reached": results.rate(int(self.reached[done].sum()), int(done.sum())),
+            "error_um_mean": results.um(float(err.mean())) if err.numel() else None,
+            "error_um_max": results.um(float(err.max())) if err.numel() else None,
+            "time_per_waypoint_s_mean": results.seconds(float(self.reach_time_s[done].mean())) if done.any() else None,
+            "total_time_s_mean": results.seconds(float(self.reach_time_s.sum(1).mean())),
         }
 
 
@@ -170,14 +172,20 @@ def run_trajectory(traj: TrajectoryConfig | str, policy: str | Path | PolicySour
     return r
 
 
-def follow_recipe(trajectory: str, policy: str = "pid", out: Path = Path("."), field_model: str = "paper",
-                  overrides: list[str] | None = None, device: str = "cpu") -> dict:
-    """``microbot follow``: run a trajectory recipe, write ``<out>/<name>.json`` and ``<name>.mcap``."""
+def outputs(name: str) -> tuple[str, str]:
+    """What ``microbot follow`` writes for the trajectory ``name``."""
+    return f"{name}.json", f"{name}.mcap"
+
+
+def follow_recipe(trajectory: str, policy: str | PolicySource = "pid", out: Path | None = None,
+                  field_model: str = "paper", overrides: list[str] | None = None, device: str = "cpu") -> dict:
+    """``microbot follow``: run a trajectory recipe, write ``<out>/<name>.json`` and ``<name>.mcap`` (``out``: a new
+    ``follow-<name>-<policy>-<time>`` folder under the logs root by default)."""
     cfg = load_trajectory(trajectory, overrides)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    name = policy.name if isinstance(policy, PolicySource) else str(policy)
+    out = output_dir(f"follow-{cfg.name}", source_label(name), out)
     r = run_trajectory(cfg, policy, field_model=field_model, mcap=out / f"{cfg.name}.mcap", device=device)
-    summary = {"trajectory": cfg.name, "policy": str(policy), **r.summary(), "error_um": (r.error[0] * 1e6).tolist(),
-               "steps": r.steps[0].tolist()}
+    summary = {"trajectory": cfg.name, "policy": name, **r.summary(),
+               "error_um": results.ums((r.error[0].double() * 1e6).tolist()), "steps": r.steps[0].tolist()}
     write_json(out / f"{cfg.name}.json", summary)
     return summary

@@ -13,15 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
+from microbot.apps import results
 from microbot.apps.follow import follow
 from microbot.jsonio import write_json
 from microbot.logging import RolloutLogger
 from microbot.planning import SceneSpec, clearance, obstacle_dicts, plan_route
 from microbot.recipes import NavConfig
-from microbot.runs import PolicySource, load_policy
+from microbot.runs import PolicySource, load_policy, output_dir, source_label
 from microbot.task import sim_for
 
-SUMMARY_KEYS = ("scene", "policy", "success", "time_s", "clearance_mm_min", "entered_occupied_cells",
+SUMMARY_KEYS = ("scene", "policy", "succeeded", "time_s", "clearance_mm_min", "entered_occupied_cells",
                 "final_distance_mm")
 
 
@@ -64,13 +65,13 @@ def navigate(spec: SceneSpec, cfg: NavConfig, policy: str | Path | PolicySource 
     result = {
         "scene": spec.name, "policy": source.name, "planner": cfg.planner, "field_model": field_model,
         "grid": list(cfg.grid), "plan_margin_mm": cfg.plan_margin_mm,
-        "check_margin_mm": margin * 1e3, "path_cells": len(cells), "waypoints": len(wps),
-        "path_mm": (wps * 1e3).tolist(),
-        "path_length_mm": float(np.sum(np.linalg.norm(np.diff(wps, axis=0), axis=1)) * 1e3),
-        "success": success.tolist(), "success_fraction": float(success.mean()),
-        "final_distance_mm": (final * 1e3).tolist(),
-        "time_s": [a * dt if a >= 0 else None for a in arrive], "steps": int(pos.shape[1] - 1),
-        "clearance_mm_min": (clear.min(1) * 1e3).tolist(),
+        "check_margin_mm": results.mm(margin * 1e3), "path_cells": len(cells), "waypoints": len(wps),
+        "path_mm": (wps * 1e3).round(4).tolist(),
+        "path_length_mm": results.mm(float(np.sum(np.linalg.norm(np.diff(wps, axis=0), axis=1)) * 1e3)),
+        "success": success.tolist(), "succeeded": results.rate(int(success.sum()), int(success.size)),
+        "final_distance_mm": [results.mm(x) for x in (final * 1e3).tolist()],
+        "time_s": [results.seconds(a * dt) if a >= 0 else None for a in arrive], "steps": int(pos.shape[1] - 1),
+        "clearance_mm_min": [results.mm(x) for x in (clear.min(1) * 1e3).tolist()],
         "entered_occupied_cells": int(entered.sum()), "left_roi_steps": int((~inside).sum()),
         "positions_mm": (pos[0] * 1e3).round(4).tolist(),
         "follower": r.summary(),
@@ -85,10 +86,17 @@ def navigate(spec: SceneSpec, cfg: NavConfig, policy: str | Path | PolicySource 
     return result
 
 
-def navigate_recipe(cfg: NavConfig, policy: str = "pid", out: Path = Path("."), device: str = "cpu") -> dict:
-    """``microbot navigate`` for a static recipe: writes ``<out>/<name>.json`` and ``<name>.mcap``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+def outputs(name: str) -> tuple[str, str]:
+    """What ``microbot navigate`` writes for the recipe ``name``."""
+    return f"{name}.json", f"{name}.mcap"
+
+
+def navigate_recipe(cfg: NavConfig, policy: str | PolicySource = "pid", out: Path | None = None,
+                    device: str = "cpu") -> dict:
+    """``microbot navigate`` for a static recipe: writes ``<out>/<name>.json`` and ``<name>.mcap`` (``out``: a new
+    ``navigate-<name>-<policy>-<time>`` folder under the logs root by default)."""
+    name = policy.name if isinstance(policy, PolicySource) else str(policy)
+    out = output_dir(f"navigate-{cfg.name}", source_label(name), out)
     res = navigate(cfg.scene_spec, cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device)
     write_json(out / f"{cfg.name}.json", res)
     return res

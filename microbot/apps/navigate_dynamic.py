@@ -27,6 +27,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from microbot.apps import results
 from microbot.apps.follow import start_at
 from microbot.control import reset_policy_state
 from microbot.curriculum import PlannedTargets
@@ -34,7 +35,7 @@ from microbot.jsonio import write_json
 from microbot.logging import RolloutLogger
 from microbot.planning import DynamicScene, GridFrame, OnlineTargets, StaticTargets, obstacle_dicts
 from microbot.recipes import DynamicNavConfig
-from microbot.runs import PolicySource, load_policy
+from microbot.runs import PolicySource, load_policy, output_dir, source_label
 from microbot.task import sim_for, with_observation
 
 SUMMARY_KEYS = ("name", "policy", "replan", "success", "time_s", "replans", "blocked_replans", "escapes",
@@ -161,16 +162,17 @@ def _result(cfg: DynamicNavConfig, field_model: str, targets, positions, tgts, c
     final = float(np.linalg.norm(pos[-1] - goal))
     result = {
         "name": cfg.name, "policy": policy, "scene": cfg.scene, "replan": cfg.replan, "field_model": field_model,
-        "grid": list(cfg.grid), "check_margin_mm": cfg.check_margin_mm, "plan_margin_mm": cfg.plan_margin_m * 1e3,
+        "grid": list(cfg.grid), "check_margin_mm": cfg.check_margin_mm,
+        "plan_margin_mm": results.mm(cfg.plan_margin_m * 1e3),
         "horizon_s": cfg.horizon_s, "lookahead_mm": cfg.lookahead_mm, "period_s": cfg.period_s,
-        "success": arrive is not None, "time_s": arrive, "steps": len(tgts),
-        "final_distance_mm": final * 1e3,
+        "success": arrive is not None, "time_s": results.seconds(arrive), "steps": len(tgts),
+        "final_distance_mm": results.mm(final * 1e3),
         "replans": targets.replans, "blocked_replans": targets.blocked, "escapes": targets.escapes,
-        "clearance_mm_min": float(clear.min()) * 1e3,
+        "clearance_mm_min": results.mm(float(clear.min()) * 1e3),
         "entered_occupied_cells": int(entered.sum()),
-        "first_entry_s": float(np.argmax(entered) * dt) if entered.any() else None,
+        "first_entry_s": results.seconds(float(np.argmax(entered) * dt)) if entered.any() else None,
         "collided": bool((clear <= 0).any()),
-        "z_error_mm_max": float(np.abs(pos[:, 2] - goal[2]).max()) * 1e3,
+        "z_error_mm_max": results.mm(float(np.abs(pos[:, 2] - goal[2]).max()) * 1e3),
         "positions_mm": (pos * 1e3).round(4).tolist(),
         "targets_mm": (np.array(tgts).reshape(-1, 3) * 1e3).round(4).tolist(),
     }
@@ -190,13 +192,14 @@ def _entered(scene: DynamicScene, frame: GridFrame, point: np.ndarray, t_s: floa
     return bool(scene.occupancy_at(t_s)[frame.m_to_cell(point[:2])])
 
 
-def run_recipe(cfg: DynamicNavConfig, policy: str = "pid", out: Path = Path("."), replan: bool | None = None,
-               device: str = "cpu") -> dict:
-    """``microbot navigate`` for a dynamic recipe: writes ``<out>/<name>.json`` and ``<name>.mcap``."""
+def run_recipe(cfg: DynamicNavConfig, policy: str | PolicySource = "pid", out: Path | None = None,
+               replan: bool | None = None, device: str = "cpu") -> dict:
+    """``microbot navigate`` for a dynamic recipe: writes ``<out>/<name>.json`` and ``<name>.mcap`` (``out``: a new
+    ``navigate-<name>-<policy>-<time>`` folder under the logs root by default)."""
     if replan is not None:
         cfg = replace(cfg, replan=replan)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    name = policy.name if isinstance(policy, PolicySource) else str(policy)
+    out = output_dir(f"navigate-{cfg.name}", source_label(name), out)
     res = navigate_dynamic(cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device)
     write_json(out / f"{cfg.name}.json", res)
     return res

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 HEIGHT_LABELS_MM = (-2.5, 0.0, 2.5)
@@ -18,78 +19,136 @@ def _pyplot():
     return plt
 
 
-def evaluation(out: Path, history: list, heat: torch.Tensor | None, ttt: dict, untrained_um: float) -> None:
-    """``distance_over_training.png``, ``heatmap_xy.png`` (log colour scale) and ``time_to_target.png``."""
+def evaluation(out: Path, history: list, heat: torch.Tensor | None, result: dict) -> None:
+    """``distance_over_training.png``, ``heatmap_xy.png`` (log colour scale) and ``time_to_target.png`` from
+    eval.json's content ``result``."""
     plt = _pyplot()
+    task = (f"{result['steps']} steps ({result['steps'] * result['control_period_s']:g} s) to "
+            f"{_target_words(result)}")
     if history:
-        fig, ax = plt.subplots(figsize=(5, 3.2))
-        f = [h["frames"] for h in history]
-        ax.plot(f, [h["final_distance_um"] for h in history], label="training episodes (stochastic)")
-        ax.axhline(untrained_um, color="grey", ls="--", label="untrained (eval targets)")
-        ax.set_xlabel("frames"), ax.set_ylabel("final distance (µm)"), ax.set_yscale("log"), ax.legend()
+        fig, ax = plt.subplots(figsize=(5.6, 3.4))
+        pts = [(h["frames"], h["final_distance_um"]) for h in history if h.get("final_distance_um") is not None]
+        ended = f"{len(pts)} of {len(history)} batches had an episode end"
+        ax.plot(*(zip(*pts) if pts else ([], [])), marker=".",
+                label=f"training episodes ended in a batch (stochastic, the stage's task; {ended})")
+        ax.axhline(result["untrained_final_distance_um_mean"], color="grey", ls="--",
+                   label=f"untrained, evaluation (n = {result['n']})")
+        ax.axhline(result["final_distance_um_mean"], color="tab:green", ls=":",
+                   label=f"trained, evaluation (n = {result['n']})")
+        ax.set_xlim(0, max(h["frames"] for h in history))
+        ax.set_xlabel("frames trained"), ax.set_ylabel("mean final distance (µm)"), ax.set_yscale("log")
+        ax.set_title(f"final distance over training; evaluation: {task}", fontsize=8), ax.legend(fontsize=6.5)
         fig.tight_layout(), fig.savefig(out / "distance_over_training.png", dpi=120), plt.close(fig)
     if heat is not None:
-        heatmap(out / "heatmap_xy.png", heat * 1e6)
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+        h = result["heatmap"]
+        note = (f"final error after {h['steps']} steps ({h['steps'] * result['control_period_s']:g} s) from random "
+                f"starts, one target per cell centre over the whole ROI; the headline "
+                f"{result['final_distance_um_mean']:.1f} µm is {task}")
+        heatmap(out / "heatmap_xy.png", heat * 1e6, note=note)
+    time_to_target(out / "time_to_target.png", result["time_to_target"], result["steps"],
+                   result["control_period_s"])
+
+
+def _target_words(result: dict) -> str:
+    if result.get("target") == "fixed_distance":
+        return f"targets {result['distance_m'] * 1e3:g} mm away"
+    return f"{result.get('target')} targets"
+
+
+def time_to_target(path: Path, ttt: dict, eval_steps: int, dt: float) -> None:
+    """Mean distance to a target ``ttt['distance_m']`` away over the episode, ± 1 std band, the rise and reach
+    thresholds, and the end of the headline evaluation (``eval_steps``) marked."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    t = ttt["t_s"]
     m, s = torch.tensor(ttt["curve_mean_um"]), torch.tensor(ttt["curve_std_um"])
-    ax.plot(ttt["t_s"], m), ax.fill_between(ttt["t_s"], (m - s).clamp_min(1), m + s, alpha=0.3)
-    ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (µm)"), ax.set_yscale("log")
-    ax.set_title("4 mm target"), fig.tight_layout(), fig.savefig(out / "time_to_target.png", dpi=120), plt.close(fig)
+    n = ttt["episodes"]
+    ax.plot(t, m, color="tab:blue", label=f"mean over {n} episodes")
+    ax.fill_between(t, (m - s).clamp_min(1), m + s, color="tab:blue", alpha=0.25, label="± 1 std over the episodes")
+    ax.axhline(ttt["rise_threshold_m"] * 1e6, color="tab:orange", ls="--", lw=0.8,
+               label=f"rise: 10 % of the start ({ttt['rise']['count']} of {n} got there)")
+    ax.axhline(ttt["reach_radius_m"] * 1e6, color="tab:green", ls=":", lw=0.8,
+               label=f"reach: {ttt['reach_radius_m'] * 1e6:g} µm ({ttt['reach']['count']} of {n})")
+    ax.axvline(eval_steps * dt, color="0.5", lw=0.8, label=f"end of the headline evaluation ({eval_steps} steps)")
+    ax.set_xlim(0, t[-1])
+    ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (µm, log)"), ax.set_yscale("log")
+    ax.set_title(f"{ttt['distance_m'] * 1e3:g} mm target, {ttt['steps']} steps of {dt * 1e3:g} ms", fontsize=9)
+    ax.legend(fontsize=6.5, loc="lower left")
+    fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
 
 
-def heatmap(path: Path, heat_um: torch.Tensor, title: str | None = None, paper_um: float | None = None) -> None:
+def heatmap(path: Path, heat_um: torch.Tensor, title: str | None = None, paper_um: float | None = None,
+            note: str | None = None) -> None:
     """Mean final error (µm) per xy cell at three heights, on a log colour scale shared by the panels (a few far-off
-    cells would wash out a linear one); ``paper_um``: the paper's mean, written on the figure."""
+    cells would wash out a linear one); ``paper_um``: the paper's mean, written on the figure; ``note``: what was
+    measured (steps, starts, targets), written under the title."""
     from matplotlib.colors import LogNorm
 
     plt = _pyplot()
     values = heat_um.clamp_min(1.0)
-    fig, axes = plt.subplots(1, values.shape[0], figsize=(4.2 * values.shape[0], 3.6), constrained_layout=True)
+    fig, axes = plt.subplots(1, values.shape[0], figsize=(4.2 * values.shape[0], 3.9), constrained_layout=True)
     norm = LogNorm(vmin=float(values.min()), vmax=max(float(values.max()), float(values.min()) * 1.01))
     for k, ax in enumerate(axes):
         im = ax.imshow(values[k].T, origin="lower", extent=(-10, 10, -10, 10), norm=norm, cmap="viridis")
-        ax.set_title(f"z = {HEIGHT_LABELS_MM[k]} mm"), ax.set_xlabel("x (mm)"), ax.set_ylabel("y (mm)")
+        ax.set_title(f"targets at z = {HEIGHT_LABELS_MM[k]} mm (mean {float(heat_um[k].mean()):.0f} µm)",
+                     fontsize=9)
+        ax.set_xlabel("target x (mm)"), ax.set_ylabel("target y (mm)")
     fig.colorbar(im, ax=axes, label="final error (µm, log scale)")
-    text = f"mean {float(heat_um.mean()):.1f} µm"
+    text = f"mean over the ROI {float(heat_um.mean()):.1f} µm"
     if paper_um is not None:
         text += f"; paper {paper_um:g} µm"
-    fig.suptitle(f"{title + ': ' if title else ''}{text}")
+    fig.suptitle(f"{title + ': ' if title else ''}{text}" + (f"\n{note}" if note else ""), fontsize=9)
     fig.savefig(path, dpi=120), plt.close(fig)
 
 
 def compare(out: Path, result: dict) -> None:
     """``compare_rise.png`` (paper Fig. 4a) and ``compare_min_distance.png`` (Fig. 4b)."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    fig, ax = plt.subplots(figsize=(5.6, 3.4))
     t = result["rise"]["t_s"]
     for name, colour in zip(result["controllers"], ("tab:blue", "tab:orange", "tab:green", "tab:red")):
-        m = torch.tensor(result["rise"][name]["curve_mean_um"])
-        s = torch.tensor(result["rise"][name]["curve_std_um"])
-        ax.plot(t, m / 1e3, color=colour, label=name.upper())
-        ax.fill_between(t, ((m - s) / 1e3).clamp_min(0), (m + s) / 1e3, color=colour, alpha=0.25)
-    ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (mm)")
-    ax.set_title(f"{result['rise']['distance_mm']:g} mm target, n = {result['n']}"), ax.legend()
+        rise = result["rise"][name]
+        m, s = torch.tensor(rise["curve_mean_um"]), torch.tensor(rise["curve_std_um"])
+        got = rise["rise_reached"]
+        ax.plot(t, m / 1e3, color=colour, label=f"{name.upper()} mean (rose in {got['count']} of {got['n']})")
+        ax.fill_between(t, ((m - s) / 1e3).clamp_min(0), (m + s) / 1e3, color=colour, alpha=0.2)
+    ax.fill_between([], [], [], color="0.5", alpha=0.2, label="± 1 std over the episodes")
+    ax.axhline(0.1 * result["rise"]["distance_mm"], color="0.4", ls="--", lw=0.8, label="rise: 10 % of the start")
+    ax.set_xlim(0, t[-1]), ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (mm)")
+    ax.set_title(f"{result['rise']['distance_mm']:g} mm target, {result['rise']['steps']} steps, same starts and "
+                 f"targets, n = {result['n']}", fontsize=9)
+    ax.legend(fontsize=7)
     fig.tight_layout(), fig.savefig(out / "compare_rise.png", dpi=120), plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(3.6, 3.2))
+    fig, ax = plt.subplots(figsize=(4.2, 3.4))
     names = result["controllers"]
     ax.boxplot([result["min_distance"][k]["values_um"] for k in names], showmeans=True)
     ax.set_xticks(range(1, len(names) + 1), [n.upper() for n in names])
-    ax.set_yscale("log"), ax.set_ylabel("minimum distance (µm)"), ax.set_title("random targets")
+    ax.set_yscale("log"), ax.set_ylabel("minimum distance over the episode (µm)")
+    ax.set_title(f"random targets in the ROI, {result['min_distance']['steps']} steps, n = {result['n']}\n"
+                 "box: quartiles, line: median, triangle: mean", fontsize=8)
     fig.tight_layout(), fig.savefig(out / "compare_min_distance.png", dpi=120), plt.close(fig)
 
 
 def robustness(path: Path, result: dict) -> None:
-    """Mean final error against the test parameter's factor on its nominal value."""
+    """Mean final error against each parameter's factor on its nominal value: one panel per parameter (several
+    parameters act alike, e.g. the moment and the field gain scale the force the same way, so one axis would hide
+    one curve under another; a panel says when its values equal another's), same axes throughout."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
-    for name, ys in result["final_distance_um"].items():
-        ax.plot(result["factors"], ys, marker="o", label=name)
-    ax.axvline(1.0, color="0.7", lw=0.8, ls="--")
-    ax.set_xlabel("test parameter / training nominal"), ax.set_ylabel("mean final error (µm)"), ax.set_yscale("log")
-    ax.set_title(f"robustness to parameter mismatch (n={result['n']})")
-    ax.legend(fontsize=8)
-    fig.tight_layout(), fig.savefig(path), plt.close(fig)
+    curves = result["final_distance_um"]
+    fig, axes = plt.subplots(1, len(curves), figsize=(max(2.3 * len(curves) + 0.6, 7.0), 3.3), sharey=True,
+                             squeeze=False)
+    seen: dict[tuple, str] = {}
+    for ax, (name, ys) in zip(axes[0], curves.items()):
+        same = seen.setdefault(tuple(ys), name)
+        ax.plot(result["factors"], ys, marker="o", ms=3)
+        ax.axvline(1.0, color="0.7", lw=0.8, ls="--")
+        ax.set_title(name if same == name else f"{name}\n(the same values as {same})", fontsize=8)
+        ax.set_xlabel("test / nominal"), ax.set_yscale("log")
+    axes[0][0].set_ylabel("mean final error (µm)")
+    fig.suptitle(f"parameter mismatch: {result['n']} worlds per point, {result['steps']} steps to "
+                 f"{_target_words(result)}\ndashed: the value the policy was trained with", fontsize=9)
+    fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
 
 
 def training_curve(path: Path, hist: list[tuple[int, float, str]], title: str) -> None:
@@ -115,17 +174,40 @@ def trajectory(path: Path, waypoints_m, positions_m, title: str) -> None:
     axes[0].legend(fontsize=7), fig.suptitle(title), fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
 
 
-def navigation(path: Path, path_mm, positions_mm, title: str, obstacles_mm=None) -> None:
-    """The planned path and the MR's track (mm), top view; ``obstacles_mm``: circles (x, y, r) to draw."""
+def navigation(path: Path, path_mm, positions_mm, title: str, scene=None,
+               roi_mm=((-10.0, 10.0), (-10.0, 10.0), (-5.0, 5.0))) -> None:
+    """The planned path and the MR's track (mm) from the top (x-y) and the side (x-z), over the solids of ``scene``
+    (anything with ``occupied_at(points_m)``, e.g. a :class:`~microbot.planning.Scene` at margin 0) cut through
+    the track's median height (top) and median y (side)."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(4.6, 4.2))
-    for x, y, r in obstacles_mm or []:
-        ax.add_patch(plt.Circle((x, y), r, color="tab:orange", alpha=0.4))
-    ax.plot(path_mm[:, 0], path_mm[:, 1], "--", color="0.5", label="planned")
-    ax.plot(positions_mm[:, 0], positions_mm[:, 1], lw=1, label="MR")
-    ax.set_xlim(-10, 10), ax.set_ylim(-10, 10), ax.set_aspect("equal")
-    ax.set_xlabel("x (mm)"), ax.set_ylabel("y (mm)"), ax.set_title(title, fontsize=9), ax.legend(fontsize=7)
-    fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    path_mm, positions_mm = np.asarray(path_mm), np.asarray(positions_mm)
+    fig, axes = plt.subplots(1, 2, figsize=(8.6, 4.0), gridspec_kw={"width_ratios": [1, 1]})
+    cut = np.median(positions_mm, axis=0)
+    for ax, (i, j, k, name) in zip(axes, ((0, 1, 2, "y"), (0, 2, 1, "z"))):
+        if scene is not None:
+            _solids(ax, scene, roi_mm, i, j, k, cut[k])
+        ax.plot(path_mm[:, i], path_mm[:, j], "--", color="0.3", lw=1, label="planned path")
+        ax.plot(positions_mm[:, i], positions_mm[:, j], lw=1.2, color="tab:blue", label="MR")
+        ax.plot(*positions_mm[0, [i, j]], "o", color="tab:blue", ms=4, label="start")
+        ax.plot(*path_mm[-1, [i, j]], "*", color="tab:red", ms=8, label="goal")
+        ax.set_xlim(*roi_mm[i]), ax.set_ylim(*roi_mm[j]), ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)"), ax.set_ylabel(f"{name} (mm)")
+        ax.set_title(f"{'top' if name == 'y' else 'side'}, solids cut at {'xyz'[k]} = {cut[k]:.1f} mm", fontsize=8)
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(title, fontsize=9), fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+
+
+def _solids(ax, scene, roi_mm, i: int, j: int, k: int, at_mm: float, cells: int = 200) -> None:
+    """Shade (grey) where ``scene`` is solid on the plane of axes i, j (mm) with axis k held at ``at_mm``."""
+    u = np.linspace(*roi_mm[i], cells)
+    v = np.linspace(*roi_mm[j], cells)
+    uu, vv = np.meshgrid(u, v, indexing="xy")
+    pts = np.zeros(uu.shape + (3,))
+    pts[..., i], pts[..., j], pts[..., k] = uu * 1e-3, vv * 1e-3, at_mm * 1e-3
+    solid = scene.occupied_at(pts)
+    ax.imshow(solid, origin="lower", extent=(*roi_mm[i], *roi_mm[j]), cmap="Greys", vmin=0, vmax=2.5,
+              interpolation="nearest", aspect="auto")
+    ax.fill_between([], [], [], color="0.6", label="solid (obstacle, wall)")
 
 
 def bars(path: Path, labels: list[str], values: list[float], ylabel: str, title: str) -> None:

@@ -8,22 +8,25 @@ from pathlib import Path
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from microbot.apps import plots
+from microbot.apps import plots, results
+from microbot.apps.choices import FACTORS, PARAMETERS
 from microbot.curriculum import RandomizeConfig
 from microbot.jsonio import write_json
-from microbot.runs import load_policy
+from microbot.runs import load_policy, output_dir, source_label
 from microbot.task import build_env, evaluation_config, resolve_device
 
-PARAMETERS = ("moment", "buoyancy", "field_gain", "drag_scale", "friction")
+__all__ = ["FACTORS", "OUTPUTS", "PARAMETERS", "final_error", "robustness_curve"]
+OUTPUTS = ("robustness.json", "robustness.png")
 
 
-def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: list[float], out: Path,
+def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: list[float], out: Path | None = None,
                      n: int = 64, device: str = "cpu", figures: bool = True) -> dict:
     """Mean final error (m) of a trained policy when ``param`` is ``factor`` x nominal in every test world.
 
     Factors apply to moment, buoyancy, field_gain (all coils), drag_scale and friction (nominal 0.3 and 1).
     Episodes as the run's ``eval`` section (targets, steps, held-out seed); training randomisation is off.
-    Writes ``robustness.json`` and ``robustness.png`` in ``out``; returns the json content.
+    Writes ``robustness.json`` and ``robustness.png`` in ``out`` (default: a new ``robustness-<run>-<time>`` folder
+    under the logs root); returns the json content (keys in RESULTS.md).
     """
     for p in params:
         if p not in PARAMETERS:
@@ -48,10 +51,11 @@ def robustness_curve(run_or_checkpoint: str | Path, params: list[str], factors: 
                        "friction": base.cfg.friction}[p]
             base.set_params(**{p: nominal * f})
             curves[p].append(float(final_error(env, source.make(env), cfg.eval.steps, cfg.eval.seed).mean()))
-    result = {"factors": list(factors), "n": n,
-              "final_distance_um": {k: [v * 1e6 for v in c] for k, c in curves.items()}}
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    result = {"source": str(run_or_checkpoint), "factors": list(factors), "n": n, "target": cfg.eval.target,
+              "distance_m": cfg.eval.distance, "steps": cfg.eval.steps, "control_period_s": cfg.env.control_period,
+              "seed": cfg.eval.seed,
+              "final_distance_um": {k: results.ums(v * 1e6 for v in c) for k, c in curves.items()}}
+    out = output_dir("robustness", source_label(run_or_checkpoint), out)
     write_json(out / "robustness.json", result)
     if figures:
         plots.robustness(out / "robustness.png", result)

@@ -37,11 +37,10 @@ import torch
 from tensordict import TensorDict
 
 from microbot import spec as S
+from microbot.apps.choices import ANCHORS
 from microbot.errors import UserError
 from microbot.logging.replay import iter_messages
 from microbot.sim.physics import MRParams
-
-ANCHORS = ("net_weight", "moment", "drag_scale")
 
 
 @dataclass

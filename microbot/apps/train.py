@@ -22,6 +22,7 @@ import signal
 import threading
 import time
 import warnings
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import asdict, replace
 from functools import partial
@@ -72,15 +73,17 @@ class TrainingDiverged(UserError):
 
 
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
-          overwrite: bool = False, origin: dict | None = None) -> Path:
+          overwrite: bool = False, origin: dict | None = None,
+          on_run_dir: Callable[[Path], None] | None = None) -> Path:
     """Train PPO as ``cfg`` says; returns the run folder. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards. ``origin`` (``recipe``, ``overrides``)
-    goes into summary.json's provenance (``microbot.runs.provenance``)."""
+    goes into summary.json's provenance (``microbot.runs.provenance``). ``on_run_dir`` is told the run folder as
+    soon as it is made (rank 0), before training starts."""
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
     # checkpoints travel from rank 0 to the others as CPU tensors; one process maps them onto its device at once
     where = device if distributed.world_size() == 1 else torch.device("cpu")
-    start, run = distributed.on_main(_start, cfg, run, resume, overwrite, where)
+    start, run = distributed.on_main(_start, cfg, run, resume, overwrite, where, on_run_dir)
     before = torch.backends.cuda.matmul.allow_tf32
     try:
         if device.type == "cuda":
@@ -103,10 +106,13 @@ def _check_ranks(cfg: TrainConfig) -> None:
                           "rank takes minibatch_size / ranks frames of its own")
 
 
-def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, device: torch.device):
+def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, device: torch.device, on_run_dir=None):
     """The checks, then the run folder (rank 0 only): ``(start, run)``."""
     start = _check_start(cfg, run, resume, device)  # before anything is written
-    return start, prepare_run_dir(run, cfg.name, resume=resume, overwrite=overwrite)
+    run = prepare_run_dir(run, cfg.name, resume=resume, overwrite=overwrite)
+    if on_run_dir is not None:
+        on_run_dir(run)
+    return start, run
 
 
 def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.device) -> dict:

@@ -1,22 +1,16 @@
-"""``microbot eval RUN [key=value ...]``: evaluate a run folder or checkpoint in sim."""
+"""``microbot eval RUN [key=value ...]``: evaluate a run folder, checkpoint or zoo policy in sim, into a new folder
+(printed first; the run's own record is never written). Arguments in ``microbot.commands.options.eval``."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
 from microbot import config
-from microbot.apps.evaluate import evaluate
+from microbot.apps.evaluate import OUTPUTS, evaluate
 from microbot.jsonio import strict
 from microbot.recipes import TrainConfig
-from microbot.runs import checkpoint_config, distributed, load_checkpoint, migrate_config
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("run", help="a run folder (logs/<run>), a checkpoint .pt, or zoo:NAME")
-    parser.add_argument("overrides", nargs="*", help="dotted overrides of the run's config, e.g. eval.n=500")
-    parser.add_argument("--out", help="write eval.json and figures here (default: the run folder)")
-    parser.add_argument("--device", help="cpu | cuda | cuda:N (default: the run's)")
-    parser.add_argument("--no-figures", action="store_true")
+from microbot.runs import checkpoint_config, distributed, load_checkpoint, migrate_config, output_dir, source_label
+from microbot.task import resolve_device
 
 
 def run(args) -> int:
@@ -29,9 +23,13 @@ def _run(args) -> int:
     cfg = checkpoint_config(ck, args.run)
     if args.overrides:
         cfg = config.load(TrainConfig, migrate_config(ck["config"]), args.overrides, where=str(args.run))
-    result = evaluate(args.run, cfg=cfg, out=Path(args.out) if args.out else None, device=args.device,
-                      figures=not args.no_figures)
-    brief = {k: v for k, v in result.items() if not k.startswith("heatmap_um") and k != "time_to_target"}
+    resolve_device(args.device or cfg.env.device)  # a device that is not here: refused before the folder is made
+    out = distributed.on_main(output_dir, "eval", source_label(args.run), Path(args.out) if args.out else None,
+                              writes=OUTPUTS, overwrite=args.overwrite)
+    if distributed.is_main():
+        print(f"out: {out}", flush=True)
+    result = evaluate(args.run, cfg=cfg, out=out, device=args.device, figures=not args.no_figures)
+    brief = {k: v for k, v in result.items() if k not in ("heatmap", "time_to_target")}
     if distributed.is_main():
         print(json.dumps(strict(brief), indent=1))
     return 0

@@ -1,27 +1,27 @@
-"""``microbot follow TRAJECTORY [--policy RUN|.pt|pid]``: follow a trajectory recipe in sim; JSON + MCAP."""
+"""``microbot follow TRAJECTORY [--policy RUN|.pt|pid]``: follow a trajectory recipe in sim, into a new folder
+(printed first); JSON + MCAP. Arguments in ``microbot.commands.options.follow``."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from microbot.apps.follow import follow_recipe
+from microbot.apps.follow import follow_recipe, outputs
 from microbot.errors import UserError
 from microbot.jsonio import strict
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("trajectory", help="traj_spiral, traj_scurve, ... (recipes/trajectories) or a .yaml path")
-    parser.add_argument("overrides", nargs="*", help="dotted key=value overrides of the trajectory recipe")
-    parser.add_argument("--policy", default="pid", help="a run folder, a checkpoint .pt, zoo:NAME, or pid (default)")
-    parser.add_argument("--out", default=".", help="folder for <name>.json and <name>.mcap (default: here)")
-    parser.add_argument("--field-model", default="paper", help="the PID's world (a run uses its own)")
-    parser.add_argument("--device", default="cpu")
+from microbot.recipes import load_trajectory
+from microbot.runs import load_policy, output_dir, source_label
+from microbot.task import resolve_device
 
 
 def run(args) -> int:
+    cfg = load_trajectory(args.trajectory, args.overrides)  # recipe, policy and device refused before the folder
+    resolve_device(args.device)
+    policy = load_policy(args.policy, args.device)
+    out = output_dir(f"follow-{cfg.name}", source_label(args.policy), Path(args.out) if args.out else None,
+                     writes=outputs(cfg.name), overwrite=args.overwrite)
+    print(f"out: {out}", flush=True)
     try:
-        summary = follow_recipe(args.trajectory, args.policy, Path(args.out), args.field_model, args.overrides,
-                                args.device)
+        summary = follow_recipe(args.trajectory, policy, out, args.field_model, args.overrides, args.device)
     except ValueError as e:
         raise UserError(str(e)) from None
     print(json.dumps(strict({k: v for k, v in summary.items() if k not in ("error_um", "steps")}), indent=1))

@@ -1,28 +1,25 @@
-"""``microbot robustness RUN``: a trained policy's mean final error against a parameter mismatch (JSON + PNG)."""
+"""``microbot robustness RUN``: a trained policy's mean final error against a parameter mismatch (JSON + PNG), into
+a new folder (printed first). Arguments in ``microbot.commands.options.robustness``."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from microbot.apps.robustness import PARAMETERS, robustness_curve
+from microbot.apps.robustness import OUTPUTS, robustness_curve
 from microbot.errors import UserError
 from microbot.jsonio import strict
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("run", help="a run folder, a checkpoint .pt, or a zoo policy zoo:NAME")
-    parser.add_argument("--params", nargs="+", default=list(PARAMETERS), help=f"of {', '.join(PARAMETERS)}")
-    parser.add_argument("--factors", nargs="+", type=float, default=[0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5],
-                        help="test value / nominal")
-    parser.add_argument("--n", type=int, default=64, help="test worlds per point")
-    parser.add_argument("--out", default=".", help="folder for robustness.json and robustness.png")
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--no-figures", action="store_true")
+from microbot.runs import load_checkpoint, output_dir, source_label
+from microbot.task import resolve_device
 
 
 def run(args) -> int:
+    load_checkpoint(args.run)  # refused before the folder is made
+    resolve_device(args.device)
+    out = output_dir("robustness", source_label(args.run), Path(args.out) if args.out else None, writes=OUTPUTS,
+                     overwrite=args.overwrite)
+    print(f"out: {out}", flush=True)
     try:
-        r = robustness_curve(args.run, args.params, args.factors, Path(args.out), n=args.n, device=args.device,
+        r = robustness_curve(args.run, args.params, args.factors, out, n=args.n, device=args.device,
                              figures=not args.no_figures)
     except ValueError as e:
         raise UserError(str(e)) from None

@@ -1,4 +1,6 @@
-"""``microbot sysid RUN_OR_MCAP ...``: fit the sim's moment, drag scale, buoyancy and field gains to logged runs."""
+"""``microbot sysid RUN_OR_MCAP ...``: fit the sim's moment, drag scale, buoyancy and field gains to logged runs;
+writes ``sysid.yaml`` (a recipe's ``randomize:`` fragment) and ``sysid.json`` into a new folder (printed first).
+Arguments in ``microbot.commands.options.sysid``."""
 from __future__ import annotations
 
 import json
@@ -6,20 +8,13 @@ import math
 from dataclasses import asdict
 from pathlib import Path
 
-from microbot.apps.sysid import ANCHORS, fit, load_samples, to_recipe_yaml
+from microbot.apps.sysid import fit, load_samples, to_recipe_yaml
 from microbot.errors import UserError
-from microbot.jsonio import strict
+from microbot.jsonio import strict, write_json
 from microbot.magnetics import load_field_model
+from microbot.runs import output_dir
 
-
-def add_arguments(parser) -> None:
-    parser.add_argument("inputs", nargs="+", metavar="RUN_OR_MCAP", help="run folders, .mcap logs or .pt rollouts")
-    parser.add_argument("--field-model", default="paper", help="field model name or YAML (default: paper)")
-    parser.add_argument("--anchor", default="net_weight", help=(f"the one absolute scale: {', '.join(ANCHORS)}, "
-                        "optionally =VALUE (SI; default: the nominal MR's value)"))
-    parser.add_argument("--control-period", type=float, default=0.05, help="s, for .pt rollouts (default 0.05)")
-    parser.add_argument("--spread", type=float, default=0.0, help="± fraction of the randomize ranges (default 0)")
-    parser.add_argument("--out", default="sysid.yaml", help="recipe fragment to write (default sysid.yaml; + .json)")
+OUTPUTS = ("sysid.yaml", "sysid.json")
 
 
 def run(args) -> int:
@@ -30,11 +25,11 @@ def run(args) -> int:
         text = to_recipe_yaml(result, spread=args.spread)
     except (FileNotFoundError, ValueError, KeyError) as e:
         raise UserError(str(e).strip("'\"")) from None
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise UserError(f"--out {out}: the folder {out.parent} does not exist")
-    out.write_text(text)
-    out.with_suffix(".json").write_text(json.dumps(strict(asdict(result)), indent=1))
+    out = output_dir("sysid", Path(args.inputs[0]).stem, Path(args.out) if args.out else None, writes=OUTPUTS,
+                     overwrite=args.overwrite)
+    print(f"out: {out}", flush=True)
+    (out / "sysid.yaml").write_text(text)
+    write_json(out / "sysid.json", asdict(result))
     print(text, end="")
-    print(f"wrote {out} and {out.with_suffix('.json')}")
+    print(json.dumps(strict({"residual_rms_m_s": result.residual_rms, "residual_rel": result.residual_rel})))
     return 0 if math.isfinite(result.residual_rms) else 1

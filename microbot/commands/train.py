@@ -1,5 +1,6 @@
 """``microbot train RECIPE [key=value ...]``: train a recipe or a chain, then evaluate the last stage (under
-``torchrun``: on every rank, rank 0 writing)."""
+``torchrun``: on every rank, rank 0 writing). Prints the run folder first (``out: DIR``); arguments in
+``microbot.commands.options.train``."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,35 +12,27 @@ from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import distributed
 
 
-def add_arguments(parser) -> None:
-    parser.add_argument("recipe", help="recipe name in recipes/ (e.g. quickstart) or a path to a .yaml")
-    parser.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. ppo.lr=1e-3 env.num_worlds=64")
-    parser.add_argument("--resume", metavar="RUN_DIR", help="continue this run (its checkpoints/latest.pt)")
-    parser.add_argument("--run-dir", help="write the run here instead of logs/<name>-<time>/")
-    parser.add_argument("--overwrite", action="store_true", help="replace the run already in --run-dir")
-    parser.add_argument("--no-eval", action="store_true", help="skip the evaluation after training")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
 def run(args) -> int:
     with distributed.session():  # several ranks under torchrun
         return _run(args)
+
+
+def _announce(folder: Path) -> None:
+    print(f"out: {folder}", flush=True)
 
 
 def _run(args) -> int:
     cfg = load_recipe(args.recipe, args.overrides)
     target = Path(args.resume) if args.resume else (Path(args.run_dir) if args.run_dir else None)
     kwargs = {"run": target, "resume": bool(args.resume), "progress": not args.quiet, "overwrite": args.overwrite,
-              "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}}
+              "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}, "on_run_dir": _announce}
     if isinstance(cfg, ChainConfig):
         last, evaluate_after = train_chain(cfg, **kwargs)[-1], True
     else:
         last, evaluate_after = train(cfg, **kwargs), cfg.eval.after_train
     if not args.no_eval and evaluate_after:
-        r = evaluate(last)  # on every rank, gathered on rank 0
+        r = evaluate(last, record=True)  # the training's own evaluation: into the run's record (gathered on rank 0)
         if distributed.is_main():
             print(f"eval: final distance {r['final_distance_um_mean']:.0f} ± {r['final_distance_um_std']:.0f} µm "
                   f"(n={r['n']}); untrained {r['untrained_final_distance_um_mean']:.0f} µm")
-    if distributed.is_main():
-        print(f"run: {last}")
     return 0

@@ -1,77 +1,45 @@
-"""Run folders: where runs go (``./logs`` of the working directory, or ``MICROBOT_LOGS``), new folders, and the
-rule that a finished run is never silently overwritten.
+"""Run folders: where runs go (``./logs`` of the working directory, or ``MICROBOT_LOGS``; ``microbot.folders``), new
+folders, the rule that a finished run is never silently overwritten, and where the apps that read a run write.
 
 A run folder holds ``config.yaml`` (resolved), ``checkpoints/`` (``latest.pt``, ``final.pt``), ``tb/``
 (TensorBoard), ``rollouts/`` (MCAP), ``summary.json`` and, after evaluation, ``eval.json`` and figures.
 """
 from __future__ import annotations
 
-import os
 import shutil
-import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from microbot.errors import RunDirError
+from microbot.folders import LOGS_ENV, check_run_dir, has_run, logs_root, new_folder, prepare_out
 from microbot.runs import zoo
 
-LOGS_ENV = "MICROBOT_LOGS"
+__all__ = ["LOGS_ENV", "RUN_OUTPUTS", "has_run", "logs_root", "new_run_dir", "output_dir", "prepare_run_dir",
+           "source_label"]
 # what a run writes; --overwrite removes exactly these, nothing else in the folder
 RUN_OUTPUTS = ("config.yaml", "summary.json", "eval.json", "checkpoints", "tb", "rollouts",
                "distance_over_training.png", "heatmap_xy.png", "time_to_target.png")
 
 
-def logs_root() -> Path:
-    """``$MICROBOT_LOGS`` if set, else ``./logs`` of the working directory (a RunDirError if it is a file)."""
-    root = Path(os.environ.get(LOGS_ENV) or Path.cwd() / "logs")
-    if root.exists() and not root.is_dir():
-        raise RunDirError(f"{LOGS_ENV}={root}: is a file, not a folder for runs" if os.environ.get(LOGS_ENV)
-                          else f"{root}: is a file, not a folder for runs")
-    return root
-
-
 def new_run_dir(name: str, root: Path | None = None) -> Path:
-    """A fresh ``<root>/<name>-<YYYYmmdd-HHMMSS>[-k]`` folder (created)."""
-    root = root or logs_root()
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    run = root / f"{name}-{stamp}"
-    k = 1
-    while run.exists():
-        run = root / f"{name}-{stamp}-{k}"
-        k += 1
-    try:
-        run.mkdir(parents=True)
-    except OSError as e:
-        raise RunDirError(f"cannot create the run folder {run}: {e.strerror or e}") from None
-    return run
-
-
-def has_run(path: Path) -> bool:
-    """Whether ``path`` already holds a run's outputs (a config or a checkpoint)."""
-    return (path / "config.yaml").is_file() or any((path / "checkpoints").glob("*.pt"))
+    """A fresh ``<root>/<name>-<YYYYmmdd-HHMMSS>[-k]`` folder (created; ``root``: the logs root)."""
+    return new_folder(name, root)
 
 
 def prepare_run_dir(path: Path | None, name: str, *, resume: bool = False, overwrite: bool = False) -> Path:
     """The folder a run writes to: ``path`` (created if missing), or a new one under :func:`logs_root`.
 
     A folder that already holds a run is refused unless ``resume`` (continue it) or ``overwrite`` (remove its
-    outputs first); ``resume`` needs a folder with a checkpoint. Nothing is written before these checks pass.
+    outputs first); ``resume`` needs a folder with a checkpoint (``microbot.folders.check_run_dir``). Nothing is
+    written before these checks pass.
     """
-    if resume and overwrite:
-        raise RunDirError("--resume and --overwrite exclude each other")
+    check_run_dir(path, resume=resume, overwrite=overwrite)
     if path is None:
-        if resume:
-            raise RunDirError("--resume needs the run folder to continue")
         return new_run_dir(name)
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise RunDirError(f"{path}: is a file, not a run folder")
     if resume:
-        if not (path / "checkpoints" / "latest.pt").is_file():
-            raise RunDirError(f"--resume {path}: no checkpoints/latest.pt to continue from")
         return path
     if has_run(path):
-        if not overwrite:
-            raise RunDirError(f"{path} already holds a run: continue it with --resume, or replace it with --overwrite")
         for item in RUN_OUTPUTS:
             target = path / item
             if target.is_dir():
@@ -85,17 +53,26 @@ def prepare_run_dir(path: Path | None, name: str, *, resume: bool = False, overw
     return path
 
 
-def output_dir(source: str | Path, out: Path | None, what: str) -> Path:
-    """Where an app that reads a run writes (created): ``out``; for a zoo policy, a new ``<what>-<name>-<time>``
-    folder under :func:`logs_root` (never into the zoo); else the run folder, or a checkpoint's run folder."""
-    if out is None and zoo.entry_of(source) is not None:
-        return new_run_dir(f"{what}-{zoo.entry_of(source)}")
+def source_label(source: str | Path) -> str:
+    """A short name for the policy an app reads, for its output folder's name: a zoo entry's name, ``pid``, a run
+    folder's name (for a checkpoint file: its run's, plus the file's stem unless it is ``final``)."""
+    entry = zoo.entry_of(source)
+    if entry is not None:
+        return entry
+    if str(source) == "pid":
+        return "pid"
+    p = Path(source).resolve()
+    if p.is_file():
+        run = p.parent.parent if p.parent.name == "checkpoints" else p.parent
+        return run.name if p.stem == "final" else f"{run.name}-{p.stem}"
+    return p.parent.name if p.name == "checkpoints" else p.name
+
+
+def output_dir(what: str, label: str, out: Path | None = None, *, writes: Sequence[str] = (),
+               overwrite: bool = False) -> Path:
+    """The folder a command writes into (created): ``out`` if given (refused if it is a run's own folder, or if it
+    holds one of ``writes`` unless ``overwrite``, which removes them first), else a new
+    ``<what>-<label>-<time>`` folder under :func:`logs_root`."""
     if out is None:
-        src = Path(source)
-        out = src if src.is_dir() else src.resolve().parent.parent
-    out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RunDirError(f"cannot create the output folder {out}: {e.strerror or e}") from None
-    return out
+        return new_folder(f"{what}-{label}")
+    return prepare_out(Path(out), writes, overwrite)

@@ -1,0 +1,35 @@
+"""Options that several commands share, worded once."""
+from __future__ import annotations
+
+import argparse
+
+from microbot import folders, preflight
+
+
+def add_out(parser: argparse.ArgumentParser, writes: str) -> None:
+    """``--out DIR`` and ``--overwrite``: where the command writes ``writes``."""
+    parser.add_argument("--out", metavar="DIR", help=f"write {writes} into DIR (default: a new folder under the logs "
+                                                     "root, ./logs or $MICROBOT_LOGS; its path is printed first)")
+    parser.add_argument("--overwrite", action="store_true", help="replace what an earlier run left in --out DIR")
+
+
+def add_device(parser: argparse.ArgumentParser, default: str | None = "cpu") -> None:
+    shown = default or "the run's own"
+    parser.add_argument("--device", default=default, help=f"cpu | cuda | cuda:N | auto (default: {shown})")
+
+
+def add_seed(parser: argparse.ArgumentParser, default: int, what: str) -> None:
+    parser.add_argument("--seed", type=int, default=default, help=f"seed of {what} (default: %(default)s)")
+
+
+def add_no_figures(parser: argparse.ArgumentParser, figures: str) -> None:
+    parser.add_argument("--no-figures", action="store_true", help=f"skip {figures} (JSON only; no matplotlib)")
+
+
+def check_out_and_device(args: argparse.Namespace) -> None:
+    """``--out`` is not a file or a run's own folder, the logs root is usable, ``--device`` is a device."""
+    if getattr(args, "out", None):
+        folders.check_out(args.out)
+    else:
+        folders.logs_root()
+    preflight.check_device(getattr(args, "device", None))

@@ -1,0 +1,22 @@
+"""``microbot eval``'s arguments and checks (see ``microbot.commands.eval``)."""
+from __future__ import annotations
+
+import argparse
+
+from microbot import preflight
+from microbot.commands.options.common import add_device, add_no_figures, add_out, check_out_and_device
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run", help="a run folder (logs/<run>, or its checkpoints/), a checkpoint .pt, or zoo:NAME")
+    parser.add_argument("overrides", nargs="*", help="dotted overrides of the run's config, e.g. eval.n=500")
+    add_out(parser, "eval.json, the figures and rollouts/eval.mcap")
+    add_device(parser, None)
+    add_no_figures(parser, "heatmap_xy.png, time_to_target.png and distance_over_training.png")
+
+
+def check(args: argparse.Namespace) -> None:
+    """The run is there, the overrides name keys of a run's config, ``--out`` may take the results."""
+    preflight.check_source(args.run)
+    preflight.check_overrides("train", args.overrides)
+    check_out_and_device(args)

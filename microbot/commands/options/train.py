@@ -1,0 +1,30 @@
+"""``microbot train``'s arguments and checks (see ``microbot.commands.train``)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from microbot import folders, preflight
+from microbot.errors import RunDirError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recipe", help="recipe name in recipes/ (e.g. quickstart) or a path to a .yaml")
+    parser.add_argument("overrides", nargs="*", help="dotted key=value overrides, e.g. ppo.lr=1e-3 env.num_worlds=64")
+    parser.add_argument("--resume", metavar="RUN_DIR", help="continue this run (its checkpoints/latest.pt)")
+    parser.add_argument("--run-dir", help="write the run here (default: a new logs/<recipe>-<time>/, printed first)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the run already in --run-dir")
+    parser.add_argument("--no-eval", action="store_true", help="skip the evaluation after training")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def check(args: argparse.Namespace) -> None:
+    """The recipe and the overrides' keys, and the run folder (values are checked by the config classes)."""
+    chain = preflight.check_train_recipe(args.recipe, args.overrides)
+    target = Path(args.resume or args.run_dir) if (args.resume or args.run_dir) else None
+    if not chain:
+        folders.check_run_dir(target, resume=bool(args.resume), overwrite=args.overwrite)
+    elif args.resume and not target.is_dir():
+        raise RunDirError(f"--resume {target}: no such chain folder")
+    elif target is None:
+        folders.logs_root()
