@@ -1,13 +1,17 @@
 """``microbot reproduce --scale smoke``: every item of the paper runs end to end on a CPU in minutes (tiny
-policies trained once and reused), writes its rows and figures, the report has every row, and a second run resumes
-(items already done are not redone)."""
+policies trained once and reused), writes its rows and figures, the report has every row and says it checks the
+pipeline only, a second run resumes (items already done are not redone) unless the runs it reads change, and a
+scale that trains nothing refuses, before writing anything, when the runs its items read are not there."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
 from microbot.apps.repro_items import ITEMS
+from microbot.apps.repro_plan import RUNS
+from microbot.apps.reproduce import SMOKE_HEADER
 from microbot.commands import main as cli
 
 
@@ -26,7 +30,16 @@ def test_every_item_has_rows_and_the_report_has_them(smoke):
         for row in data["rows"]:
             assert row["item"] in report and row["paper"] and row["ours"], (name, row)
             assert row["ours"] != "not run", (name, row)  # smoke trains every policy it needs
-    assert "| paper item | paper value | ours | n | command |" in report
+            assert "±" not in row["ours"], row  # one seed: no spread to show
+            assert f"--out {smoke}" in row["command"], row  # the command reproduces the row
+    # a smoke report checks the pipeline: it says so and sets nothing beside the paper
+    assert SMOKE_HEADER in report and "| paper item | ours | n | policy | command |" in report
+    assert "paper value" not in report and "Why ours differs" not in report and "(rig, n = 20)" not in report
+    assert "| item | s |" in report  # wall times as a table
+
+
+def test_items_and_their_runs_agree():
+    assert list(ITEMS) == list(RUNS)
 
 
 def test_figures_and_rollouts_are_written(smoke):
@@ -46,6 +59,16 @@ def test_a_second_run_resumes_item_by_item(smoke, capsys):
     assert "done before" in capsys.readouterr().err
 
 
+def test_an_item_is_redone_when_the_runs_it_reads_change(smoke, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    shutil.copytree(smoke / "runs", runs, symlinks=True)
+    assert cli(["reproduce", "--scale", "smoke", "--out", str(smoke), "--runs", str(runs), "--only", "ablation"]) == 0
+    assert "done before" not in capsys.readouterr().err
+    data = json.loads((smoke / "items" / "ablation.json").read_text())
+    assert all(str(runs) in fp for fp in data["inputs"]["policies"].values())
+    assert all(f"--runs {runs}" in r["command"] for r in data["rows"])
+
+
 def test_bad_arguments(tmp_path, capsys):
     assert cli(["reproduce", "--out", str(tmp_path), "--only", "fig99"]) == 2
     assert "unknown item" in capsys.readouterr().err
@@ -54,11 +77,16 @@ def test_bad_arguments(tmp_path, capsys):
     assert not (tmp_path / "items").exists()  # refused before anything is written
 
 
-def test_seeds_name_the_runs_an_item_reads(smoke, tmp_path, capsys):
-    """``--seeds 5``: the items look for ``<kind>-s5`` in ``--runs`` (none there: at scale cpu nothing trains)."""
-    assert cli(["reproduce", "--scale", "cpu", "--out", str(tmp_path), "--runs", str(smoke / "runs"),
-                "--seeds", "5", "--only", "rl_vs_pid"]) == 0
-    assert "ours-s5: not trained here" in capsys.readouterr().err
+def test_a_scale_that_trains_nothing_refuses_runs_it_lacks(smoke, tmp_path, capsys):
+    """``--seeds 5``: the items read ``<kind>-s5`` from ``--runs``; none is there and scale cpu trains nothing, so
+    it refuses at once (one line naming the run) and writes nothing, rather than recording rows of nothing."""
+    out = tmp_path / "out"
+    assert cli(["reproduce", "--scale", "cpu", "--out", str(out), "--runs", str(smoke / "runs"),
+                "--seeds", "5", "--only", "rl_vs_pid"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "ours-s5" in err and "--runs" in err and "\n" not in err and not out.exists()
+    assert cli(["reproduce", "--scale", "cpu", "--out", str(out)]) == 2  # no --runs, nothing in OUT/runs
+    assert "ours-s0" in capsys.readouterr().err and not out.exists()
 
 
 def test_a_single_run_is_not_taken_for_a_curriculum(smoke, tmp_path, capsys):

@@ -10,13 +10,14 @@ from all of them: paper item | paper value | ours (mean ± std over seeds, n) | 
 
 Policies: ``OUT/runs/<kind>-s<seed>`` (or ``--runs DIR``): ``ours`` (recipes/chain_fast.yaml), ``paper`` (the
 paper-faithful recipes/chain.yaml), ``ablation`` (step 4 alone, chain_fast's settings and frames), ``other_mr``
-(chain_fast with a 1.2 mm MR), ``flow``/``flow_velocity`` (flow_1mm_s from ``ours``). A missing run is trained
-once and reused where training can run at that scale (``smoke``: tiny sizes on a CPU; ``full``: sized for one
-H100, trained only on a GPU); otherwise the item's rows say which command would make it.
+(chain_fast with a 1.2 mm MR), ``flow``/``flow_velocity`` (flow_1mm_s from ``ours``); see
+``microbot.apps.repro_plan``. A missing run is trained once and reused where training can run at that scale
+(``smoke``: tiny sizes on a CPU; ``full``: sized for one H100, trained only on a GPU); otherwise the reproduction
+is refused before any item runs, naming the runs it lacks.
 
 From the zoo (``zoo``: ``microbot reproduce --zoo``): each kind reads the zoo's entry ``ZOO_ENTRIES[kind]`` of its
 seed (``ours``: ``chain_fast-s<seed>``, else the CPU ``quickstart-s<seed>``), unpacked into ``OUT/zoo-runs``, and
-trains nothing; a kind without its entry is reported as not in the zoo, with the GPU part that would fill it.
+trains nothing; a kind without its entry refuses the reproduction, naming the GPU part that would fill it.
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from pathlib import Path
 import torch
 
 from microbot.apps.chain import train_chain
+from microbot.apps.repro_plan import Scale, final_folder
 from microbot.apps.train import train
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import has_run, zoo
@@ -50,40 +52,6 @@ ZOO_ENTRIES = {"ours": ("chain_fast", "quickstart"), "paper": ("chain",), "ablat
 GPU_PARTS = {"ours": ("ours", "~5 min"), "paper": ("paper", "~5-6 min (not yet measured)"),
              "ablation": ("ablation", "~5 min"), "other_mr": ("other_mr", "~5 min"), "flow": ("flow", "~2 min"),
              "flow_velocity": ("flow_velocity", "~2 min")}
-
-
-@dataclass(frozen=True)
-class Scale:
-    """Sizes of one reproduction (``smoke``: everything in minutes on 2 CPU cores; ``full``: one H100)."""
-
-    name: str
-    seeds: tuple[int, ...]
-    tiny: bool  # train with TINY sizes
-    stage_eval_n: int  # episodes per stage evaluation at the stage's own task (paper: 100 sim, 20 rig)
-    stage_eval_steps: int | None  # at most this many steps of a stage's own episode (None: its length)
-    final_eval_n: int  # held-out 4-mm targets for the headline figure
-    heatmap_steps: int
-    compare_n: int  # RL vs PID episodes (paper: 10)
-    compare_steps: int
-    random_steps: int
-    traj_overrides: tuple[str, ...]  # trajectory recipe overrides (waypoints, steps per waypoint)
-    nav_overrides: tuple[str, ...]
-    dyn_overrides: tuple[str, ...]
-    sim2real_targets: int
-    sim2real_steps: int
-    flow_n: int
-
-
-SCALES = {
-    "smoke": Scale("smoke", (0,), True, 4, 10, 8, 3, 2, 4, 4, ("n=5", "max_steps=2"), ("max_steps=1",),
-                   ("max_steps=4",), 2, 3, 4),
-    "full": Scale("full", (0, 1, 2), False, 100, None, 1000, 100, 10, 60, 100, (), ("reach_radius_um=100.0",), (),
-                  20, 20, 30),
-    # full evaluation sizes with one seed and at most 20 steps a waypoint, for policies trained elsewhere (--runs):
-    # what a CPU can evaluate in ~15 minutes
-    "cpu": Scale("cpu", (0,), False, 100, None, 1000, 100, 10, 60, 100, ("max_steps=20",),
-                 ("reach_radius_um=300.0",), (), 20, 20, 30),
-}
 
 
 @dataclass
@@ -122,7 +90,8 @@ class Context:
         return f"microbot reproduce --scale {self.scale.name} --only {item} --out {self.out}{self.flags}"
 
     def can_train(self) -> bool:
-        return self.zoo is None and (self.scale.tiny or torch.cuda.is_available())
+        """Whether this reproduction trains the runs it lacks (never from the zoo; see :func:`trains_here`)."""
+        return self.zoo is None and trains_here(self.scale)
 
     def run(self, kind: str, seed: int) -> Path | None:
         """The trained run ``kind``-s``seed`` (its stage-4 folder for a chain), training it if it can."""
@@ -203,14 +172,9 @@ class Context:
         raise ValueError(f"unknown run kind {kind!r}")
 
 
-def final_folder(folder: Path) -> Path | None:
-    """A finished run folder: ``folder`` itself, or a chain's last stage; None if not finished."""
-    if (folder / "checkpoints" / "final.pt").is_file():
-        return folder
-    stages = sorted(p for p in folder.glob("[0-9]-*") if p.is_dir()) if folder.is_dir() else []
-    if stages and (stages[-1] / "checkpoints" / "final.pt").is_file():
-        return stages[-1]
-    return None
+def trains_here(scale: Scale) -> bool:
+    """Whether runs missing at ``scale`` are trained on this machine (``smoke``: anywhere; ``full``: on a GPU)."""
+    return {"cpu": True, "gpu": torch.cuda.is_available(), "never": False}[scale.trains]
 
 
 def stage_folders(run: Path) -> list[Path]:
@@ -220,17 +184,17 @@ def stage_folders(run: Path) -> list[Path]:
 
 
 def mean_std(values: list[float], fmt: str = "{:.1f}") -> str:
-    """``mean ± std`` over seeds (std 0 for one value); values that are not numbers (a rise never reached) are
-    left out and counted."""
+    """``mean ± std`` over seeds (one seed: its value alone, no spread to show); values that are not numbers (a rise
+    never reached) are left out and counted."""
     if not values:
         return "not run"
     t = torch.tensor([float("nan") if v is None else v for v in values], dtype=torch.float64)
     ok = t[~t.isnan()]
     if ok.numel() == 0:
         return "not reached"
-    std = float(ok.std()) if ok.numel() > 1 else 0.0
     missing = f" ({int(t.isnan().sum())} of {t.numel()} not reached)" if ok.numel() < t.numel() else ""
-    return f"{fmt.format(float(ok.mean()))} ± {fmt.format(std)}{missing}"
+    spread = f" ± {fmt.format(float(ok.std()))}" if ok.numel() > 1 else ""
+    return f"{fmt.format(float(ok.mean()))}{spread}{missing}"
 
 
 def seeds(n: int) -> str:

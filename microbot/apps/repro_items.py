@@ -17,6 +17,7 @@ from microbot.apps.follow import run_trajectory
 from microbot.apps.navigate import navigate_recipe
 from microbot.apps.navigate_dynamic import run_recipe
 from microbot.apps.repro_base import GPU_PARTS, ZOO_ENTRIES, Context, Row, mean_std, seeds, stage_folders
+from microbot.apps.repro_plan import RUNS
 from microbot.apps.repro_rig import image_map_navigation, sim_to_real, tune_stable_pid
 from microbot.curriculum import StageConfig
 from microbot.recipes import load_navigation, load_trajectory
@@ -98,7 +99,10 @@ def _heatmaps(ctx: Context, folder: Path, kind: str) -> list[str]:
         cfg, actor, _ = _policy(stages[k], ctx.device)
         cfg = replace(cfg, eval=replace(cfg.eval, heatmap_steps=ctx.scale.heatmap_steps))
         path = ctx.figures / f"heatmap-{kind}-step{k + 1}.png"
-        plots.heatmap(path, heatmap(cfg, actor, ctx.device) * 1e6, f"{kind}, after step {k + 1}", paper)
+        note = (f"final error after {ctx.scale.heatmap_steps} steps from random starts, one target per cell centre "
+                "over the whole ROI (not the headline's 4-mm targets)")
+        plots.heatmap(path, heatmap(cfg, actor, ctx.device) * 1e6, f"{kind}, after step {k + 1}",
+                      None if ctx.scale.tiny else paper, note)  # a smoke run is no result to set beside the paper
         out.append(path.name)
     return out
 
@@ -111,7 +115,8 @@ def _training_curve(ctx: Context, folder: Path, kind: str) -> str:
         offset = hist[-1][0] if hist else 0
         hist += [(offset + h["frames"], h["final_distance_um"], stage.name) for h in ck["state"]["history"]]
     path = ctx.figures / f"training-{kind}.png"
-    plots.training_curve(path, hist, f"{kind}: training episodes' final distance")
+    plots.training_curve(path, hist, f"{kind}: training episodes' final distance (stochastic policy, each stage's "
+                                     "own task; one point per batch that ended episodes)")
     return path.name
 
 
@@ -186,10 +191,13 @@ def trajectories(ctx: Context):
             r = run_trajectory(cfg, str(folder), mcap=ctx.mcap / f"{name}-s{seed}.mcap", device=ctx.device)
             s = r.summary()
             errs.append(s["error_um_mean"]), maxs.append(s["error_um_max"])
-            times.append(s["time_per_waypoint_s_mean"]), reached.append(100 * s["reached_fraction"])
+            times.append(s["time_per_waypoint_s_mean"]), reached.append(100 * (s["reached"]["fraction"] or 0.0))
             if seed == ctx.scale.seeds[0]:
                 path = ctx.figures / f"{name}.png"
-                plots.trajectory(path, r.waypoints.numpy(), r.positions[0].numpy(), item)
+                plots.trajectory(path, r.waypoints.numpy(), r.positions[0].numpy(),
+                                 f"{item}: {len(r.waypoints)} waypoints, each reached within "
+                                 f"{r.reach_radius * 1e6:g} µm or left after {r.max_steps} steps; "
+                                 f"{s['reached']['count']} of {s['reached']['n']} reached")
                 figures.append(path.name)
         rows.append(Row(f"{item}: tracking error mean / max; time per waypoint; waypoints reached",
                         "qualitative (reached within 50 µm or after 100 steps)",
@@ -202,28 +210,34 @@ def navigation(ctx: Context):
     rows, figures = [], []
     folder = ctx.run("ours", ctx.scale.seeds[0])
     policy = str(folder) if folder is not None else "pid"
-    name = ctx.label("ours", ctx.scale.seeds[0]) if folder is not None else "pid"
+    label = ctx.label("ours", ctx.scale.seeds[0]) if folder is not None else "pid"
     out = ctx.mcap
     for name, item in (("nav_vessel_phantom", "Fig. 5 vessel phantom"), ("nav_two_cylinders", "Fig. 6b two cylinders"),
                        ("nav_channel_3d", "Fig. 6c 3D channel")):
         cfg = load_navigation(name, list(ctx.scale.nav_overrides))
         r = navigate_recipe(cfg, policy, out, ctx.device)
         path = ctx.figures / f"{name}.png"
-        plots.navigation(path, np.asarray(r["path_mm"]), np.asarray(r["positions_mm"]), item)
+        plots.navigation(path, np.asarray(r["path_mm"]), np.asarray(r["positions_mm"]),
+                         f"{item}: {label}, {_outcome(r['time_s'][0], r['steps'])}",
+                         cfg.scene_spec.with_margin(0.0))
         figures.append(path.name)
-        rows.append(_nav_row(item, r["success_fraction"], min(r["clearance_mm_min"]), r["entered_occupied_cells"],
-                             r["time_s"][0], name, ctx.command("navigation")))
+        rows.append(_nav_row(item, r["succeeded"]["fraction"], min(r["clearance_mm_min"]),
+                             r["entered_occupied_cells"], r["time_s"][0], label, ctx.command("navigation")))
     r = image_map_navigation(ctx, policy)
     figures += r.pop("figures")
     rows.append(_nav_row("Fig. 6d-f 2D map from a top-camera image (80 x 80, dilated), A*", r["success"],
-                         r["clearance_mm"], r["entered"], r["time_s"], name, ctx.command("navigation")))
+                         r["clearance_mm"], r["entered"], r["time_s"], label, ctx.command("navigation")))
     for name, item in (("nav_dynamic_one", "Fig. 6g one moving obstacle"),
                        ("nav_dynamic", "Fig. 6h,i D* Lite, two moving + one static")):
         cfg = load_navigation(name, list(ctx.scale.dyn_overrides))
         r = run_recipe(cfg, policy, out, device=ctx.device)
         rows.append(_nav_row(item, float(r["success"]), r["clearance_mm_min"], r["entered_occupied_cells"],
-                             r["time_s"], name, ctx.command("navigation")))
+                             r["time_s"], label, ctx.command("navigation")))
     return rows, figures
+
+
+def _outcome(time_s: float | None, steps: int) -> str:
+    return f"at the goal after {time_s:.2f} s" if time_s is not None else f"not at the goal after {steps} steps"
 
 
 def _nav_row(item, success, clearance_mm, entered, time_s, policy, cmd) -> Row:
@@ -294,12 +308,4 @@ ITEMS = {
     "curriculum_ours": curriculum_ours, "curriculum_paper": curriculum_paper, "ablation": ablation,
     "rl_vs_pid": rl_vs_pid, "trajectories": trajectories, "navigation": navigation, "flow": flow,
     "other_mr": other_mr, "sim2real": sim2real,
-}
-# the runs each item trains or reuses: (Context.run kind, how many of the scale's seeds; None: all of them). Under
-# torchrun they are trained on every rank before the items run (a run missing here is trained by rank 0 alone).
-RUNS: dict[str, tuple[tuple[str, int | None], ...]] = {
-    "curriculum_ours": (("ours", None),), "curriculum_paper": (("paper", None),),
-    "ablation": (("ablation", None), ("ours", None)), "rl_vs_pid": (("ours", None),),
-    "trajectories": (("ours", None),), "navigation": (("ours", 1),), "flow": (("flow", 1), ("flow_velocity", 1)),
-    "other_mr": (("other_mr", 1),), "sim2real": (("ours", 1),),
 }

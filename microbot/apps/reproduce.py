@@ -1,5 +1,6 @@
 """``microbot reproduce``: every item of the paper reproduced with the RL policy (``microbot.apps.repro_items``),
-resumable item by item, and ``OUT/report.md`` side by side with the paper (see ``microbot.apps.repro_base``).
+resumable item by item, and ``OUT/report.md`` side by side with the paper (see ``microbot.apps.repro_base``; a
+smoke report checks the pipeline only and sets nothing beside the paper).
 
 Under ``torchrun`` the runs the items need (``RUNS``) are trained first on every rank; then the process group is
 closed and rank 0 alone runs the items, which find their runs trained (the other ranks return None). ``OUT`` must
@@ -7,43 +8,46 @@ then be one folder that every rank sees (one machine, or a shared file system)."
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from microbot.apps.repro_base import SCALES, Context
-from microbot.apps.repro_items import ITEMS, RUNS
+from microbot.apps.repro_base import GPU_PARTS, ZOO_ENTRIES, Context, trains_here
+from microbot.apps.repro_items import ITEMS
+from microbot.apps.repro_plan import RUNS, SCALES, Scale, refusal
 from microbot.jsonio import read_json, write_json
-from microbot.runs import distributed
+from microbot.runs import distributed, new_run_dir, zoo
+
+SMOKE_HEADER = ("Scale smoke checks that every item's pipeline runs end to end, with policies trained for a few dozen "
+                "frames and evaluations of a few episodes. Its numbers say nothing about the method and are not set "
+                "beside the paper's; `--scale full` (or `--scale cpu --runs DIR`) gives results.")
 
 
-def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list[str] | None = None,
+def reproduce(scale: str = "smoke", out: Path | None = None, only: list[str] | None = None,
               runs: Path | None = None, device: str = "cpu", force: bool = False,
               log: Callable[[str], None] = print, seeds: list[int] | None = None,
-              zoo_dir: Path | None = None) -> Path | None:
+              zoo_dir: Path | None = None, on_out: Callable[[Path], None] | None = None) -> Path | None:
     """Run the items (all, or ``only``), then write ``out/report.md``; returns its path (None on ranks but 0).
-    ``seeds`` replaces the scale's seeds of the trained runs (``<kind>-s<seed>``); ``zoo_dir`` reads the policies
-    from that zoo instead (nothing is trained). An item done before is redone when the policies it reads change."""
-    if scale not in SCALES:
-        raise ValueError(f"scale must be one of {', '.join(SCALES)}, got {scale!r}")
-    if seeds is not None and (not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0):
-        raise ValueError(f"seeds must be distinct whole numbers >= 0, got {seeds}")
-    unknown = sorted(set(only or []) - set(ITEMS))
-    if unknown:
-        raise ValueError(f"unknown item(s) {unknown}; choose from {', '.join(ITEMS)}")
-    if zoo_dir is not None and runs is not None:
-        raise ValueError("--zoo and --runs exclude each other: the policies come from one or the other")
-    out = Path(out)
+    ``out`` (default: a new ``reproduce-<scale>-<time>`` folder under the logs root) keeps the items done, so the
+    same ``out`` resumes. ``seeds`` replaces the scale's seeds of the trained runs (``<kind>-s<seed>``); ``zoo_dir``
+    reads the policies from that zoo instead (nothing is trained). An item done before is redone when its inputs
+    (scale, seeds, the policies it reads) change. A reproduction whose items need runs it lacks and cannot train is
+    refused before anything is written. ``on_out`` is told the folder first (rank 0)."""
+    check(scale, only, runs, seeds, zoo_dir)
     if not distributed.is_main():
         log = lambda message: None  # rank 0 tells
     sizes = SCALES[scale] if seeds is None else dataclasses.replace(SCALES[scale], seeds=tuple(seeds))
     flags = (f" --runs {runs}" if runs else "") + (" --zoo" if zoo_dir is not None else "") + (
         f" --seeds {' '.join(map(str, seeds))}" if seeds is not None else "")
-    ctx = Context(sizes, out, Path(runs) if runs else out / "runs", device, log, zoo=zoo_dir, flags=flags)
+    todo = [name for name in ITEMS if not (only and name not in only)]
+    runs_dir = Path(runs) if runs else (Path(out) / "runs" if out is not None else None)
+    distributed.on_main(_refuse_missing, sizes, todo, runs_dir, zoo_dir)
+    out = Path(out) if out is not None else distributed.on_main(new_run_dir, f"reproduce-{scale}")
+    ctx = Context(sizes, out, runs_dir or out / "runs", device, log, zoo=zoo_dir, flags=flags)
+    if on_out is not None and distributed.is_main():
+        on_out(out)
     for d in (out / "items", ctx.figures, ctx.mcap, ctx.runs):
         d.mkdir(parents=True, exist_ok=True)
-    todo = [name for name in ITEMS if not (only and name not in only)]
     if distributed.world_size() > 1:
         left = distributed.on_main(lambda: [n for n in todo if force or not (out / "items" / f"{n}.json").is_file()])
         for kind, n_seeds in (run for name in left for run in RUNS[name]):
@@ -54,22 +58,62 @@ def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list
         if not main:
             return None
     for name in todo:
-        fn = ITEMS[name]
-        path = out / "items" / f"{name}.json"
-        inputs = _inputs(ctx, name)
-        done = read_json(path)
-        if isinstance(done, dict) and done.get("inputs") == inputs and not force:
-            log(f"{name}: done before with the same policies (--force redoes it)")
-            continue
-        t = time.perf_counter()
-        log(f"{name} ...")
-        ctx.used = set()
-        rows, figures = fn(ctx)
-        write_json(path, {"item": name, "scale": scale, "seconds": round(time.perf_counter() - t, 1),
-                          "inputs": inputs, "policies": sorted(ctx.used), "rows": [r.__dict__ for r in rows],
-                          "figures": figures})
-        log(f"{name}: {len(rows)} rows in {time.perf_counter() - t:.0f} s")
-    return write_report(out, scale)
+        _item(ctx, name, force)
+    return write_report(ctx)
+
+
+def check(scale: str, only: list[str] | None, runs: Path | None, seeds: list[int] | None,
+          zoo_dir: Path | None) -> None:
+    """The arguments alone (a ValueError naming the wrong one)."""
+    if scale not in SCALES:
+        raise ValueError(f"scale must be one of {', '.join(SCALES)}, got {scale!r}")
+    if seeds is not None and (not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0):
+        raise ValueError(f"seeds must be distinct whole numbers >= 0, got {seeds}")
+    unknown = sorted(set(only or []) - set(ITEMS))
+    if unknown:
+        raise ValueError(f"unknown item(s) {unknown}; choose from {', '.join(ITEMS)}")
+    if zoo_dir is not None and runs is not None:
+        raise ValueError("--zoo and --runs exclude each other: the policies come from one or the other")
+    if runs is not None and not Path(runs).is_dir():
+        raise ValueError(f"--runs {runs}: no such folder")
+
+
+def _refuse_missing(scale: Scale, todo: list[str], runs: Path | None, zoo_dir: Path | None) -> None:
+    """Refuse (a ValueError) when the items need runs that are neither there nor trained at this scale here."""
+    if zoo_dir is not None:
+        have = set(zoo.names(zoo_dir))
+        lacking = [(kind, s) for item in todo for kind, count in RUNS[item] for s in scale.seeds[:count]
+                   if not any(f"{n}-s{s}" in have for n in ZOO_ENTRIES[kind])]
+        if lacking:
+            kinds = dict.fromkeys(kind for kind, _ in lacking)
+            parts = "; ".join(f"`bash benchmarks/gpu_session.sh OUT {GPU_PARTS[k][0]}:<seed>` ({GPU_PARTS[k][1]})"
+                              for k in kinds)
+            names = ", ".join(dict.fromkeys(f"{ZOO_ENTRIES[k][0]}-s{s}" for k, s in lacking))
+            raise ValueError(f"the zoo ({zoo_dir}) lacks {names}, which these items read; on one GPU {parts} "
+                             "trains it and adds the entry")
+        return
+    why = None if trains_here(scale) else refusal(scale.name, todo, scale.seeds, runs)
+    if why:
+        raise ValueError(why)
+
+
+def _item(ctx: Context, name: str, force: bool) -> None:
+    """Run one item unless it was done before with the same inputs; write ``OUT/items/<name>.json``."""
+    path = ctx.out / "items" / f"{name}.json"
+    inputs = _inputs(ctx, name)
+    done = read_json(path)
+    if isinstance(done, dict) and done.get("inputs") == inputs and not force:
+        ctx.log(f"{name}: done before with the same inputs (--force redoes it)")
+        return
+    t = time.perf_counter()
+    ctx.log(f"{name} ...")
+    ctx.used = set()
+    rows, figures = ITEMS[name](ctx)
+    inputs = _inputs(ctx, name)  # the policies as the item read them (those it trained exist only now)
+    write_json(path, {"item": name, "scale": ctx.scale.name, "seconds": round(time.perf_counter() - t, 1),
+                      "inputs": inputs, "policies": sorted(ctx.used), "rows": [r.__dict__ for r in rows],
+                      "figures": figures})
+    ctx.log(f"{name}: {len(rows)} rows in {time.perf_counter() - t:.0f} s")
 
 
 def _inputs(ctx: Context, item: str) -> dict:
@@ -79,26 +123,37 @@ def _inputs(ctx: Context, item: str) -> dict:
     return {"scale": ctx.scale.name, "seeds": list(ctx.scale.seeds), "policies": kinds}
 
 
-def write_report(out: Path, scale: str) -> Path:
-    """``out/report.md`` from every ``out/items/*.json`` (in the order of the items)."""
-    lines = [f"# Reproduction report (scale {scale})", "",
-             "| paper item | paper value | ours | n | policy | command |", "|---|---|---|---|---|---|"]
-    figures, notes, seconds = [], [], {}
+def write_report(ctx: Context) -> Path:
+    """``OUT/report.md`` from every ``OUT/items/*.json`` (in the order of the items). A smoke report says it checks
+    the pipeline and sets nothing beside the paper."""
+    out, scale = ctx.out, ctx.scale.name
+    smoke = ctx.scale.tiny
+    head = "| paper item | ours | n | policy | command |" if smoke else \
+        "| paper item | paper value | ours | n | policy | command |"
+    lines = [f"# Reproduction report (scale {scale})", "", *([SMOKE_HEADER, ""] if smoke else []), head,
+             "|" + "---|" * (head.count("|") - 1)]
+    notes, figures, seconds = [], [], []
     for name in ITEMS:
         data = read_json(out / "items" / f"{name}.json")
         if not isinstance(data, dict):
-            lines.append(f"| {name} | | not run | | | `microbot reproduce --scale {scale} --only {name}` |")
+            lines.append(_row(smoke, name, "", "not run", "", "", ctx.command(name)))
             continue
-        seconds[name] = data.get("seconds")
+        seconds.append(f"| {name} | {data.get('seconds')} |")
         policies = ", ".join(data.get("policies", [])) or "none"
         for r in data["rows"]:
-            lines.append(f"| {r['item']} | {r['paper']} | {r['ours']} | {r['n']} | {policies} | `{r['command']}` |")
-            if r.get("note"):
+            lines.append(_row(smoke, r["item"], r["paper"], r["ours"], r["n"], policies, r["command"]))
+            if r.get("note") and not smoke:
                 notes.append(f"- **{r['item']}**: {r['note']}")
         figures += data.get("figures", [])
-    lines += ["", "## Why ours differs", "", *notes, "", "## Figures", ""]
-    lines += [f"![{Path(f).stem}](figures/{Path(f).name})" for f in figures]
-    lines += ["", "## Wall time per item (s)", "", json.dumps(seconds)]
+    if notes:
+        lines += ["", "## Why ours differs", "", *notes]
+    lines += ["", "## Figures", "", *[f"![{Path(f).stem}](figures/{Path(f).name})" for f in figures]]
+    lines += ["", "## Wall time per item", "", "| item | s |", "|---|---|", *seconds]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _row(smoke: bool, item: str, paper: str, ours: str, n: str, policies: str, command: str) -> str:
+    cells = [item, ours, n, policies, f"`{command}`"] if smoke else [item, paper, ours, n, policies, f"`{command}`"]
+    return "| " + " | ".join(cells) + " |"
