@@ -160,7 +160,8 @@ def training_curve(path: Path, hist: list[tuple[int, float, str]], title: str) -
         if pts:
             ax.plot(*zip(*pts), label=stage)
     ax.set_xlabel("frames (stages one after another)"), ax.set_ylabel("final distance (µm)"), ax.set_yscale("log")
-    ax.set_title(title), ax.legend(fontsize=7), fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    ax.set_title(title, fontsize=8), ax.legend(fontsize=7), fig.tight_layout(), fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def trajectory(path: Path, waypoints_m, positions_m, title: str) -> None:
@@ -171,43 +172,51 @@ def trajectory(path: Path, waypoints_m, positions_m, title: str) -> None:
         ax.plot(waypoints_m[:, i] * 1e3, waypoints_m[:, j] * 1e3, "o", ms=3, color="0.6", label="waypoints")
         ax.plot(positions_m[:, i] * 1e3, positions_m[:, j] * 1e3, lw=1, label="MR")
         ax.set_xlabel("x (mm)"), ax.set_ylabel(f"{lab} (mm)"), ax.set_aspect("equal", adjustable="datalim")
-    axes[0].legend(fontsize=7), fig.suptitle(title), fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    axes[0].legend(fontsize=7), fig.suptitle(title, fontsize=8), fig.tight_layout(), fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def navigation(path: Path, path_mm, positions_mm, title: str, scene=None,
                roi_mm=((-10.0, 10.0), (-10.0, 10.0), (-5.0, 5.0))) -> None:
     """The planned path and the MR's track (mm) from the top (x-y) and the side (x-z), over the solids of ``scene``
-    (anything with ``occupied_at(points_m)``, e.g. a :class:`~microbot.planning.Scene` at margin 0) cut through
-    the track's median height (top) and median y (side)."""
+    (anything with ``occupied_at(points_m)``, e.g. a :class:`~microbot.planning.Scene` at margin 0) seen through
+    the ROI: the darker a point, the more of the depth behind it (the ROI's height from the top, its y extent from
+    the side) is solid, so a channel that climbs shows as a lighter band."""
     plt = _pyplot()
     path_mm, positions_mm = np.asarray(path_mm), np.asarray(positions_mm)
-    fig, axes = plt.subplots(1, 2, figsize=(8.6, 4.0), gridspec_kw={"width_ratios": [1, 1]})
-    cut = np.median(positions_mm, axis=0)
-    for ax, (i, j, k, name) in zip(axes, ((0, 1, 2, "y"), (0, 2, 1, "z"))):
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.0), constrained_layout=True)
+    im = None
+    for ax, (i, j, k, view) in zip(axes, ((0, 1, 2, "top"), (0, 2, 1, "side"))):
         if scene is not None:
-            _solids(ax, scene, roi_mm, i, j, k, cut[k])
-        ax.plot(path_mm[:, i], path_mm[:, j], "--", color="0.3", lw=1, label="planned path")
-        ax.plot(positions_mm[:, i], positions_mm[:, j], lw=1.2, color="tab:blue", label="MR")
+            im = _solids(ax, scene, roi_mm, i, j, k)
+        ax.plot(path_mm[:, i], path_mm[:, j], "--", color="tab:orange", lw=1.2, label="planned path")
+        ax.plot(positions_mm[:, i], positions_mm[:, j], lw=1.4, color="tab:blue", label="MR")
         ax.plot(*positions_mm[0, [i, j]], "o", color="tab:blue", ms=4, label="start")
-        ax.plot(*path_mm[-1, [i, j]], "*", color="tab:red", ms=8, label="goal")
+        ax.plot(*path_mm[-1, [i, j]], "*", color="tab:red", ms=9, label="goal")
         ax.set_xlim(*roi_mm[i]), ax.set_ylim(*roi_mm[j]), ax.set_aspect("equal")
-        ax.set_xlabel("x (mm)"), ax.set_ylabel(f"{name} (mm)")
-        ax.set_title(f"{'top' if name == 'y' else 'side'}, solids cut at {'xyz'[k]} = {cut[k]:.1f} mm", fontsize=8)
+        ax.set_xlabel("x (mm)"), ax.set_ylabel(f"{'xyz'[j]} (mm)")
+        ax.set_title(f"{view} view, through the ROI's {'xyz'[k]}", fontsize=8)
     axes[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(title, fontsize=9), fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    if im is not None:
+        fig.colorbar(im, ax=axes, shrink=0.7, label="share of the depth that is solid")
+    fig.suptitle(title, fontsize=9), fig.savefig(path, dpi=120), plt.close(fig)
 
 
-def _solids(ax, scene, roi_mm, i: int, j: int, k: int, at_mm: float, cells: int = 200) -> None:
-    """Shade (grey) where ``scene`` is solid on the plane of axes i, j (mm) with axis k held at ``at_mm``."""
-    u = np.linspace(*roi_mm[i], cells)
-    v = np.linspace(*roi_mm[j], cells)
-    uu, vv = np.meshgrid(u, v, indexing="xy")
-    pts = np.zeros(uu.shape + (3,))
-    pts[..., i], pts[..., j], pts[..., k] = uu * 1e-3, vv * 1e-3, at_mm * 1e-3
-    solid = scene.occupied_at(pts)
-    ax.imshow(solid, origin="lower", extent=(*roi_mm[i], *roi_mm[j]), cmap="Greys", vmin=0, vmax=2.5,
-              interpolation="nearest", aspect="auto")
-    ax.fill_between([], [], [], color="0.6", label="solid (obstacle, wall)")
+def _solids(ax, scene, roi_mm, i: int, j: int, k: int, cells: int = 160, depth: int = 21):
+    """Shade the plane of axes i, j (mm) by the share of ``depth`` samples along axis k (over the ROI) that are
+    solid in ``scene``; returns the image (for a colour bar)."""
+    u, v = np.linspace(*roi_mm[i], cells), np.linspace(*roi_mm[j], cells)
+    w = np.linspace(*roi_mm[k], depth)
+    pts = np.zeros((cells, cells, depth, 3))
+    pts[..., i] = u[None, :, None] * 1e-3
+    pts[..., j] = v[:, None, None] * 1e-3
+    pts[..., k] = w[None, None, :] * 1e-3
+    share = scene.occupied_at(pts).mean(axis=-1)
+    from matplotlib.colors import LinearSegmentedColormap
+
+    greys = LinearSegmentedColormap.from_list("solid", ["white", "0.45"])  # a track stays visible on solid
+    return ax.imshow(share, origin="lower", extent=(*roi_mm[i], *roi_mm[j]), cmap=greys, vmin=0.0, vmax=1.0,
+                     interpolation="nearest", aspect="auto")
 
 
 def bars(path: Path, labels: list[str], values: list[float], ylabel: str, title: str) -> None:

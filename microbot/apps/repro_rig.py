@@ -18,7 +18,7 @@ from microbot.control import reset_policy_state
 from microbot.curriculum import FixedDistanceTarget, FixedTargets, StageConfig, make_stage
 from microbot.envs import RealEASConfig
 from microbot.planning import astar, occupancy_from_image, shortcut
-from microbot.planning.scene import Cylinder
+from microbot.planning.scene import Cylinder, Scene
 from microbot.recipes import load_recipe
 from microbot.runs import load_policy, make_pid
 from microbot.task import build_env, evaluation_config, open_rig, sim_for
@@ -103,7 +103,8 @@ def image_map_navigation(ctx: Context, policy: str, margin_m: float = 1.0e-3) ->
     dist = np.linalg.norm(track - goal_m, axis=1)
     hit = np.flatnonzero(dist < 0.5e-3)
     path = ctx.figures / "image_map_navigation.png"
-    plots.navigation(path, wps * 1e3, track * 1e3, "Fig. 6d-f: 2D map from the top image, A*", list(OBSTACLES_MM))
+    plots.navigation(path, wps * 1e3, track * 1e3, "Fig. 6d-f: 2D map from the top image, A* (virtual obstacles)",
+                     Scene(obstacles=tuple(walls)))
     return {"success": float(dist[-1] < 0.5e-3), "clearance_mm": clearance * 1e3, "entered": entered,
             "time_s": float(hit[0] * base.cfg.control_period) if hit.size else None, "figures": [path.name]}
 

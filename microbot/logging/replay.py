@@ -15,6 +15,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
@@ -247,17 +248,26 @@ def write_plots(paths: Iterable[str | Path], out_dir: str | Path, world: int | N
     fig.savefig(out / "distance.png", dpi=120)
     plt.close(fig)
     w = min(series) if world is None else world
-    s = series[w]
-    fig, ax = plt.subplots(figsize=(9, 4))
-    cur = list(zip(*s["currents_A"], strict=True))
-    for c, ys in enumerate(cur):
-        ax.step(s["time_s"], ys, where="post", lw=1, label=f"coil {c}")
-    ax.set(xlabel="time (s)", ylabel="current (A)", title=f"coil currents, env{w}")
-    ax.legend(loc="upper right", fontsize="small", ncol=4)
-    fig.tight_layout()
-    fig.savefig(out / "currents.png", dpi=120)
-    plt.close(fig)
+    _currents_strip(plt, series[w], w, out / "currents.png")
     return [out / "distance.png", out / "currents.png"]
+
+
+def _currents_strip(plt, s: dict, world: int, path: Path) -> None:
+    """The eight coil currents of one world as a heat strip: one row per coil over time, a diverging colour scale
+    symmetric about 0 A (eight step lines on one axis hide one another)."""
+    cur = np.asarray(s["currents_A"], dtype=float).T  # (coils, steps)
+    t = np.asarray(s["time_s"], dtype=float)
+    top = max(float(np.nanmax(np.abs(cur))) if cur.size else 0.0, 1e-3)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    im = ax.imshow(cur, aspect="auto", cmap="RdBu_r", vmin=-top, vmax=top, interpolation="nearest",
+                   extent=(t[0] - dt / 2, t[-1] + dt / 2, cur.shape[0] - 0.5, -0.5))
+    ax.set_yticks(range(cur.shape[0]), [f"coil {c}" for c in range(cur.shape[0])], fontsize=7)
+    ax.set(xlabel="time (s)", title=f"coil currents, env{world} (each cell: one control step)")
+    fig.colorbar(im, ax=ax, label="current (A)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
