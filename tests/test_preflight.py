@@ -1,0 +1,129 @@
+"""Bad input is refused before the heavy imports: the checks of ``microbot.preflight`` and the commands' light
+``options`` modules answer in well under a second without importing torch, with one line that names the wrong
+thing and the closest valid keys; the config tree's stored keys equal the classes'; no packaged recipe is refused;
+and no error passes on a library's advice to load a file unsafely."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from microbot import preflight
+from microbot.errors import ConfigError
+from microbot.resources import data_dir
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(args: list[str], cwd: Path) -> tuple[int, str, bool, float]:
+    """``microbot ARGS`` in a fresh interpreter: exit status, stderr, whether torch got imported, wall time (s)."""
+    code = ("import sys; from microbot.commands import main; rc = main(sys.argv[1:]); "
+            "print('torch' in sys.modules, file=sys.stderr); raise SystemExit(rc)")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MICROBOT_LOGS": str(cwd / "logs")}
+    t = time.perf_counter()
+    p = subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, env=env, capture_output=True, text=True,
+                       timeout=120)
+    wall = time.perf_counter() - t
+    *lines, imported = p.stderr.strip().splitlines()
+    return p.returncode, "\n".join(lines), imported == "True", wall
+
+
+@pytest.fixture()
+def fake_run(tmp_path) -> Path:
+    """A folder that looks like a run to the light checks (they look for a checkpoint, they do not read it)."""
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "final.pt").write_bytes(b"")
+    return run
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["train", "quickstart", "ppo.learning_rate=1e-3"], "unknown key 'ppo.learning_rate'; did you mean 'ppo.lr'?"),
+    (["eval", "{run}", "n=500"], "unknown key 'n'; did you mean 'eval.n'?"),
+    (["eval", "{run}", "eval.n=many"], "key 'eval.n': 'many' is not a whole number"),
+    (["eval", "NOWHERE"], "checkpoint not found: NOWHERE"),
+    (["eval", "zoo:no-such-policy"], "no policy 'no-such-policy' in the zoo"),
+    (["train", "no_such_recipe"], "recipe 'no_such_recipe' not found"),
+    (["follow", "traj_spirl"], "trajectory recipe 'traj_spirl' not found"),
+    (["follow", "traj_spiral", "turn=3"], "did you mean 'turns'?"),
+    (["navigate", "nav_two_cylinders", "--device", "tpu"], "device 'tpu': not a device"),
+    (["compare", "pid"], "compare needs a trained run"),
+    (["compare", "{run}", "--n", "0"], "--n must be > 0"),
+    (["eval", "{run}", "--out", "{run}"], "is a run's own folder"),
+    (["train", "quickstart", "--run-dir", "{run}"], "already holds a run"),
+    (["reproduce", "--scale", "cpu"], "trains nothing here"),
+])
+def test_bad_input_is_refused_at_once_without_torch(args, needle, tmp_path, fake_run):
+    rc, err, imported, wall = _cli([a.format(run=fake_run) for a in args], tmp_path)
+    assert rc == 2 and needle in err and "\n" not in err and "Traceback" not in err, err
+    assert not imported, f"{args[0]} imported torch before refusing"
+    assert wall < 5.0, f"{wall:.1f} s"  # ~0.3 s measured on 2 busy cores; the imports it skips take 8-12 s
+    assert not (tmp_path / "logs").exists() and sorted(p.name for p in fake_run.rglob("*")) == ["checkpoints",
+                                                                                                 "final.pt"]
+
+
+def test_the_config_keys_file_equals_the_config_classes():
+    from microbot.recipes import keys
+
+    stored = json.loads(preflight.KEYS_FILE.read_text())
+    assert stored == keys.tree(), "config_keys.json is stale: run `python -m microbot.recipes.keys`"
+
+
+def test_every_packaged_recipe_passes():
+    recipes = data_dir("recipes")
+    for f in sorted(recipes.glob("*.yaml")):
+        preflight.check_train_recipe(f.stem)
+    for kind, sub in (("navigation", "navigation"), ("trajectory", "trajectories")):
+        for f in sorted((recipes / sub).glob("*.yaml")):
+            preflight.check_kind_recipe(kind, f.stem)
+    preflight.check_overrides("train", ["ppo.lr=1e-3", "env.obs.terms=[mr_pos,target_pos]", "init_from=null",
+                                        "env.roi_size=[0.02,0.02,0.01]", "stage.max_steps=20"])
+
+
+def test_a_recipe_file_with_a_wrong_key_names_the_file(tmp_path):
+    bad = tmp_path / "mine.yaml"
+    bad.write_text("name: mine\nppo:\n  learning_rate: 0.001\n")
+    with pytest.raises(ConfigError, match=r"mine.yaml: unknown key 'ppo.learning_rate'; did you mean 'ppo.lr'\?"):
+        preflight.check_train_recipe(bad)
+
+
+def test_the_full_loader_suggests_the_same_keys():
+    from microbot.recipes import load_recipe
+
+    with pytest.raises(ConfigError, match=r"unknown key 'ppo.learning_rate'; did you mean 'ppo.lr'\?"):
+        load_recipe("quickstart", ["ppo.learning_rate=1e-3"])
+    with pytest.raises(ConfigError, match=r"unknown key 'env.mr.lenght'; did you mean 'env.mr.length'\?"):
+        load_recipe("quickstart", ["env.mr.lenght=1e-3"])
+    with pytest.raises(ConfigError, match=r"unknown key 'zzz'$"):  # nothing close: no guess
+        load_recipe("quickstart", ["zzz=1"])
+
+
+class _Exploit:
+    def __reduce__(self):
+        return (os.system, ("true",))
+
+
+@pytest.mark.parametrize("content", ["mcap", "pickle", "noise"])
+def test_no_error_passes_on_advice_to_load_unsafely(tmp_path, content, capsys):
+    from microbot.commands import main as cli
+
+    run = tmp_path / "run"
+    (run / "rollouts").mkdir(parents=True)
+    bad = run / "rollouts" / "train.mcap"
+    if content == "mcap":
+        bad.write_bytes(b"\x89MCAP0\r\n" + os.urandom(256))
+    elif content == "pickle":
+        torch.save({"actor": _Exploit(), "config": {}}, bad)
+    else:
+        bad.write_bytes(os.urandom(512))
+    assert cli(["eval", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "not a readable microbot checkpoint" in err and "weights_only" not in err and "False" not in err, err
+    if content == "mcap":
+        assert f"evaluate its run {run}" in err
