@@ -139,8 +139,8 @@ def _check(flat: Mapping[str, Any], kind: str, where: str) -> None:
                 continue
             raise ConfigError(f"{where}: unknown key '{bare}'{config.did_you_mean(bare, tree)}")
         want = tree[bare]
-        if bare != key or (value is None and want.endswith("?")):
-            continue
+        if bare != key or (value is None and want.endswith("?")) or (isinstance(value, str) and "${" in value):
+            continue  # an element of a list, an allowed null, an interpolation: judged by the loader
         if value is None or not _CHECKS[want.rstrip("?")](value):
             raise ConfigError(f"{where}: key '{bare}': {value!r} is not {_NAMES.get(want.rstrip('?'), want)}")
 

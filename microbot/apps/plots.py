@@ -19,6 +19,11 @@ def _pyplot():
     return plt
 
 
+def _array(values) -> np.ndarray:
+    """A JSON list of numbers as floats (null: NaN, drawn as a gap)."""
+    return np.array([np.nan if v is None else v for v in values], dtype=float)
+
+
 def evaluation(out: Path, history: list, heat: torch.Tensor | None, result: dict) -> None:
     """``distance_over_training.png``, ``heatmap_xy.png`` (log colour scale) and ``time_to_target.png`` from
     eval.json's content ``result``."""
@@ -61,10 +66,10 @@ def time_to_target(path: Path, ttt: dict, eval_steps: int, dt: float) -> None:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.6, 3.4))
     t = ttt["t_s"]
-    m, s = torch.tensor(ttt["curve_mean_um"]), torch.tensor(ttt["curve_std_um"])
+    m, s = _array(ttt["curve_mean_um"]), _array(ttt["curve_std_um"])
     n = ttt["episodes"]
     ax.plot(t, m, color="tab:blue", label=f"mean over {n} episodes")
-    ax.fill_between(t, (m - s).clamp_min(1), m + s, color="tab:blue", alpha=0.25, label="± 1 std over the episodes")
+    ax.fill_between(t, np.maximum(m - s, 1.0), m + s, color="tab:blue", alpha=0.25, label="± 1 std over the episodes")
     ax.axhline(ttt["rise_threshold_m"] * 1e6, color="tab:orange", ls="--", lw=0.8,
                label=f"rise: 10 % of the start ({ttt['rise']['count']} of {n} got there)")
     ax.axhline(ttt["reach_radius_m"] * 1e6, color="tab:green", ls=":", lw=0.8,
@@ -85,7 +90,8 @@ def heatmap(path: Path, heat_um: torch.Tensor, title: str | None = None, paper_u
     from matplotlib.colors import LogNorm
 
     plt = _pyplot()
-    values = heat_um.clamp_min(1.0)
+    heat_um = torch.as_tensor(heat_um).double().numpy()
+    values = np.maximum(heat_um, 1.0)
     fig, axes = plt.subplots(1, values.shape[0], figsize=(4.2 * values.shape[0], 3.9), constrained_layout=True)
     norm = LogNorm(vmin=float(values.min()), vmax=max(float(values.max()), float(values.min()) * 1.01))
     for k, ax in enumerate(axes):
@@ -108,10 +114,10 @@ def compare(out: Path, result: dict) -> None:
     t = result["rise"]["t_s"]
     for name, colour in zip(result["controllers"], ("tab:blue", "tab:orange", "tab:green", "tab:red")):
         rise = result["rise"][name]
-        m, s = torch.tensor(rise["curve_mean_um"]), torch.tensor(rise["curve_std_um"])
+        m, s = _array(rise["curve_mean_um"]), _array(rise["curve_std_um"])
         got = rise["rise_reached"]
         ax.plot(t, m / 1e3, color=colour, label=f"{name.upper()} mean (rose in {got['count']} of {got['n']})")
-        ax.fill_between(t, ((m - s) / 1e3).clamp_min(0), (m + s) / 1e3, color=colour, alpha=0.2)
+        ax.fill_between(t, np.maximum((m - s) / 1e3, 0.0), (m + s) / 1e3, color=colour, alpha=0.2)
     ax.fill_between([], [], [], color="0.5", alpha=0.2, label="± 1 std over the episodes")
     ax.axhline(0.1 * result["rise"]["distance_mm"], color="0.4", ls="--", lw=0.8, label="rise: 10 % of the start")
     ax.set_xlim(0, t[-1]), ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (mm)")
