@@ -31,7 +31,7 @@ def wheel(tmp_path_factory) -> Path:
     """The wheel, built from a copy of what a source distribution holds (no build/ leftovers, no local outputs)."""
     src, out = tmp_path_factory.mktemp("src"), tmp_path_factory.mktemp("dist")
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "build", "*.egg-info", "*.elf", "*.hex", "*.o")
-    for item in ("pyproject.toml", "README.md", "microbot", "recipes", "assets", "hw"):
+    for item in ("pyproject.toml", "README.md", "microbot", "recipes", "assets", "hw", "policies"):
         (shutil.copytree if (ROOT / item).is_dir() else shutil.copy)(ROOT / item, src / item, **(
             {"ignore": ignore} if (ROOT / item).is_dir() else {}))
     res = subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(out), str(src)],
@@ -46,7 +46,7 @@ def test_wheel_carries_the_package_data(wheel):
     for rel in ("microbot/_data/recipes/quickstart.yaml", "microbot/_data/recipes/navigation/nav_two_cylinders.yaml",
                 "microbot/_data/recipes/trajectories/traj_spiral.yaml", "microbot/_data/assets/scenes/workspace.xml",
                 "microbot/_data/assets/fields/paper_coils.yaml", "microbot/_data/assets/foxglove/microbot-layout.json",
-                "microbot/_data/hw/firmware/coils.c", "microbot/_data/hw/Makefile"):
+                "microbot/_data/hw/firmware/coils.c", "microbot/_data/hw/Makefile", "microbot/config_keys.json"):
         assert rel in names, rel
     assert not any(n.startswith(("tests/", "logs/", "benchmarks/")) or "/build/" in n for n in names)
 
