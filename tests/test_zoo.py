@@ -174,21 +174,23 @@ def test_a_shipped_entry_loads_and_agrees_with_its_card(name):
 
 def test_reproduce_reads_the_zoo_and_names_each_entry(tmp_path, capsys):
     """``reproduce --zoo``: ``ours`` reads ``chain_fast-s<seed>`` (here a tiny two-stage chain), every row names the
-    entry, items that need a kind the zoo lacks are refused at once with the GPU part that fills it (nothing
-    written), and an item is redone when its entry changes."""
+    entry, an item whose kind the zoo lacks reports it with the GPU part that fills it (and is refused at once,
+    nothing written, when it is the only item asked), and an item is redone when its entry changes."""
     chain = ChainConfig(name="chain_fast", chain=["stage2_2d", "stage4_fixed_distance"], overrides=TINY)
     train_chain(chain, run=tmp_path / "cf", progress=False)
     add(tmp_path / "cf", "chain_fast-s0", into=tmp_path / "zoo", log=lambda m: None)
     out = tmp_path / "out"
     args = ["reproduce", "--scale", "smoke", "--out", str(out), "--zoo", str(tmp_path / "zoo"), "--only"]
-    assert cli([*args, "curriculum_ours", "curriculum_paper"]) == 2
+    assert cli([*args, "curriculum_paper"]) == 2
     err = capsys.readouterr().err
     assert "chain-s0" in err and "gpu_session.sh OUT paper:<seed>" in err and not out.exists()
-    assert cli([*args, "curriculum_ours"]) == 0
+    assert cli([*args, "curriculum_ours", "curriculum_paper"]) == 0
     report = (out / "report.md").read_text()
     ours = json.loads((out / "items" / "curriculum_ours.json").read_text())
     assert ours["policies"] == ["zoo:chain_fast-s0"] and all(r["ours"] != "not run" for r in ours["rows"])
-    assert "| zoo:chain_fast-s0 |" in report and "--zoo" in ours["rows"][0]["command"]
+    assert "zoo:chain_fast-s0" in report and "--zoo" in ours["rows"][0]["command"]
+    paper = json.loads((out / "items" / "curriculum_paper.json").read_text())
+    assert paper["rows"][0]["ours"] == "not run" and "gpu_session.sh OUT paper:<seed>" in paper["rows"][0]["note"]
     assert not (out / "runs").exists() or not any((out / "runs").iterdir())  # nothing trained
     capsys.readouterr()
     assert cli([*args, "curriculum_ours"]) == 0

@@ -32,7 +32,9 @@ def reproduce(scale: str = "smoke", out: Path | None = None, only: list[str] | N
     same ``out`` resumes. ``seeds`` replaces the scale's seeds of the trained runs (``<kind>-s<seed>``); ``zoo_dir``
     reads the policies from that zoo instead (nothing is trained). An item done before is redone when its inputs
     (scale, seeds, the policies it reads) change. A reproduction whose items need runs it lacks and cannot train is
-    refused before anything is written. ``on_out`` is told the folder first (rank 0)."""
+    refused before anything is written; from the zoo, only if no item has any of its entries (an item whose entries
+    are missing reports so, with the GPU part that fills them, and is redone once they land). ``on_out`` is told the
+    folder first (rank 0)."""
     check(scale, only, runs, seeds, zoo_dir)
     if not distributed.is_main():
         log = lambda message: None  # rank 0 tells
@@ -82,14 +84,19 @@ def _refuse_missing(scale: Scale, todo: list[str], runs: Path | None, zoo_dir: P
     """Refuse (a ValueError) when the items need runs that are neither there nor trained at this scale here."""
     if zoo_dir is not None:
         have = set(zoo.names(zoo_dir))
-        lacking = [(kind, s) for item in todo for kind, count in RUNS[item] for s in scale.seeds[:count]
-                   if not any(f"{n}-s{s}" in have for n in ZOO_ENTRIES[kind])]
-        if lacking:
-            kinds = dict.fromkeys(kind for kind, _ in lacking)
+
+        def lacking(item: str) -> list[tuple[str, int]]:
+            return [(kind, s) for kind, count in RUNS[item] for s in scale.seeds[:count]
+                    if not any(f"{n}-s{s}" in have for n in ZOO_ENTRIES[kind])]
+
+        # the report names what the zoo lacks, row by row (issue 23); refused only when no item has a policy
+        if todo and all(len(lacking(item)) == sum(len(scale.seeds[:c]) for _, c in RUNS[item]) for item in todo):
+            missing = [pair for item in todo for pair in lacking(item)]
+            kinds = dict.fromkeys(kind for kind, _ in missing)
             parts = "; ".join(f"`bash benchmarks/gpu_session.sh OUT {GPU_PARTS[k][0]}:<seed>` ({GPU_PARTS[k][1]})"
                               for k in kinds)
-            names = ", ".join(dict.fromkeys(f"{ZOO_ENTRIES[k][0]}-s{s}" for k, s in lacking))
-            raise ValueError(f"the zoo ({zoo_dir}) lacks {names}, which these items read; on one GPU {parts} "
+            names = ", ".join(dict.fromkeys(f"{ZOO_ENTRIES[k][0]}-s{s}" for k, s in missing))
+            raise ValueError(f"the zoo ({zoo_dir}) has none of {names}, which these items read; on one GPU {parts} "
                              "trains it and adds the entry")
         return
     why = None if trains_here(scale) else refusal(scale.name, todo, scale.seeds, runs)
