@@ -21,7 +21,6 @@ from mcap_protobuf.decoder import DecoderFactory
 from microbot.logging import LoggingError, RolloutLogger
 from microbot.logging.contract_env import synthetic_rollout
 from microbot.logging.replay import summarize
-from microbot.logging.schemas import validation_schema
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -119,9 +118,8 @@ def test_sigkilled_writer_leaves_readable_chunks(tmp_path, min_bytes):
     factory, validators = DecoderFactory(), {}
     for schema, channel, msg in msgs:  # every recovered message decodes and is valid
         if channel.message_encoding == "json":
-            # the file's schemas are single-typed; a value may still be null where the schema says so
-            v = validators.setdefault(schema.id,
-                                      jsonschema.Draft202012Validator(validation_schema(json.loads(schema.data))))
+            # strictly against the file's own schema: a value not known is left out, never null
+            v = validators.setdefault(schema.id, jsonschema.Draft202012Validator(json.loads(schema.data)))
             v.validate(json.loads(msg.data))
         else:
             assert factory.decoder_for(channel.message_encoding, schema)(msg.data) is not None

@@ -115,7 +115,7 @@ def test_no_observation_key_needed_and_observed_position_logged(tmp_path):
     a, b = (check_file(tmp_path / n).decoded["/env1/plot"] for n in ("obs.mcap", "plain.mcap"))
     for (_, ra), (_, rb) in zip(a, b, strict=True):
         observed = ra.pop("mr_pos_observed_m")
-        assert observed == pytest.approx(np.add(rb["mr_pos_m"], 1e-5 if rb["reward"] is None else -1e-5), abs=1e-9)
+        assert observed == pytest.approx(np.add(rb["mr_pos_m"], 1e-5 if "reward" not in rb else -1e-5), abs=1e-9)
         assert ra == rb
     assert "mr_pos_observed_m" not in b[0][1]
 

@@ -60,8 +60,9 @@ def test_plot_values_equal_the_tensordict(written, rollout):
     _, rep = written
     for w in (0, 2, 4, 6):
         msgs = plot_json(rep, w)
-        steps = [m for m in msgs if m["reward"] is not None]
-        starts = [m for m in msgs if m["reward"] is None]
+        steps = [m for m in msgs if "reward" in m]
+        starts = [m for m in msgs if "reward" not in m]  # an episode start has no reward or action: left out
+        assert all("action" not in m for m in starts)
         assert len(steps) == 25
         assert len(starts) == 1 + sum(1 for ww, t in [(2, 9), (6, 20)] if ww == w)
         for t, m in enumerate(steps):
@@ -107,6 +108,8 @@ def test_episode_events_and_logs(written, rollout):
     assert np.float32(ev[2]["distance_m"]) == rollout[2, 10]["distance"].item()  # the reset state
     texts = [m.message for _, m in rep.decoded["/log"]]
     assert any(t.startswith("env2 episode 0 terminated after 10 steps") for t in texts)
+    assert any(t.startswith("env2 episode 1 started to target (") for t in texts)  # starts show in the Log panel
+    assert "steps" not in ev[0] and "return" not in ev[0]  # not known at a start: left out, never null
     assert any(t.startswith("env0 episode 0 still running when the log closed (25 steps)") for t in texts)
 
 
@@ -126,7 +129,7 @@ def test_unbatched_rollout_is_one_world(rollout, tmp_path):
     lg = write(tmp_path / "one.mcap", one)
     rep = check_file(tmp_path / "one.mcap")
     assert lg.worlds == [0]
-    steps = [m for m in plot_json(rep, 0) if m["reward"] is not None]
+    steps = [m for m in plot_json(rep, 0) if "reward" in m]
     assert [np.float32(m["distance_m"]) for m in steps] == one["next", "distance"][:, 0].tolist()
     unnamed = TensorDict(one.to_dict(), batch_size=one.batch_size)  # no dim names: say which dim is time
     write(tmp_path / "one_b.mcap", unnamed, time_dim=0)
@@ -179,8 +182,9 @@ def test_warnings_nan_roi_and_current(tmp_path):
     td["next", "out_of_roi"][1, 5:7] = True
     td["next", "currents"][2, 2, 0] = 9.5  # above i_max = 8 A
     write(tmp_path / "w.mcap", td, worlds="all")
-    rep = check_file(tmp_path / "w.mcap")  # JSON still valid: NaN became null
-    assert plot_json(rep, 0)[4]["distance_m"] is None  # index 0 is the start row
+    rep = check_file(tmp_path / "w.mcap")  # JSON still valid: a NaN is left out of the message
+    row = plot_json(rep, 0)[4]  # index 0 is the start row
+    assert "distance_m" not in row and "distance_mm" not in row and "reward" in row
     warn = [m.message for _, m in rep.decoded["/log"] if m.level == 3]
     assert sum("env0" in m and "non-finite" in m for m in warn) == 1
     assert sum("env1" in m and "left the ROI at (20.00, 0.00, 0.00) mm" in m for m in warn) == 1

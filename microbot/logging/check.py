@@ -1,11 +1,12 @@
 """Verify a rollout MCAP file the way Foxglove will use it (used by the tests and ``microbot replay --check``).
 
 Checks: CRCs (chunks, data and summary sections), a summary with statistics, chunk indexes and message indexes;
-every message decodes (protobuf from the file's own FileDescriptorSet, JSON against the channel's named JSON
-Schema, each of whose fields has a single type as viewers need, the data holding null only where
-``schemas.NULLABLE`` allows); the timestamp inside each Foxglove message equals its log time (the 3D panel
-looks transforms up at the message's own time); and every frame a scene entity or image uses reaches the
-display frame through FrameTransforms stamped no later than that message.
+every message decodes (protobuf from the file's own FileDescriptorSet, JSON validated strictly against the
+channel's own named JSON Schema, each of whose fields has a single type as viewers need); the timestamp inside each
+Foxglove message equals its log time (the 3D panel looks transforms up at the message's own time); every frame a
+scene entity or image uses reaches the display frame through FrameTransforms stamped no later than that message;
+and the file shows whole where a viewer seeks (``check_seek``): at start + 0.1 s, the middle and the end, the
+newest message of each topic alone carries a transform chain from every frame logged so far to the display frame.
 """
 from __future__ import annotations
 
@@ -16,7 +17,9 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from .schemas import DISPLAY_FRAME, validation_schema
+from .schemas import DISPLAY_FRAME
+
+SEEK_AFTER_START_NS = 100_000_000  # the first seek time checked: 0.1 s after the first message
 
 
 @dataclass
@@ -28,15 +31,20 @@ class CheckReport:
     json_validated: int = 0
     protobuf_decoded: int = 0
     frames_checked: int = 0
+    seek_times: list[int] = field(default_factory=list)  # log times (ns) at which check_seek passed
     decoded: dict[str, list] = field(default_factory=lambda: defaultdict(list), repr=False)  # topic -> [(t, obj)]
+    # topic -> [(t, kind, frames)]: per FrameTransforms message its (child, parent) pairs, per SceneUpdate and
+    # image the frames it draws in (what a viewer's seek needs)
+    frames_by_topic: dict[str, list] = field(default_factory=lambda: defaultdict(list), repr=False)
 
 
     def transforms_at(self) -> dict[int, dict[str, object]]:
-        """log time (ns) -> {child frame: FrameTransform} of the decoded ``/tf`` messages."""
+        """log time (ns) -> {child frame: FrameTransform} of the decoded ``/tf`` and ``/tf_static`` messages."""
         out: dict[int, dict[str, object]] = {}
-        for t, msg in self.decoded.get("/tf", []):
-            for tf in msg.transforms:
-                out.setdefault(t, {})[tf.child_frame_id] = tf
+        for topic in ("/tf_static", "/tf"):
+            for t, msg in self.decoded.get(topic, []):
+                for tf in msg.transforms:
+                    out.setdefault(t, {})[tf.child_frame_id] = tf
         return out
 
 
@@ -85,7 +93,7 @@ def check_file(path: str | Path, keep: bool = True) -> CheckReport:
                     cls = jsonschema.validators.validator_for(js)
                     cls.check_schema(js)
                     _single_typed(js, channel.topic)
-                    v = validators[schema.id] = cls(validation_schema(js))
+                    v = validators[schema.id] = cls(js)
                 obj = json.loads(msg.data)
                 errors = sorted(v.iter_errors(obj), key=str)
                 if errors:
@@ -98,6 +106,7 @@ def check_file(path: str | Path, keep: bool = True) -> CheckReport:
                 obj = dec(msg.data)
                 rep.protobuf_decoded += 1
                 _foxglove_checks(schema.name, obj, msg.log_time, channel.topic, tf_by_child, uses)
+                _note_frames(rep.frames_by_topic, schema.name, obj, msg.log_time, channel.topic)
             else:
                 raise CheckError(f"{channel.topic}: unexpected message encoding {channel.message_encoding!r}")
             if keep:
@@ -112,7 +121,52 @@ def check_file(path: str | Path, keep: bool = True) -> CheckReport:
     for t, frame, what in uses:
         _chain(frame, t, tf_by_child, what)
         rep.frames_checked += 1
+    times = [t for ts in rep.frames_by_topic.values() for t, _, _ in ts]
+    if times:
+        first, last = min(times), max(times)
+        for t in sorted({min(first + SEEK_AFTER_START_NS, last), (first + last) // 2, last}):
+            check_seek(rep.frames_by_topic, t, path.name)
+            rep.seek_times.append(t)
     return rep
+
+
+def _note_frames(index, schema_name: str, obj, log_time: int, topic: str) -> None:
+    if schema_name == "foxglove.FrameTransforms":
+        index[topic].append((log_time, "tf", tuple((tf.child_frame_id, tf.parent_frame_id) for tf in obj.transforms)))
+    elif schema_name == "foxglove.SceneUpdate":
+        index[topic].append((log_time, "uses", tuple(e.frame_id for e in obj.entities)))
+    elif schema_name == "foxglove.CompressedImage":
+        index[topic].append((log_time, "uses", (obj.frame_id,)))
+
+
+def latest_at(index: dict[str, list], t: int) -> dict[str, tuple]:
+    """Topic -> the newest (time, kind, frames) at or before log time ``t`` (what a viewer holds after a seek)."""
+    out = {}
+    for topic, entries in index.items():
+        older = [e for e in entries if e[0] <= t]
+        if older:
+            out[topic] = older[-1]
+    return out
+
+
+def check_seek(index: dict[str, list], t: int, what: str = "file") -> None:
+    """At log time ``t``, the newest message of each transform topic alone must link every frame logged so far
+    (every transform's child, every frame a scene entity or image draws in) to the display frame; else
+    ``CheckError`` naming the frame, as a viewer's "Missing transform from frame ..." would."""
+    held = latest_at(index, t)
+    parent = {child: par for _, kind, pairs in held.values() if kind == "tf" for child, par in pairs}
+    frames = {f for entries in index.values() for tt, kind, items in entries if tt <= t
+              for f in ((c for c, _ in items) if kind == "tf" else items)}
+    for frame in sorted(frames):
+        seen, f = [], frame
+        while f != DISPLAY_FRAME:
+            if f in seen or f not in parent:
+                topics = ", ".join(sorted(k for k, v in held.items() if v[1] == "tf"))
+                raise CheckError(f"{what} seeked to {t} ns: frame {frame!r} does not reach {DISPLAY_FRAME!r} "
+                                 f"through the newest message of each transform topic ({topics}); chain stops at "
+                                 f"{f!r}")
+            seen.append(f)
+            f = parent[f]
 
 
 def _single_typed(schema: dict, topic: str, where: str = "") -> None:

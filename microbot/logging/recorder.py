@@ -5,9 +5,15 @@ through the same few methods either way: ``setup``, ``block``, ``set_obstacles``
 ``message``, ``flush``, ``close``. The caller owns the clock and passes every time in ns (see ``clock``).
 
 Per segment it first writes the static scene (workspace, floor, coils, MR and target bodies on ``/scene/static``,
-``world -> env<w>`` transforms, obstacles, paths, and a ``microbot.run`` metadata record); per step one
-``/tf`` message moving the MR and target frames and one ``/env<w>/plot`` row per logged world; episode starts and
-ends on ``/episodes`` and ``/log``; warnings on ``/log``; camera frames as JPEG on ``/env<w>/camera/<name>``.
+the ``world -> env<w>`` transforms on ``/tf_static``, obstacles, paths, and a ``microbot.run`` metadata record); per
+step one ``/tf`` message moving the MR and target frames of every logged world and one ``/env<w>/plot`` row per
+logged world; episode starts and ends on ``/episodes`` and ``/log``; warnings on ``/log``; camera frames as JPEG on
+``/env<w>/camera/<name>``.
+
+A viewer that seeks keeps the newest message of each topic: so every ``/tf`` message moves every logged world's
+frames (a frame whose position is not finite keeps its last known place), and ``/tf_static`` holds every
+``world -> env<w>``; the frames of every entity then reach the display frame at any time. With ``cfg.live`` each
+message also goes to a ``live.LiveServer`` (the live view), which never blocks.
 """
 from __future__ import annotations
 
@@ -27,7 +33,22 @@ from . import rows as R
 from . import scene as S
 from .episodes import EpisodeTracker
 from .images import encode_jpeg
-from .schemas import DISPLAY_FRAME, env_frame, mr_frame, target_frame
+from .live import LiveAddress, LiveServer
+from .schemas import (
+    DISPLAY_FRAME,
+    TOPIC_EPISODES,
+    TOPIC_LOG,
+    TOPIC_SCENE_OBSTACLES,
+    TOPIC_SCENE_PATH,
+    TOPIC_SCENE_STATIC,
+    TOPIC_TF,
+    TOPIC_TF_STATIC,
+    camera_topic,
+    env_frame,
+    mr_frame,
+    plot_topic,
+    target_frame,
+)
 from .writer import McapWriter
 
 try:  # orjson encodes a plot message ~20x faster than the standard library (the hot path's biggest cost)
@@ -61,6 +82,7 @@ class RecorderConfig:
     image_every: int = 1
     jpeg_quality: int = 85
     metadata: dict = field(default_factory=dict)
+    live: LiveAddress | None = None  # serve the messages live on this address too
 
 
 def _tf(parent: str, child: str, ts, xyz, q=S.IDENTITY) -> FrameTransform:
@@ -74,8 +96,14 @@ class Recorder:
 
     def __init__(self, cfg: RecorderConfig) -> None:
         self.cfg = cfg
-        self.writer = McapWriter(cfg.path, overwrite=cfg.overwrite, resume=cfg.resume, chunk_size=cfg.chunk_size,
-                                 max_segment_bytes=cfg.max_segment_bytes)
+        self.live = LiveServer(cfg.live) if cfg.live is not None else None  # first: a taken port leaves no file
+        self.live_stats: dict | None = None
+        try:
+            self.writer = McapWriter(cfg.path, overwrite=cfg.overwrite, resume=cfg.resume,
+                                     chunk_size=cfg.chunk_size, max_segment_bytes=cfg.max_segment_bytes)
+        except Exception:
+            self._close_live()
+            raise
         self.worlds: list[int] | None = None
         self.num_worlds: int | None = None
         self.tracker: EpisodeTracker | None = None
@@ -83,6 +111,7 @@ class Recorder:
         self.paths_by_world: dict[int, np.ndarray] = {}
         self._static_written = False
         self._last_flush = time.monotonic()
+        self._last_tf: dict[str, tuple] = {}  # frame -> (translation, rotation) of its newest finite transform
 
     @property
     def paths(self) -> list[Path]:
@@ -98,32 +127,47 @@ class Recorder:
         self.frames = [(env_frame(w), mr_frame(w), target_frame(w)) for w in self.worlds]
         self.plots = [self.writer.plot(w) for w in self.worlds]
         self.tracker = EpisodeTracker(len(self.worlds))
+        if self.live is not None:
+            self.live.open([TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, TOPIC_LOG, TOPIC_EPISODES,
+                            TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH, *map(plot_topic, self.worlds)])
 
     def set_obstacles(self, per_world: dict, t_ns: int) -> None:
         """Replace the obstacles of the given worlds (dicts in m, see ``scene.obstacle_primitives``) from ``t_ns``."""
         self.obstacles.update({w: list(obs) for w, obs in per_world.items()})
         if self._static_written and self.obstacles:
-            self.writer.obstacles.log(S.obstacles_update(self.obstacles, t_ns), log_time=t_ns)
+            self._emit(TOPIC_SCENE_OBSTACLES, self.writer.obstacles, S.obstacles_update(self.obstacles, t_ns), t_ns,
+                       static=True)
         self.writer.check()
 
     def set_path(self, per_world: dict, t_ns: int) -> None:
         """Replace the planned paths ((K, 3) arrays in m) of the given worlds from ``t_ns``."""
         self.paths_by_world.update(per_world)
         if self._static_written and self.paths_by_world:
-            self.writer.path.log(S.path_update(self.paths_by_world, t_ns), log_time=t_ns)
+            self._emit(TOPIC_SCENE_PATH, self.writer.path, S.path_update(self.paths_by_world, t_ns), t_ns, static=True)
         self.writer.check()
 
     def image(self, camera: str, world: int, img: np.ndarray, t_ns: int) -> None:
         """One camera frame (uint8, see ``images.check_image``) as JPEG at ``t_ns``."""
         data = encode_jpeg(img, self.cfg.jpeg_quality, f"image from camera {camera!r}")
-        self.writer.image(world, camera).log(CompressedImage(
-            timestamp=S.ns_to_timestamp(t_ns), frame_id=env_frame(world), data=data, format="jpeg"), log_time=t_ns)
+        msg = CompressedImage(timestamp=S.ns_to_timestamp(t_ns), frame_id=env_frame(world), data=data, format="jpeg")
+        self._emit(camera_topic(world, camera.removeprefix("pixels_")), self.writer.image(world, camera), msg, t_ns)
         self.writer.check()
 
     def message(self, level: str, text: str, world: int | None, t_ns: int) -> None:
         """A ``foxglove.Log`` line (``level`` ``"info"`` or ``"warning"``) named ``env<world>`` or ``microbot``."""
-        self.writer.log.log(Log(timestamp=S.ns_to_timestamp(t_ns), level=LEVELS[level], message=text,
-                                name="microbot" if world is None else env_frame(world)), log_time=t_ns)
+        name = "microbot" if world is None else env_frame(world)
+        msg = Log(timestamp=S.ns_to_timestamp(t_ns), level=LEVELS[level], message=text, name=name)
+        self._emit(TOPIC_LOG, self.writer.log, msg, t_ns)
+
+    def end_episodes(self, outcomes: dict, t_ns: int) -> None:
+        """End the running episodes of the given worlds (world index -> the app's word on how it went, e.g.
+        ``"finished: 12 of 12 waypoints reached"``) at ``t_ns``; an episode not running is left alone."""
+        if self.tracker is None:
+            return
+        for j, w in enumerate(self.worlds):
+            if w in outcomes and self.tracker.active[j]:
+                self._end(j, t_ns, True, False, outcome=str(outcomes[w]))
+        self.writer.check()
 
     def block(self, cols, F, B, I, times_root, times_next, first_frame: int, images: dict) -> None:  # noqa: E741
         """All messages of a block of T steps x k worlds (arrays (T, k, columns), times (T,) ns)."""
@@ -156,10 +200,24 @@ class Recorder:
                 self.message("info", f"env{w} episode {self.tracker.episode[j]} still running when the log closed "
                                      f"({self.tracker.steps[j]} steps)", w, t_ns)
             self.writer.check()
-        self.writer.close()
+        try:
+            self.writer.close()
+        finally:
+            self._close_live()
 
     def abort(self) -> None:
         self.writer.abort()
+        self._close_live()
+
+    def _close_live(self) -> None:
+        if self.live is not None:
+            self.live_stats, self.live = self.live.close(), None
+
+    def _emit(self, topic: str, channel, msg, t_ns: int, static: bool = False) -> None:
+        """``msg`` to the MCAP ``channel`` and, with a live view, to its clients (``static``: kept for late ones)."""
+        channel.log(msg, log_time=t_ns)
+        if self.live is not None:
+            self.live.publish(topic, msg, t_ns, static)
 
     # ------------------------------------------------------------------ per step
     def _segment_start(self, t_ns: int) -> bool:
@@ -173,17 +231,9 @@ class Recorder:
         return True
 
     def _roots(self, root: R.Side, root_sc, t: int, tr: int, starts: list[int], fresh: bool) -> None:
-        """Root-state transforms (for starting worlds; for all in a new segment) and the episode starts."""
-        ts = S.ns_to_timestamp(tr)
-        tfs = []
-        for j in (range(len(self.worlds)) if fresh else starts):
-            ef, mf, gf = self.frames[j]
-            if None not in root.pos[t][j]:
-                tfs.append(_tf(ef, mf, ts, root.pos[t][j], root.quat[t][j] if root.quat else S.IDENTITY))
-            if None not in root.tgt[t][j]:
-                tfs.append(_tf(ef, gf, ts, root.tgt[t][j]))
-        if tfs:
-            self.writer.tf.log(FrameTransforms(transforms=tfs), log_time=tr)
+        """Root-state transforms (of every world, where a segment or an episode starts) and the episode starts."""
+        if fresh or starts:
+            self._transforms(root, t, tr)
         tk = self.tracker
         for j in starts:
             if tk.active[j]:
@@ -192,25 +242,36 @@ class Recorder:
             tk.begin(j, dist, oor)
             w, ep = self.worlds[j], tk.episode[j]
             step0 = int(root_sc[t, j]) if root_sc is not None else 0
-            self.plots[j].log(_dumps(R.start_row(w, ep, self._seconds(tr), root, t, j, step0)), log_time=tr)
+            self._emit(plot_topic(w), self.plots[j],
+                       _dumps(R.start_row(w, ep, self._seconds(tr), root, t, j, step0)), tr)
             self._event(R.episode_event(w, ep, "start", self._seconds(tr), dist, out_of_roi=oor), tr)
+            self.message("info", R.start_text(w, ep, dist, root.tgt[t][j]), w, tr)
+
+    def _transforms(self, side: R.Side, t: int, t_ns: int) -> None:
+        """One ``/tf`` message placing every logged world's MR and target frames at step ``t`` of ``side``."""
+        ts = S.ns_to_timestamp(t_ns)
+        tfs = []
+        for j, (ef, mf, gf) in enumerate(self.frames):
+            for frame, xyz, q in ((mf, side.pos[t][j], side.quat[t][j] if side.quat else S.IDENTITY),
+                                  (gf, side.tgt[t][j], S.IDENTITY)):
+                if None in xyz:  # not finite: keep its last known place, so the frame stays reachable
+                    xyz, q = self._last_tf.get(frame, (None, None))
+                    if xyz is None:
+                        continue
+                else:
+                    self._last_tf[frame] = (xyz, q)
+                tfs.append(_tf(ef, frame, ts, xyz, q))
+        if tfs:
+            self._emit(TOPIC_TF, self.writer.tf, FrameTransforms(transforms=tfs), t_ns)
 
     def _steps(self, nxt: R.NextSide, t: int, tn: int) -> None:
         """Next-state transforms, every logged world's plot row, warnings and episode ends of step ``t``."""
-        ts = S.ns_to_timestamp(tn)
-        tfs = []
-        for j, (ef, mf, gf) in enumerate(self.frames):
-            p, g = nxt.pos[t][j], nxt.tgt[t][j]
-            if None not in p:
-                tfs.append(_tf(ef, mf, ts, p, nxt.quat[t][j] if nxt.quat else S.IDENTITY))
-            if None not in g:
-                tfs.append(_tf(ef, gf, ts, g))
-        self.writer.tf.log(FrameTransforms(transforms=tfs), log_time=tn)
+        self._transforms(nxt, t, tn)
         tk, time_s = self.tracker, self._seconds(tn)
         for j, w in enumerate(self.worlds):
             tk.step(j, nxt.reward[t][j], nxt.dist[t][j])
             step = nxt.step_count_l[t][j] if nxt.step_count_l is not None else tk.steps[j]
-            self.plots[j].log(_dumps(R.step_row(w, tk.episode[j], step, time_s, nxt, t, j)), log_time=tn)
+            self._emit(plot_topic(w), self.plots[j], _dumps(R.step_row(w, tk.episode[j], step, time_s, nxt, t, j)), tn)
             if nxt.oor[t][j] != tk.was_out[j] or nxt.alert[t][j]:
                 self._warnings(nxt, t, j, tn)
             if nxt.done[t][j]:
@@ -227,16 +288,17 @@ class Recorder:
             self.message("warning", R.alert_text(w, tk.episode[j], nxt, t, j, self.cfg.i_max), w, tn)
 
     def _end(self, j: int, t_ns: int, terminated: bool, truncated: bool, *, out_of_roi: bool = False,
-             interrupted: bool = False) -> None:
+             interrupted: bool = False, outcome: str | None = None) -> None:
         w, ep = self.worlds[j], int(self.tracker.episode[j])
         steps, ret, dist = self.tracker.end(j)
         self._event(R.episode_event(w, ep, "end", self._seconds(t_ns), dist, steps, ret, terminated=terminated,
-                                    truncated=truncated, out_of_roi=out_of_roi, interrupted=interrupted), t_ns)
+                                    truncated=truncated, out_of_roi=out_of_roi, interrupted=interrupted,
+                                    outcome=outcome), t_ns)
         self.message("info", R.end_text(w, ep, steps, ret, dist, terminated=terminated, truncated=truncated,
-                                        interrupted=interrupted), w, t_ns)
+                                        interrupted=interrupted, outcome=outcome), w, t_ns)
 
     def _event(self, event: dict, t_ns: int) -> None:
-        self.writer.episodes.log(_dumps(event), log_time=t_ns)
+        self._emit(TOPIC_EPISODES, self.writer.episodes, _dumps(event), t_ns)
 
     def _images(self, images: dict, t: int, first_frame: int, t_ns: int, every: bool) -> None:
         """Camera frames of step ``t`` (every ``image_every``-th step; a reset's frames always)."""
@@ -254,13 +316,16 @@ class Recorder:
         tfs = [_tf(DISPLAY_FRAME, env_frame(w), ts, (cfg.world_spacing_m * (slot % per_row),
                                                      cfg.world_spacing_m * (slot // per_row), 0.0))
                for slot, w in enumerate(self.worlds)]
-        self.writer.tf.log(FrameTransforms(transforms=tfs), log_time=t_ns)
-        self.writer.static.log(S.static_scene(self.worlds, cfg.roi, cfg.floor_z, cfg.coils, t_ns), log_time=t_ns)
+        self._emit(TOPIC_TF_STATIC, self.writer.tf_static, FrameTransforms(transforms=tfs), t_ns, static=True)
+        self._emit(TOPIC_SCENE_STATIC, self.writer.static,
+                   S.static_scene(self.worlds, cfg.roi, cfg.floor_z, cfg.coils, t_ns, tiled=cfg.world_spacing_m > 0),
+                   t_ns, static=True)
         self._static_written = True
         if self.obstacles:
-            self.writer.obstacles.log(S.obstacles_update(self.obstacles, t_ns), log_time=t_ns)
+            self._emit(TOPIC_SCENE_OBSTACLES, self.writer.obstacles, S.obstacles_update(self.obstacles, t_ns), t_ns,
+                       static=True)
         if self.paths_by_world:
-            self.writer.path.log(S.path_update(self.paths_by_world, t_ns), log_time=t_ns)
+            self._emit(TOPIC_SCENE_PATH, self.writer.path, S.path_update(self.paths_by_world, t_ns), t_ns, static=True)
         self.writer.metadata("microbot.run", self._run_metadata())
 
     def _run_metadata(self) -> dict[str, str]:

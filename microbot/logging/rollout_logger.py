@@ -26,6 +26,9 @@ warns once and the logger turns itself off so training goes on. Bad input raises
 Cost: ``log()`` only slices the logged worlds on the device and starts one small copy to the host; messages are
 built every ``process_every`` steps, by the sink (``sink``): in this process, or with ``background=True``
 (recommended for training) in a writer process that also finishes the file if the training process dies.
+
+Live view (``live="[HOST:]PORT"``): the same messages also go to a Foxglove WebSocket server (``live``) where they
+are built; a slow or absent viewer never slows ``log()`` (a bounded queue; drops counted in ``live_stats``).
 """
 from __future__ import annotations
 
@@ -42,6 +45,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from microbot.live_address import LiveAddress, parse_address
 from microbot.spec import I_MAX_DEFAULT, ROI
 
 from . import gather as G
@@ -68,7 +72,7 @@ def _check_args(mode, control_period_s, max_segment_bytes, process_every, image_
         raise ValueError(f"control_period_s must be a positive number of seconds, got {control_period_s!r}")
     if max_segment_bytes is not None and max_segment_bytes < 2**16:
         raise ValueError(f"max_segment_bytes must be at least 64 KiB (or None), got {max_segment_bytes}")
-    if process_every < 1:
+    if process_every is not None and process_every < 1:
         raise ValueError(f"process_every must be >= 1 step, got {process_every}")
     if image_every < 1:
         raise ValueError(f"image_every must be >= 1, got {image_every}")
@@ -110,9 +114,12 @@ class RolloutLogger:
         start_time_ns: log time of simulated time 0 (ns since the epoch; default: now).
         cameras: tensordict keys of camera frames (uint8 HxW or HxWx3 RGB), logged as JPEG; ``image_every``
             logs every n-th step's frames.
-        process_every: steps staged before they become messages (numpy work amortised over the block).
+        process_every: steps staged before they become messages (numpy work amortised over the block; default
+            64, or 1 with ``live`` so a viewer sees every step as it is logged).
         background: build messages and write in a writer process (``microbot.logging.worker``); ``paths`` is
             final after ``close()``. Starting the process takes a few seconds.
+        live: also serve the messages to Foxglove/Lichtblick on ``"[HOST:]PORT"`` (host 127.0.0.1 unless given;
+            a ``LiveAddress`` too); ``live_stats`` counts what was sent and dropped.
     """
 
     def __init__(
@@ -140,9 +147,10 @@ class RolloutLogger:
         image_every: int = 1,
         jpeg_quality: int = 85,
         metadata: Mapping[str, str] | None = None,
-        process_every: int = 64,
+        process_every: int | None = None,
         background: bool = False,
         resume: bool = False,
+        live: str | LiveAddress | None = None,
     ) -> None:
         self._worlds_arg = (DEFAULT_TRAIN_WORLDS if mode == "train" else "all") if worlds is None else worlds
         _check_args(mode, control_period_s, max_segment_bytes, process_every, image_every, world_spacing_m,
@@ -154,7 +162,9 @@ class RolloutLogger:
         self.mode, self.base_path, self.required = mode, Path(path), required
         self.overwrite, self.resume = overwrite, resume
         self.roi = roi or ROI()
-        self.cameras, self.process_every = tuple(cameras), int(process_every)
+        live_at = parse_address(live) if isinstance(live, (str, int)) else live
+        self.cameras = tuple(cameras)
+        self.process_every = int(process_every) if process_every is not None else (1 if live_at else 64)
         self.flush_interval_s = flush_interval_s
         wall = (mode == "rig") if wall_clock is None else bool(wall_clock)
         self._clock = Clock(control_period_s, wall, start_time_ns)
@@ -165,7 +175,8 @@ class RolloutLogger:
             world_spacing_m=float(world_spacing_m), i_max=float(i_max), control_period_s=float(control_period_s),
             wall_clock=wall, start_ns=self._clock.start_ns, max_segment_bytes=max_segment_bytes,
             chunk_size=int(chunk_size), flush_interval_s=flush_interval_s, image_every=int(image_every),
-            jpeg_quality=int(jpeg_quality), metadata={str(k): str(v) for k, v in (metadata or {}).items()})
+            jpeg_quality=int(jpeg_quality), metadata={str(k): str(v) for k, v in (metadata or {}).items()},
+            live=live_at)
         self.failed: LoggingError | None = None
         self.worlds: list[int] | None = None  # logged world indices, known after the first log()
         self._closed = self._disabled = False
@@ -243,6 +254,12 @@ class RolloutLogger:
         """An info line on ``/log`` at the current log time."""
         self._guarded("message", "info", message, world)
 
+    def end_episodes(self, outcomes: Mapping[int, str]) -> None:
+        """End the running episodes of some worlds with the app's own outcome (world index -> text, e.g.
+        ``{0: "finished: 12 of 12 waypoints reached"}``), at the current log time, on ``/episodes`` and ``/log``.
+        For apps whose episodes end by their own rule rather than the env's ``done`` (the follower, navigation)."""
+        self._guarded("end_episodes", {int(w): str(v) for w, v in outcomes.items()})
+
     def flush(self) -> None:
         """Write out everything staged and finish the current MCAP chunk (waits for the writer process)."""
         if self._disabled or self._sink is None:
@@ -277,6 +294,12 @@ class RolloutLogger:
     def paths(self) -> list[Path]:
         """Segment files this logger wrote, in order (with ``background``: as of the last flush/close)."""
         return self._sink.paths if self._sink is not None else []
+
+    @property
+    def live_stats(self) -> dict | None:
+        """The live view's counts (``address``, ``clients_max``, ``sent``, ``dropped``, ...; final after
+        ``close()``, with ``background`` as of the last flush/close); None without a live view."""
+        return self._sink.live_stats if self._sink is not None else None
 
     @property
     def frames_logged(self) -> int:

@@ -3,7 +3,8 @@
 A block holds T steps x k logged worlds as three arrays (float32, bool, int64; last dim = the columns of
 ``gather.Columns``). ``Side`` reads one side of it (the root state, ``"r."``, or the ``next`` state, ``"n."``)
 into python lists indexed ``[t][j]`` once per block, so building a message is list indexing. Non-finite values
-become ``None`` (JSON null). Units: positions m, currents A, field T (``fmag`` in mT), distance m.
+become ``None`` here and are left out of the messages (``compact``), which then validate against their schemas.
+Units: positions m, currents A, field T (``fmag`` in mT), distance m.
 """
 from __future__ import annotations
 
@@ -21,6 +22,11 @@ def finite_or_none(v):
     if isinstance(v, list):
         return [finite_or_none(x) for x in v]
     return v if (v is None or isinstance(v, bool) or math.isfinite(v)) else None
+
+
+def compact(msg: dict) -> dict:
+    """``msg`` without the fields whose value is None or a list holding None (not reported, or not finite)."""
+    return {k: v for k, v in msg.items() if v is not None and not (isinstance(v, list) and None in v)}
 
 
 class Side:
@@ -95,7 +101,7 @@ def plot_row(world: int, episode: int, step: int, time_s: float, side: Side, t: 
     }
     if side.observed is not None:
         row["mr_pos_observed_m"] = side.observed[t][j]
-    return row
+    return compact(row)
 
 
 def start_row(world: int, episode: int, time_s: float, side: Side, t: int, j: int, step0: int) -> dict:
@@ -116,18 +122,26 @@ def _finite(x) -> float | None:
 
 def episode_event(world: int, episode: int, event: str, time_s: float, distance_m, steps=None, ret=None, *,
                   terminated: bool = False, truncated: bool = False, out_of_roi: bool = False,
-                  interrupted: bool = False) -> dict:
-    """One ``microbot.EpisodeEvent`` message (``event`` is ``"start"`` or ``"end"``)."""
-    return {"world": world, "episode": int(episode), "event": event, "time_s": time_s,
-            "distance_m": _finite(distance_m), "steps": steps, "return": _finite(ret), "terminated": terminated,
-            "truncated": truncated, "out_of_roi": out_of_roi, "interrupted": interrupted}
+                  interrupted: bool = False, outcome: str | None = None) -> dict:
+    """One ``microbot.EpisodeEvent`` message (``event`` is ``"start"`` or ``"end"``); values not known are left out."""
+    return compact({"world": world, "episode": int(episode), "event": event, "time_s": time_s,
+                    "distance_m": _finite(distance_m), "steps": None if steps is None else int(steps),
+                    "return": _finite(ret), "terminated": terminated, "truncated": truncated,
+                    "out_of_roi": out_of_roi, "interrupted": interrupted, "outcome": outcome})
+
+
+def start_text(world: int, episode: int, dist, target) -> str:
+    """The ``/log`` line of an episode's start (``dist`` m or None, ``target`` (3,) m with None entries)."""
+    dmm = "n/a" if dist is None else f"{dist * 1e3:.3f} mm"
+    where = "" if None in target else " to target ({:.2f}, {:.2f}, {:.2f}) mm".format(*(1e3 * x for x in target))
+    return f"env{world} episode {episode} started{where}: distance {dmm}"
 
 
 def end_text(world: int, episode: int, steps: int, ret: float, dist: float, *, terminated: bool, truncated: bool,
-             interrupted: bool) -> str:
-    """The ``/log`` line of an episode's end."""
-    how = "interrupted (new rollout)" if interrupted else ("terminated" if terminated else
-                                                           "truncated" if truncated else "done")
+             interrupted: bool, outcome: str | None = None) -> str:
+    """The ``/log`` line of an episode's end (``outcome``: the app's own word on it, e.g. the follower's)."""
+    how = outcome or ("interrupted (new rollout)" if interrupted else ("terminated" if terminated else
+                                                                       "truncated" if truncated else "done"))
     dmm = "nan" if not math.isfinite(dist) else f"{dist * 1e3:.3f}"
     return f"env{world} episode {episode} {how} after {steps} steps: final distance {dmm} mm, return {ret:.4g}"
 

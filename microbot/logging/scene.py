@@ -44,8 +44,10 @@ TARGET_DIAMETER = 300e-6  # m, display size of the target marker
 FLOOR_THICKNESS = 0.5e-3  # m, display only
 HALO_DIAMETER = 2.0e-3  # m, faint sphere around the MR so it stays visible from a workspace-wide view
 CROSSHAIR_HALF = 1.0e-3  # m, half length of the target's crosshair lines (drawn in pixels wide)
-LABEL_FRACTION = 0.08  # world label height as a fraction of the largest ROI side (world units: scales with zoom)
-COIL_LABEL_FRACTION = 0.5  # coil label height as a fraction of the coil radius
+LABEL_FRACTION = 0.04  # world label height as a fraction of the largest ROI side (world units: scales with zoom)
+# coil i is drawn in the colour of its line in the layout's coil-current plot (no text labels: at a workspace-wide
+# view they covered the panel)
+COIL_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"]
 
 # one colour per logged world (tab10), RGB 0..1
 PALETTE = [
@@ -57,6 +59,11 @@ IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 def color(rgb: Sequence[float], a: float = 1.0) -> Color:
     return Color(r=float(rgb[0]), g=float(rgb[1]), b=float(rgb[2]), a=float(a))
+
+
+def hex_rgb(code: str) -> tuple[float, float, float]:
+    """``"#rrggbb"`` -> (r, g, b) in 0..1."""
+    return tuple(int(code[i:i + 2], 16) / 255 for i in (1, 3, 5))
 
 
 def ns_to_timestamp(t_ns: int) -> Timestamp:
@@ -194,8 +201,9 @@ def check_path(path) -> np.ndarray:
 
 
 def world_entities(world: int, slot: int, roi: ROI, floor_z: float, coils: list[CoilPose],
-                   t_ns: int) -> list[SceneEntity]:
-    """The static entities of one world: workspace, floor, coils (frame env<w>), MR and target bodies."""
+                   t_ns: int, target: bool = True, label: bool = True) -> list[SceneEntity]:
+    """The static entities of one world: workspace (named ``env<w>`` where ``label``), floor, coils (frame
+    env<w>), MR and (``target``) target bodies."""
     ts = ns_to_timestamp(t_ns)
     rgb = PALETTE[slot % len(PALETTE)]
     centre, size = np.asarray(roi.centre, float), np.asarray(roi.size, float)
@@ -209,7 +217,7 @@ def world_entities(world: int, slot: int, roi: ROI, floor_z: float, coils: list[
                                  points=_box_edges(centre, size), color=color((0.55, 0.75, 1.0), 0.9))],
             texts=[TextPrimitive(pose=pose(centre + [size[0] / 2, size[1] / 2, size[2] / 2]), billboard=True,
                                  font_size=LABEL_FRACTION * float(size.max()), scale_invariant=False,
-                                 color=color(rgb), text=f)],
+                                 color=color(rgb), text=f)] if label else [],
         ),
         SceneEntity(
             timestamp=ts, frame_id=f, id=f"env{world}/floor", frame_locked=True,
@@ -224,16 +232,15 @@ def world_entities(world: int, slot: int, roi: ROI, floor_z: float, coils: list[
         n = 64
         ang = np.linspace(0, 2 * math.pi, n, endpoint=False)
         ring = np.stack([c.radius * np.cos(ang), c.radius * np.sin(ang), np.zeros(n)], -1)
+        rgb_c = hex_rgb(COIL_COLOURS[i % len(COIL_COLOURS)])
         ents.append(SceneEntity(
             timestamp=ts, frame_id=f, id=f"env{world}/coil{i}", frame_locked=True,
             cylinders=[CylinderPrimitive(pose=pose(c.position, q),
                                          size=Vector3(x=2 * c.radius, y=2 * c.radius, z=0.3 * c.radius),
-                                         bottom_scale=1.0, top_scale=1.0, color=color((0.85, 0.5, 0.2), 0.25))],
+                                         bottom_scale=1.0, top_scale=1.0, color=color(rgb_c, 0.15))],
             lines=[LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=pose(c.position, q), thickness=2,
-                                 scale_invariant=True, color=color((0.85, 0.5, 0.2), 1.0),
+                                 scale_invariant=True, color=color(rgb_c, 1.0),
                                  points=[Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in ring])],
-            texts=[TextPrimitive(pose=pose(c.position), billboard=True, font_size=COIL_LABEL_FRACTION * c.radius,
-                                 scale_invariant=False, color=color((0.85, 0.5, 0.2)), text=f"coil {i}")],
         ))
     half = MR_LENGTH / 2
     ents.append(SceneEntity(
@@ -248,8 +255,10 @@ def world_entities(world: int, slot: int, roi: ROI, floor_z: float, coils: list[
                                shaft_length=0.6 * MR_LENGTH, shaft_diameter=0.15 * MR_DIAMETER,
                                head_length=0.3 * MR_LENGTH, head_diameter=0.4 * MR_DIAMETER, color=color(rgb))],
         spheres=[SpherePrimitive(pose=pose(), size=Vector3(x=HALO_DIAMETER, y=HALO_DIAMETER, z=HALO_DIAMETER),
-                                 color=color(rgb, 0.18))],
+                                 color=color(rgb, 0.3))],
     ))
+    if not target:
+        return ents
     ents.append(SceneEntity(
         timestamp=ts, frame_id=target_frame(world), id=f"env{world}/target", frame_locked=True,
         spheres=[SpherePrimitive(pose=pose(), size=Vector3(x=TARGET_DIAMETER, y=TARGET_DIAMETER,
@@ -271,10 +280,13 @@ def _crosshair(half: float) -> list[Point3]:
     return pts
 
 
-def static_scene(worlds: Sequence[int], roi: ROI, floor_z: float, coils: list[CoilPose], t_ns: int) -> SceneUpdate:
+def static_scene(worlds: Sequence[int], roi: ROI, floor_z: float, coils: list[CoilPose], t_ns: int,
+                 target: bool = True, tiled: bool = False) -> SceneUpdate:
+    """Every logged world's static entities (``world_entities``) in one update; worlds drawn in one workspace
+    (not ``tiled``) share one label, the first world's, instead of stacking theirs on one corner."""
     ents = []
     for slot, w in enumerate(worlds):
-        ents += world_entities(w, slot, roi, floor_z, coils, t_ns)
+        ents += world_entities(w, slot, roi, floor_z, coils, t_ns, target, label=tiled or slot == 0)
     return SceneUpdate(entities=ents)
 
 

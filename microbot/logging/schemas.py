@@ -14,7 +14,8 @@ DISPLAY_FRAME = "world"
 TOPIC_SCENE_STATIC = "/scene/static"  # workspace, floor, coils, MR and target bodies (frame-locked)
 TOPIC_SCENE_OBSTACLES = "/scene/obstacles"
 TOPIC_SCENE_PATH = "/scene/path"
-TOPIC_TF = "/tf"  # foxglove.FrameTransforms: world -> env<w> (per segment), env<w> -> env<w>/mr, /target (per step)
+TOPIC_TF = "/tf"  # foxglove.FrameTransforms: env<w> -> env<w>/mr, env<w>/target of every logged world, per step
+TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransforms: world -> env<w> of every logged world, once per segment
 TOPIC_LOG = "/log"  # foxglove.Log: episode starts/ends, warnings
 TOPIC_EPISODES = "/episodes"  # microbot.EpisodeEvent
 
@@ -52,13 +53,13 @@ def _vec(n: int, description: str) -> dict[str, Any]:
 
 # One JSON type per field and no unions: Foxglove-compatible viewers turn these schemas into message definitions
 # (Lichtblick/Foxglove ``parseJsonSchema``) and reject a field whose "type" is a list or missing. A value the env
-# did not report, or a non-finite one (JSON has no NaN; the logger also logs a warning), is still ``null`` in
-# the data: the fields that may hold null are listed in ``NULLABLE`` (and say so in their descriptions).
+# did not report, or a non-finite one (JSON has no NaN; the logger also logs a warning), is left out of the message,
+# so every message validates against its own schema; ``required`` lists only the fields every message has.
 STEP_PLOT_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "microbot.StepPlot",
-    "description": "One world's state after a control step (or at an episode start, then reward is null). "
-                   "Numbers may be null where not finite or not reported.",
+    "description": "One world's state after a control step, or at an episode start (then without reward and "
+                   "action). A field the env does not report, or whose value is not finite, is left out.",
     "type": "object",
     "properties": {
         "world": {"type": "integer", "minimum": 0, "description": "index of the world in the env batch"},
@@ -68,25 +69,21 @@ STEP_PLOT_SCHEMA: dict[str, Any] = {
                                                      "host time since the logger started)"},
         "distance_m": _num("|mr_pos - target_pos| in m"),
         "distance_mm": _num("the same in mm, for the Plot panel"),
-        "reward": _num("reward of the step that led here; null at an episode start"),
+        "reward": _num("reward of the step that led here (not at an episode start)"),
         "currents_A": _vec(8, "coil currents applied during the last control period, A"),
-        "action": _vec(8, "normalised action in [-1, 1] that led here; null at an episode start"),
+        "action": _vec(8, "normalised action in [-1, 1] that led here (not at an episode start)"),
         "mr_pos_m": _vec(3, "MR position, m"),
         "mr_pos_observed_m": _vec(3, "MR position the camera/tracker reported, m (only where the env reports it)"),
         "target_pos_m": _vec(3, "target position, m"),
         "mr_axis": _vec(3, "unit vector of the MR's magnetisation axis"),
-        "field_T": _vec(3, "magnetic field at the MR, T (null when the env does not report it)"),
-        "field_magnitude_mT": _num("|field| in mT (null when the env does not report it)"),
+        "field_T": _vec(3, "magnetic field at the MR, T (where the env reports it)"),
+        "field_magnitude_mT": _num("|field| in mT (where the env reports it)"),
         "out_of_roi": {"type": "boolean"},
         "done": {"type": "boolean"},
         "terminated": {"type": "boolean"},
         "truncated": {"type": "boolean"},
     },
-    "required": [
-        "world", "episode", "step", "time_s", "distance_m", "distance_mm", "reward", "currents_A", "action",
-        "mr_pos_m", "target_pos_m", "mr_axis", "field_T", "field_magnitude_mT", "out_of_roi", "done",
-        "terminated", "truncated",
-    ],
+    "required": ["world", "episode", "step", "time_s", "out_of_roi", "done", "terminated", "truncated"],
     "additionalProperties": False,
 }
 
@@ -100,43 +97,19 @@ EPISODE_EVENT_SCHEMA: dict[str, Any] = {
         "episode": {"type": "integer", "minimum": 0},
         "event": {"type": "string", "enum": ["start", "end"]},
         "time_s": {"type": "number", "description": "simulated time in s since the run's start"},
-        "distance_m": _num("distance at this event, m (final distance for 'end')"),
-        "steps": {"type": "integer", "minimum": 0, "description": "episode length (null for 'start')"},
-        "return": _num("sum of rewards (null for 'start')"),
+        "distance_m": _num("distance at this event, m (final distance for 'end'; left out where not finite)"),
+        "steps": {"type": "integer", "minimum": 0, "description": "episode length ('end' only)"},
+        "return": _num("sum of rewards ('end' only; left out where not finite)"),
         "terminated": {"type": "boolean"},
         "truncated": {"type": "boolean"},
         "out_of_roi": {"type": "boolean"},
         "interrupted": {"type": "boolean", "description": "ended by a new rollout/reset without done"},
+        "outcome": {"type": "string", "description": "how the app that ran it judged the episode, where it "
+                                                     "says (e.g. the follower: waypoints reached)"},
     },
-    "required": ["world", "episode", "event", "time_s", "distance_m", "steps", "return", "terminated",
-                 "truncated", "out_of_roi", "interrupted"],
+    "required": ["world", "episode", "event", "time_s", "terminated", "truncated", "out_of_roi", "interrupted"],
     "additionalProperties": False,
 }
-
-# fields whose value may be null in the data (never in the schema: see above); array items may be null too
-NULLABLE: dict[str, frozenset[str]] = {
-    "microbot.StepPlot": frozenset({"distance_m", "distance_mm", "reward", "currents_A", "action", "mr_pos_m",
-                                    "mr_pos_observed_m", "target_pos_m", "mr_axis", "field_T",
-                                    "field_magnitude_mT"}),
-    "microbot.EpisodeEvent": frozenset({"distance_m", "steps", "return"}),
-}
-
-
-def validation_schema(schema: dict[str, Any]) -> dict[str, Any]:
-    """``schema`` with its ``NULLABLE`` fields (and their array items) also accepting null, for validating the
-    data with ``jsonschema``; the file itself keeps the single-typed schema."""
-    nullable = NULLABLE.get(schema.get("title", ""), frozenset())
-    props = {}
-    for name, prop in schema["properties"].items():
-        prop = dict(prop)
-        if name in nullable:
-            prop["type"] = [prop["type"], "null"]
-            if "items" in prop:
-                prop["items"] = {**prop["items"], "type": [prop["items"]["type"], "null"]}
-            if "enum" in prop:
-                prop["enum"] = [*prop["enum"], None]
-        props[name] = prop
-    return {**schema, "properties": props}
 
 
 JSON_SCHEMAS: dict[str, dict[str, Any]] = {

@@ -5,9 +5,10 @@
 (``microbot.logging.worker``) runs it in a writer process. Both have the same methods:
 
 ``send(name, *args)``: call ``Recorder.<name>(*args)`` (``setup``, ``block``, ``set_obstacles``, ``set_path``,
-``image``, ``message``), in order; ``check()``: raise a failure reported so far; ``flush()``: everything sent is
-written and its chunk finished; ``close(t_ns)``: finish the file; ``abort()``: stop after a failure, raising
-nothing. ``paths``: segment files written (final after ``close``). I/O failures raise ``LoggingError``.
+``image``, ``message``, ``end_episodes``), in order; ``check()``: raise a failure reported so far; ``flush()``:
+everything sent is written and its chunk finished; ``close(t_ns)``: finish the file; ``abort()``: stop after a
+failure, raising nothing. ``paths``: segment files written (final after ``close``); ``live_stats``: the live
+view's counts (``live.LiveServer.stats``; final after ``close``, None without one). I/O failures raise ``LoggingError``.
 """
 from __future__ import annotations
 
@@ -21,11 +22,12 @@ from .writer import SegmentFile  # noqa: F401 - kept importable from here, where
 
 __all__ = ["BACKGROUND_CALLS", "InlineSink", "LoggingError", "Sink", "open_sink"]
 
-BACKGROUND_CALLS = ("setup", "block", "set_obstacles", "set_path", "image", "message")
+BACKGROUND_CALLS = ("setup", "block", "set_obstacles", "set_path", "image", "message", "end_episodes")
 
 
 class Sink(Protocol):
     paths: list[Path]
+    live_stats: dict | None
 
     def send(self, name: str, *args) -> None: ...
     def check(self) -> None: ...
@@ -43,6 +45,11 @@ class InlineSink:
     @property
     def paths(self) -> list[Path]:
         return list(self.recorder.paths)
+
+    @property
+    def live_stats(self) -> dict | None:
+        live = self.recorder.live
+        return live.stats() if live is not None else self.recorder.live_stats
 
     def send(self, name: str, *args) -> None:
         if name not in BACKGROUND_CALLS:

@@ -8,7 +8,8 @@ SIGKILL, the writer reads end-of-file on its pipe and closes the file properly (
 
 Protocol (pickled tuples): ``("init", RecorderConfig)`` -> ``("ok", paths)`` or ``("error", text)``; then
 ``("call", name, args)`` for each ``Recorder`` call, ``("sync",)`` and ``("close", t_ns)``, each of the last two
-answered with ``("done", (paths, failure))``. A failure is also sent as ``("failed", text)`` when it happens; after
+answered with ``("done", (paths, failure, live_stats))``.
+A failure is also sent as ``("failed", text)`` when it happens; after
 one the process only drains the pipe.
 """
 from __future__ import annotations
@@ -47,6 +48,7 @@ class BackgroundSink:
             self.proc.wait(10)
             raise LoggingError(value)
         self.paths: list[Path] = [Path(p) for p in value]
+        self.live_stats: dict | None = None
 
     def send(self, name: str, *args) -> None:
         self._send(("call", name, args))
@@ -107,7 +109,7 @@ class BackgroundSink:
             if kind == "failed":
                 self.failed = self.failed or value
             elif kind == "done":
-                paths, failed = value
+                paths, failed, self.live_stats = value
                 self.paths = [Path(p) for p in paths]
                 self.failed = self.failed or failed
                 return
@@ -139,7 +141,8 @@ def serve(conn: Connection) -> None:
         if conn is None:
             return
         if msg[0] in ("sync", "close"):
-            conn.send(("done", ([str(p) for p in rec.paths], failed)))
+            live = rec.live.stats() if rec.live is not None else rec.live_stats
+            conn.send(("done", ([str(p) for p in rec.paths], failed, live)))
         if msg[0] == "close":
             return
 

@@ -20,19 +20,18 @@ import re
 from pathlib import Path
 
 import foxglove
-from foxglove.channels import CompressedImageChannel, FrameTransformsChannel, LogChannel, SceneUpdateChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
+from .channels import open_channel
 from .errors import LoggingError, io_message
 from .schemas import (
-    EPISODE_EVENT_SCHEMA,
-    STEP_PLOT_SCHEMA,
     TOPIC_EPISODES,
     TOPIC_LOG,
     TOPIC_SCENE_OBSTACLES,
     TOPIC_SCENE_PATH,
     TOPIC_SCENE_STATIC,
     TOPIC_TF,
+    TOPIC_TF_STATIC,
     camera_topic,
     plot_topic,
 )
@@ -146,14 +145,15 @@ class McapWriter:
         self.paths: list[Path] = []
         self.index = -1
         self.ctx = foxglove.Context()
-        self.static = SceneUpdateChannel(TOPIC_SCENE_STATIC, context=self.ctx)
-        self.obstacles = SceneUpdateChannel(TOPIC_SCENE_OBSTACLES, context=self.ctx)
-        self.path = SceneUpdateChannel(TOPIC_SCENE_PATH, context=self.ctx)
-        self.tf = FrameTransformsChannel(TOPIC_TF, context=self.ctx)
-        self.log = LogChannel(TOPIC_LOG, context=self.ctx)
-        self.episodes = foxglove.Channel(TOPIC_EPISODES, schema=EPISODE_EVENT_SCHEMA, context=self.ctx)
+        self.static = open_channel(TOPIC_SCENE_STATIC, self.ctx)
+        self.obstacles = open_channel(TOPIC_SCENE_OBSTACLES, self.ctx)
+        self.path = open_channel(TOPIC_SCENE_PATH, self.ctx)
+        self.tf = open_channel(TOPIC_TF, self.ctx)
+        self.tf_static = open_channel(TOPIC_TF_STATIC, self.ctx)
+        self.log = open_channel(TOPIC_LOG, self.ctx)
+        self.episodes = open_channel(TOPIC_EPISODES, self.ctx)
         self._plots: dict[int, foxglove.Channel] = {}
-        self._images: dict[tuple[int, str], CompressedImageChannel] = {}
+        self._images: dict[tuple[int, str], object] = {}
         self._file: SegmentFile | None = None
         self._mcap = None
         self._open(next_free_segment(self.base) if resume else 0)
@@ -163,15 +163,15 @@ class McapWriter:
         """The ``/env<world>/plot`` channel (created on first use)."""
         ch = self._plots.get(world)
         if ch is None:
-            ch = self._plots[world] = foxglove.Channel(plot_topic(world), schema=STEP_PLOT_SCHEMA, context=self.ctx)
+            ch = self._plots[world] = open_channel(plot_topic(world), self.ctx)
         return ch
 
-    def image(self, world: int, camera: str) -> CompressedImageChannel:
+    def image(self, world: int, camera: str):
         """The ``/env<world>/camera/<name>`` channel; a ``pixels_`` prefix of the key is dropped from the name."""
         name = camera.removeprefix("pixels_")
         ch = self._images.get((world, name))
         if ch is None:
-            ch = self._images[(world, name)] = CompressedImageChannel(camera_topic(world, name), context=self.ctx)
+            ch = self._images[(world, name)] = open_channel(camera_topic(world, name), self.ctx)
         return ch
 
     # ------------------------------------------------------------------ segments

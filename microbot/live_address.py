@@ -1,0 +1,38 @@
+"""The ``--live [HOST:]PORT`` address of a live view (standard library only, so a command checks it before its
+heavy imports). The server itself is ``microbot.logging.live``."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+DEFAULT_HOST = "127.0.0.1"  # loopback unless the user names a host: a live view is not served to the network
+
+
+@dataclass(frozen=True)
+class LiveAddress:
+    """Where the live server listens: ``host`` (an IP or name) and ``port`` (1..65535, or 0: any free port)."""
+
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{host}:{self.port}"
+
+
+def parse_address(text: str) -> LiveAddress:
+    """``PORT``, ``HOST:PORT`` or ``[IPv6]:PORT`` -> ``LiveAddress`` (host 127.0.0.1 unless given);
+    ``ValueError`` naming what is wrong."""
+    s = str(text).strip()
+    host, sep, port = s.rpartition(":")
+    if not sep:
+        host, port = "", s
+    host = host.strip()
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    elif ":" in host:
+        raise ValueError(f"live address {text!r}: write an IPv6 host in brackets, e.g. [::1]:8765")
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"live address {text!r}: the port must be a number from 0 to 65535 ([HOST:]PORT)")
+    if sep and not host:
+        raise ValueError(f"live address {text!r}: empty host before ':' ([HOST:]PORT)")
+    return LiveAddress(host or DEFAULT_HOST, int(port))
