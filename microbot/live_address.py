@@ -2,7 +2,10 @@
 heavy imports). The server itself is ``microbot.logging.live``."""
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
+
+from microbot.errors import UserError
 
 DEFAULT_HOST = "127.0.0.1"  # loopback unless the user names a host: a live view is not served to the network
 
@@ -36,3 +39,21 @@ def parse_address(text: str) -> LiveAddress:
     if sep and not host:
         raise ValueError(f"live address {text!r}: empty host before ':' ([HOST:]PORT)")
     return LiveAddress(host or DEFAULT_HOST, int(port))
+
+
+LIVE_HELP = ("also serve the run live to Foxglove/Lichtblick (Open connection -> Foxglove WebSocket -> "
+             "ws://HOST:PORT); host 127.0.0.1 unless given")
+
+
+def from_cli(text: str | None) -> LiveAddress | None:
+    """A command's ``--live`` value, or None without one; ``UserError`` (one line) for a bad address. Says on
+    stderr where to connect."""
+    if text is None:
+        return None
+    try:
+        addr = parse_address(text)
+    except ValueError as e:
+        raise UserError(f"--live: {e}") from None
+    print(f"live view: ws://{addr} (Foxglove or Lichtblick: Open connection -> Foxglove WebSocket)",
+          file=sys.stderr, flush=True)
+    return addr

@@ -21,10 +21,10 @@ def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
 
 
 def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
-                overwrite: bool = False, origin: dict | None = None) -> list[Path]:
+                overwrite: bool = False, origin: dict | None = None, live: str | None = None) -> list[Path]:
     """Train a chain's stages in order; returns the stage run folders. Under ``torchrun`` rank 0 reads the folders
     and decides what is left to train, and every rank trains it. ``origin`` (the chain's ``recipe`` and
-    ``overrides``) goes into each stage's provenance."""
+    ``overrides``) goes into each stage's provenance; ``live`` serves each stage's log live in turn."""
     configs = stage_configs(chain)  # every stage checked before anything is written
     root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite)
     runs, previous = [], None
@@ -33,7 +33,7 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
             cfg = replace(cfg, init_from=str(previous / "checkpoints" / "final.pt"))
         if again is not None:
             train(cfg, run=stage_dir, resume=again, progress=progress, overwrite=overwrite and not again,
-                  origin=origin or {"recipe": chain.name, "overrides": None})
+                  origin=origin or {"recipe": chain.name, "overrides": None}, live=live)
         runs.append(stage_dir)
         previous = stage_dir
     return runs

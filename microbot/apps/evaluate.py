@@ -34,25 +34,46 @@ SEED_STRIDE = 10007  # rank r evaluates with seed + SEED_STRIDE * r
 
 
 def rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, seed: int, device,
-            targets: torch.Tensor | None = None):
+            targets: torch.Tensor | None = None, on_step=None):
     """``n`` deterministic episodes of ``steps`` steps in the full scene; ``targets`` (n, 3) m replaces the stage's
-    sampler (a heat map's grid). Returns the rollout (n, steps), no resets."""
+    sampler (a heat map's grid). Returns the rollout (n, steps), no resets; ``on_step(td)`` sees every step's
+    tensordict as it happens."""
     target = FixedTargets(targets.to(device)) if targets is not None else None
     env = build_env(evaluation_config(cfg, stage), device, num_worlds=n, seed=seed, target=target)
     torch.manual_seed(seed)
+    callback = (lambda _env, td: on_step(td)) if on_step is not None else None
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        return env.rollout(steps, actor, auto_reset=True, break_when_any_done=False)
+        r = env.rollout(steps, actor, auto_reset=True, break_when_any_done=False, callback=callback)
+    if on_step is not None:
+        on_step(r[:, -1])  # TorchRL's rollout calls back on every step but the last
+    return r
 
 
-def final_distances(cfg: TrainConfig, actor, device, mcap: Path | None = None) -> torch.Tensor:
-    """Final distances (m) of ``eval.n`` deterministic episodes; with ``mcap`` every world's rollout is logged."""
+def _eval_logger(cfg: TrainConfig, mcap: Path, live: str | None) -> RolloutLogger:
+    return RolloutLogger(mcap, mode="eval", control_period_s=cfg.env.control_period, i_max=cfg.env.i_max,
+                         roi=cfg.env.roi, required=cfg.log.required, overwrite=True, live=live)
+
+
+def final_distances(cfg: TrainConfig, actor, device, mcap: Path | None = None, live: str | None = None,
+                    stats: dict | None = None) -> torch.Tensor:
+    """Final distances (m) of ``eval.n`` deterministic episodes; with ``mcap`` every world's rollout is logged,
+    in one process step by step as it runs (``live``, ``"[HOST:]PORT"``: also served live; its counts go into
+    ``stats["live"]``)."""
+    if mcap is not None and cfg.log.mcap and live is not None and distributed.world_size() == 1:
+        with _eval_logger(cfg, mcap, live) as log:
+            r = rollout(cfg, actor, eval_stage(cfg), cfg.eval.n, cfg.eval.steps, cfg.eval.seed, device,
+                        on_step=log.log)
+        if stats is not None:
+            stats["live"] = log.live_stats
+        return r["next", "distance"][:, -1, 0]
     r = spread_rollout(cfg, actor, eval_stage(cfg), cfg.eval.n, cfg.eval.steps, cfg.eval.seed, device)
     if mcap is not None and cfg.log.mcap:
         parts = [x for x in distributed.gather_main(r) or [] if x is not None]
         if parts:  # rank 0
-            with RolloutLogger(mcap, mode="eval", control_period_s=cfg.env.control_period, i_max=cfg.env.i_max,
-                               roi=cfg.env.roi, required=cfg.log.required, overwrite=True) as log:
+            with _eval_logger(cfg, mcap, live) as log:
                 log.log(parts[0] if len(parts) == 1 else torch.cat(parts))
+            if stats is not None and live is not None:
+                stats["live"] = log.live_stats
     return _gathered(r, lambda r: r["next", "distance"][:, -1, 0], ())
 
 
@@ -115,8 +136,9 @@ def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, step
 
 
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
-             device: str | None = None, figures: bool = True) -> dict:
-    """Evaluate a run folder or checkpoint; writes eval.json (+ figures) and returns its content (on every rank)."""
+             device: str | None = None, figures: bool = True, live: str | None = None) -> dict:
+    """Evaluate a run folder or checkpoint; writes eval.json (+ figures) and returns its content (on every rank).
+    ``live`` (``"[HOST:]PORT"``) serves the evaluation's log live while it runs."""
     ck = distributed.on_main(load_checkpoint, run_or_checkpoint)
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
     dev = distributed.rank_device(resolve_device(device or cfg.env.device))
@@ -124,11 +146,12 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     actor = actor_from(cfg, ck["actor"], dev)
     torch.manual_seed(cfg.seed)
     untrained = make_actor(cfg.ppo, dev, in_features=cfg.env.obs.width)
-    d = final_distances(cfg, actor, dev, mcap=out / "rollouts" / "eval.mcap")
+    stats: dict = {}
+    d = final_distances(cfg, actor, dev, mcap=out / "rollouts" / "eval.mcap", live=live, stats=stats)
     d0 = final_distances(cfg, untrained, dev)
     ttt = time_to_target(cfg, actor, dev)
     heat = heatmap(cfg, actor, dev) if cfg.eval.heatmap else None
-    result = summarise(cfg, d, d0, ttt, heat)
+    result = summarise(cfg, d, d0, ttt, heat) | stats
     if distributed.is_main():
         _write(out, ck, result, heat, ttt, figures)
     return result

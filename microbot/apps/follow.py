@@ -5,10 +5,12 @@ The target switching is :class:`microbot.curriculum.WaypointTargets` (paper: a w
 rig's env, anything with the microbot spec) with that transform and the policy's observation, rolls the policy out
 until every world is done with the last waypoint, and returns per-waypoint steps, reach flags and errors
 (:class:`FollowResult`). :func:`run_trajectory` follows a trajectory recipe in sim with a policy loaded from a run,
-a checkpoint or ``pid`` (``microbot follow``). All lengths are metres, times seconds.
+a checkpoint or ``pid`` (``microbot follow``), logging each step as it happens (MCAP, and a live view with
+``live``) and ending each world's episode with its outcome (``outcomes``). All lengths are metres, times seconds.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,6 +63,7 @@ class FollowResult:
     positions: torch.Tensor
     index: torch.Tensor
     rollout: TensorDictBase
+    live: dict | None = None  # the live view's counts (LiveServer.stats), where the run was served live
 
     @property
     def reach_time_s(self) -> torch.Tensor:
@@ -85,14 +88,16 @@ class FollowResult:
 
 def follow(base: EnvBase, policy: torch.nn.Module, waypoints, reach_radius: float = 50e-6, max_steps: int = 100,
            start=None, max_total_steps: int | None = None, control_period: float | None = None,
-           deterministic: bool = True, observation: ObservationConfig | None = None) -> FollowResult:
+           deterministic: bool = True, observation: ObservationConfig | None = None,
+           on_step: Callable[[TensorDictBase], None] | None = None) -> FollowResult:
     """Drive ``policy`` through ``waypoints`` (K, 3) m on every world of ``base`` (SimEAS or RealEAS), the policy
     seeing ``observation``'s terms (default MR and target position).
 
     ``start`` (3,) m starts the MR there (the reset's ``start_pos``: placed in sim, homed there on the rig). The
     rollout stops when every world is done with the last waypoint, or after ``max_total_steps`` (default
     K * max_steps, the most the switching rule can take). ``control_period`` (s) defaults to
-    ``base.cfg.control_period``.
+    ``base.cfg.control_period``. ``on_step(td)`` sees each step's tensordict (root and ``next``) as it happens,
+    e.g. ``RolloutLogger.log``.
     """
     wps = torch.as_tensor(np.asarray(waypoints), dtype=torch.float32)
     env = with_observation(base, observation, [WaypointTargets(wps, reach_radius=reach_radius, max_steps=max_steps)])
@@ -132,6 +137,8 @@ def follow(base: EnvBase, policy: torch.nn.Module, waypoints, reach_radius: floa
             positions.append(pos.clone())
             indices.append(k)
             frames.append(td.clone())
+            if on_step is not None:
+                on_step(td)
             td = step_mdp(td)
             if bool(finished.all()):
                 break
@@ -147,37 +154,64 @@ def follow(base: EnvBase, policy: torch.nn.Module, waypoints, reach_radius: floa
                         torch.stack(positions, 1).cpu(), torch.stack(indices, 1).cpu(), rollout)
 
 
+def outcomes(r: FollowResult) -> dict[int, str]:
+    """Each world's outcome in words, for the log: finished (every waypoint done) or stopped, and how many reached."""
+    K = int(r.waypoints.shape[0])
+    out = {}
+    for w in range(int(r.steps.shape[0])):
+        got = f"{int(r.reached[w].sum())} of {K} waypoints reached within {r.reach_radius * 1e6:.0f} um"
+        if bool(r.finished[w]):
+            out[w] = f"finished the trajectory ({got})"
+        else:
+            k = int((r.steps[w] > 0).nonzero().max()) + 1 if bool((r.steps[w] > 0).any()) else 0
+            out[w] = f"stopped on waypoint {k} of {K} at the step limit ({got})"
+    return out
+
+
 def run_trajectory(traj: TrajectoryConfig | str, policy: str | Path | PolicySource = "pid", num_worlds: int = 1,
                    field_model: str = "paper", seed: int = 0, mcap: str | Path | None = None,
-                   device: str = "cpu") -> FollowResult:
+                   device: str = "cpu", live: str | None = None) -> FollowResult:
     """Follow a trajectory recipe (a :class:`TrajectoryConfig`, or its name/path) in sim from its first waypoint.
 
     ``policy``: ``pid`` (the paper's PID, in a world of ``field_model``), a run folder or a checkpoint (its own
-    world: field model, camera, observation terms). With ``mcap`` the rollout is logged with the path drawn.
+    world: field model, camera, observation terms). With ``mcap`` each step is logged as it happens, with the path
+    drawn, and each world's episode ends with its outcome; ``live`` (``"[HOST:]PORT"``) also serves it live.
     """
     cfg = traj if isinstance(traj, TrajectoryConfig) else load_trajectory(traj)
+    if live is not None and mcap is None:
+        raise ValueError("a live view needs an MCAP log (mcap=...): it serves what the log writes")
     source = policy if isinstance(policy, PolicySource) else load_policy(policy, device)
     base = sim_for(source.config, field_model=field_model, num_worlds=num_worlds, seed=seed, device=device)
     env_policy = source.make(base)
     wps = cfg.waypoints(base.roi)
-    r = follow(base, env_policy, wps, reach_radius=cfg.reach_radius, max_steps=cfg.max_steps, start=wps[0],
-               observation=source.observation)
+    log = None
     if mcap is not None:
-        with RolloutLogger(mcap, mode="eval", control_period_s=base.cfg.control_period, roi=base.roi,
-                           floor_z=base.floor_z, coil_poses=base.field_model.coil_poses(), planned_path=wps,
-                           overwrite=True, metadata={"trajectory": cfg.name, "policy": source.name}) as log:
-            log.log(r.rollout)
+        log = RolloutLogger(mcap, mode="eval", control_period_s=base.cfg.control_period, roi=base.roi,
+                            floor_z=base.floor_z, coil_poses=base.field_model.coil_poses(), planned_path=wps,
+                            overwrite=True, metadata={"trajectory": cfg.name, "policy": source.name}, live=live)
+    try:
+        r = follow(base, env_policy, wps, reach_radius=cfg.reach_radius, max_steps=cfg.max_steps, start=wps[0],
+                   observation=source.observation, on_step=log.log if log is not None else None)
+        if log is not None:
+            log.end_episodes(outcomes(r))
+    finally:
+        if log is not None:
+            log.close()
+    r.live = log.live_stats if log is not None else None
     return r
 
 
 def follow_recipe(trajectory: str, policy: str = "pid", out: Path = Path("."), field_model: str = "paper",
-                  overrides: list[str] | None = None, device: str = "cpu") -> dict:
-    """``microbot follow``: run a trajectory recipe, write ``<out>/<name>.json`` and ``<name>.mcap``."""
+                  overrides: list[str] | None = None, device: str = "cpu", live: str | None = None) -> dict:
+    """``microbot follow``: run a trajectory recipe, write ``<out>/<name>.json`` and ``<name>.mcap`` (and serve the
+    log live on ``live``, ``"[HOST:]PORT"``)."""
     cfg = load_trajectory(trajectory, overrides)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    r = run_trajectory(cfg, policy, field_model=field_model, mcap=out / f"{cfg.name}.mcap", device=device)
+    r = run_trajectory(cfg, policy, field_model=field_model, mcap=out / f"{cfg.name}.mcap", device=device, live=live)
     summary = {"trajectory": cfg.name, "policy": str(policy), **r.summary(), "error_um": (r.error[0] * 1e6).tolist(),
                "steps": r.steps[0].tolist()}
+    if r.live is not None:
+        summary["live"] = r.live
     write_json(out / f"{cfg.name}.json", summary)
     return summary

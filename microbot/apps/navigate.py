@@ -39,18 +39,55 @@ def entered_cells(pos: np.ndarray, check) -> tuple[np.ndarray, np.ndarray]:
 
 def navigate(spec: SceneSpec, cfg: NavConfig, policy: str | Path | PolicySource = "pid",
              mcap: str | Path | None = None, num_worlds: int = 1, check_margin_m: float | None = None,
-             device: str = "cpu") -> dict:
+             device: str = "cpu", live: str | None = None) -> dict:
     """Plan, smooth and follow in sim; returns success, time (s), clearance (m) and the path (JSON-ready).
 
     ``check_margin_m`` (default: the scene's own margin) dilates the grid the MR's cells are checked against.
+    With ``mcap`` each step is logged as it happens (``live``, ``"[HOST:]PORT"``: served live too) and each
+    world's episode ends with its outcome (goal reached or not).
     """
+    if live is not None and mcap is None:
+        raise ValueError("a live view needs an MCAP log (mcap=...): it serves what the log writes")
     source = policy if isinstance(policy, PolicySource) else load_policy(policy, device)
     grid, cells, wps = plan_route(spec, tuple(cfg.grid), cfg.plan_margin_mm * 1e-3, cfg.spacing_mm * 1e-3, cfg.planner)
     base = sim_for(source.config, field_model=cfg.field_model, scene=spec.name, num_worlds=num_worlds, seed=cfg.seed,
                    device=device)
     field_model = base.cfg.field_model
-    r = follow(base, source.make(base), wps, reach_radius=cfg.reach_radius_um * 1e-6, max_steps=cfg.max_steps,
-               start=spec.start_m, observation=source.observation)
+    dt = base.cfg.control_period
+    log = None
+    if mcap is not None:
+        log = RolloutLogger(mcap, mode="eval", control_period_s=dt, roi=base.roi, floor_z=base.floor_z,
+                            coil_poses=base.field_model.coil_poses(), obstacles=obstacle_dicts(spec.scene),
+                            planned_path=wps, overwrite=True, metadata={"scene": spec.name, "policy": source.name},
+                            live=live)
+    try:
+        r = follow(base, source.make(base), wps, reach_radius=cfg.reach_radius_um * 1e-6, max_steps=cfg.max_steps,
+                   start=spec.start_m, observation=source.observation, on_step=log.log if log is not None else None)
+        result = _result(spec, cfg, source, grid, cells, wps, r, field_model, check_margin_m, dt)
+        if log is not None:
+            log.end_episodes(goal_outcomes(result, cfg.goal_radius_mm))
+    finally:
+        if log is not None:
+            log.close()
+    if log is not None:
+        result["mcap"] = str(mcap)
+        if log.live_stats is not None:
+            result["live"] = log.live_stats
+    return result
+
+
+def goal_outcomes(result: dict, goal_radius_mm: float) -> dict[int, str]:
+    """Each world's navigation outcome in words, for the log."""
+    out = {}
+    for w, (ok, t, d) in enumerate(zip(result["success"], result["time_s"], result["final_distance_mm"])):
+        out[w] = (f"reached the goal (within {goal_radius_mm:g} mm at {t:.2f} s)" if ok else
+                  f"did not reach the goal (final distance {d:.3f} mm)")
+    return out
+
+
+def _result(spec: SceneSpec, cfg: NavConfig, source: PolicySource, grid, cells, wps, r, field_model: str,
+            check_margin_m: float | None, dt: float) -> dict:
+    """The JSON-ready result of :func:`navigate` from the follower's result ``r`` (m, s; mm at the edge)."""
     pos = r.positions.numpy().astype(float)  # (W, T + 1, 3)
     goal = np.asarray(spec.goal_m)
     final = np.linalg.norm(pos[:, -1] - goal, axis=-1)
@@ -60,8 +97,7 @@ def navigate(spec: SceneSpec, cfg: NavConfig, policy: str | Path | PolicySource 
     clear = clearance(spec.with_margin(0.0), pos)  # (W, T + 1), centre to the nearest solid
     margin = spec.scene.margin_m if check_margin_m is None else check_margin_m
     entered, inside = entered_cells(pos, spec.with_margin(margin).occupancy(grid.frame))
-    dt = base.cfg.control_period
-    result = {
+    return {
         "scene": spec.name, "policy": source.name, "planner": cfg.planner, "field_model": field_model,
         "grid": list(cfg.grid), "plan_margin_mm": cfg.plan_margin_mm,
         "check_margin_mm": margin * 1e3, "path_cells": len(cells), "waypoints": len(wps),
@@ -75,20 +111,14 @@ def navigate(spec: SceneSpec, cfg: NavConfig, policy: str | Path | PolicySource 
         "positions_mm": (pos[0] * 1e3).round(4).tolist(),
         "follower": r.summary(),
     }
-    if mcap is not None:
-        with RolloutLogger(mcap, mode="eval", control_period_s=dt, roi=base.roi, floor_z=base.floor_z,
-                           coil_poses=base.field_model.coil_poses(), obstacles=obstacle_dicts(spec.scene),
-                           planned_path=wps, overwrite=True,
-                           metadata={"scene": spec.name, "policy": source.name}) as log:
-            log.log(r.rollout)
-        result["mcap"] = str(mcap)
-    return result
 
 
-def navigate_recipe(cfg: NavConfig, policy: str = "pid", out: Path = Path("."), device: str = "cpu") -> dict:
-    """``microbot navigate`` for a static recipe: writes ``<out>/<name>.json`` and ``<name>.mcap``."""
+def navigate_recipe(cfg: NavConfig, policy: str = "pid", out: Path = Path("."), device: str = "cpu",
+                    live: str | None = None) -> dict:
+    """``microbot navigate`` for a static recipe: writes ``<out>/<name>.json`` and ``<name>.mcap`` (and serves the
+    log live on ``live``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    res = navigate(cfg.scene_spec, cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device)
+    res = navigate(cfg.scene_spec, cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device, live=live)
     write_json(out / f"{cfg.name}.json", res)
     return res

@@ -68,7 +68,7 @@ class ScenePlanner:
 
 
 def navigate_dynamic(cfg: DynamicNavConfig, policy: str | Path | PolicySource = "pid",
-                     mcap: str | Path | None = None, device: str = "cpu") -> dict:
+                     mcap: str | Path | None = None, device: str = "cpu", live: str | None = None) -> dict:
     """Run the closed loop of the module docstring on one sim world; returns a JSON-ready result.
 
     Result: ``success`` (within ``goal_radius_mm`` of the goal, 3D), ``time_s`` (first step there), ``replans``
@@ -76,8 +76,12 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy: str | Path | PolicySource = 
     ``escapes`` (steps without a path on which the MR was sent out of an obstacle's way), ``clearance_mm_min``
     (MR centre to the nearest obstacle surface, obstacles at their poses at each step; 0 = collided),
     ``entered_occupied_cells`` (steps with the MR's true position in a cell occupied at the check margin at that
-    time), ``first_entry_s``, ``z_error_mm_max``, ``positions_mm`` / ``targets_mm`` per step.
+    time), ``first_entry_s``, ``z_error_mm_max``, ``positions_mm`` / ``targets_mm`` per step. With ``mcap`` each
+    step is logged as it happens (``live``, ``"[HOST:]PORT"``: also served live) and the episode ends with its
+    outcome (goal reached or not).
     """
+    if live is not None and mcap is None:
+        raise ValueError("a live view needs an MCAP log (mcap=...): it serves what the log writes")
     source = policy if isinstance(policy, PolicySource) else load_policy(policy, device)
     check, planning, geometry = (cfg.scene_with_margin(m) for m in (cfg.check_margin_m, cfg.plan_margin_m, 0.0))
     frame = cfg.frame
@@ -93,7 +97,7 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy: str | Path | PolicySource = 
     env = with_observation(base, source.observation, [PlannedTargets(planner)])
     actor = source.make(base)
     reset_policy_state(actor)
-    log = None if mcap is None else _open_log(mcap, cfg, base, geometry)
+    log = None if mcap is None else _open_log(mcap, cfg, base, geometry, live)
     positions, clear, entered = [], [], []
     arrive = None
     try:
@@ -115,6 +119,8 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy: str | Path | PolicySource = 
                 if log is not None:
                     _log_step(log, td, frame, path, goal, geometry, t + dt)
                 td = step_mdp(td)
+        if log is not None:
+            log.end_episodes({0: _outcome(arrive, positions[-1], goal, cfg.goal_radius_mm)})
     finally:
         if log is not None:
             log.close()
@@ -122,7 +128,16 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy: str | Path | PolicySource = 
     result = _result(cfg, base.cfg.field_model, targets, positions, tgts, clear, entered, arrive, goal, dt, source.name)
     if mcap is not None:
         result["mcap"] = str(mcap)
+        if log.live_stats is not None:
+            result["live"] = log.live_stats
     return result
+
+
+def _outcome(arrive: float | None, last: np.ndarray, goal: np.ndarray, goal_radius_mm: float) -> str:
+    """The episode's outcome in words, for the log (``arrive`` s or None, positions m)."""
+    if arrive is not None:
+        return f"reached the goal (within {goal_radius_mm:g} mm at {arrive:.2f} s)"
+    return f"did not reach the goal (final distance {np.linalg.norm(last - goal) * 1e3:.3f} mm)"
 
 
 def _log_step(log: RolloutLogger, td, frame: GridFrame, path: list, goal: np.ndarray, geometry: DynamicScene,
@@ -145,11 +160,11 @@ def _require_free_endpoints(cfg: DynamicNavConfig, planning: DynamicScene, start
                              "(check + track margin + half a cell diagonal); move it or lower the margins")
 
 
-def _open_log(mcap: str | Path, cfg: DynamicNavConfig, env, geometry: DynamicScene):
+def _open_log(mcap: str | Path, cfg: DynamicNavConfig, env, geometry: DynamicScene, live: str | None = None):
     return RolloutLogger(mcap, mode="eval", control_period_s=float(env.cfg.control_period), roi=env.roi,
                          floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(),
                          obstacles=obstacle_dicts(geometry.scene_at(cfg.t0_s)), overwrite=True,
-                         metadata={"navigation": cfg.name, "replan": str(cfg.replan)})
+                         metadata={"navigation": cfg.name, "replan": str(cfg.replan)}, live=live)
 
 
 def _result(cfg: DynamicNavConfig, field_model: str, targets, positions, tgts, clear, entered, arrive,
@@ -191,12 +206,12 @@ def _entered(scene: DynamicScene, frame: GridFrame, point: np.ndarray, t_s: floa
 
 
 def run_recipe(cfg: DynamicNavConfig, policy: str = "pid", out: Path = Path("."), replan: bool | None = None,
-               device: str = "cpu") -> dict:
+               device: str = "cpu", live: str | None = None) -> dict:
     """``microbot navigate`` for a dynamic recipe: writes ``<out>/<name>.json`` and ``<name>.mcap``."""
     if replan is not None:
         cfg = replace(cfg, replan=replan)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    res = navigate_dynamic(cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device)
+    res = navigate_dynamic(cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device, live=live)
     write_json(out / f"{cfg.name}.json", res)
     return res

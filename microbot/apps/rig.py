@@ -6,6 +6,8 @@ driven by one world of microbot's own simulation (``BatchedSim`` on CPU, the phy
 
     {"port": "/dev/pts/N", "cameras": ["http://127.0.0.1:P/top.mjpg", "http://127.0.0.1:P/side.mjpg"]}
 
+(with ``--live [HOST:]PORT`` also ``"live": "ws://HOST:PORT"``: the true MR pose, the coil currents, |B| and both
+camera views served to Foxglove/Lichtblick, ``microbot.logging.live_world``)
 then steps the simulation in real time with the currents the emulated firmware drives (read every physics
 step from the emulator process's shared memory), renders both cameras at ``fps`` and serves them, until SIGINT or
 SIGTERM. With ``--commands stdin`` (the default) lines on stdin drive it (one JSON reply line each), for tests and
@@ -40,8 +42,11 @@ import microbot
 from microbot.errors import UserError
 from microbot.hw._process import quit_process
 from microbot.hw.emulator import EmulatorProcess
+from microbot.live_address import LiveAddress, from_cli
+from microbot.logging.live_world import LiveWorld
 from microbot.magnetics import load_field_model
 from microbot.sim import BatchedSim, SimConfig
+from microbot.spec import ROI
 from microbot.vision.calibration import RigCalibration, calibrate_view
 from microbot.vision.mjpeg import FrameSlot, MJPEGServer
 from microbot.vision.render import rig_renderers
@@ -65,6 +70,7 @@ class VirtualRigConfig:
     start: tuple[float, ...] = (0.0, 0.0, -0.0048, 1.0, 0.0, 0.0)
     emulator_tau_s: float = 0.002
     seed: int = 0
+    live: LiveAddress | None = None  # serve the true state and both camera views live (``microbot rig virtual --live``)
 
     def __post_init__(self) -> None:
         if not 0 < self.fps <= 200 or not 0 < self.physics_dt <= 0.02:
@@ -85,28 +91,32 @@ class VirtualRig:
         self.steps = 0
         self.frames = 0
         self.mr_visible = True
+        self.live: LiveWorld | None = None
         self.commands: queue.Queue = queue.Queue()
         self._lock = threading.Lock()
 
     def start(self) -> VirtualRig:
         c = self.cfg
         torch.set_num_threads(1)  # one small world: threads only add overhead on 2 cores
+        field_model = load_field_model(c.field_model)
         self.emulator = EmulatorProcess(tau_s=c.emulator_tau_s)
-        self.sim = BatchedSim(1, load_field_model(c.field_model), SimConfig(physics_dt=c.physics_dt,
-                                                                               control_period=c.physics_dt))
+        self.sim = BatchedSim(1, field_model, SimConfig(physics_dt=c.physics_dt, control_period=c.physics_dt))
         self.calibration = RigCalibration.ideal(c.image_size, c.fov)
         self.renderers = rig_renderers(self.calibration, seed=c.seed)
         self.slots = {v: FrameSlot() for v in VIEWS}
         for _ in range(3):  # load kernels and warm caches now: the first steps are slow, the cameras must not stall
             self.sim.step()
         self.place(c.start[:3], c.start[3:])
+        if c.live is not None:
+            self.live = LiveWorld(c.live, ROI(), self.sim.floor_z, field_model.coil_poses())
         self._publish_frames()
         self.server = MJPEGServer(self.slots).start()
         return self
 
     @property
     def info(self) -> dict:
-        return {"port": self.emulator.port, "cameras": [self.server.url(v) for v in VIEWS]}
+        out = {"port": self.emulator.port, "cameras": [self.server.url(v) for v in VIEWS]}
+        return out | ({"live": self.live.url} if self.live is not None else {})
 
     def place(self, position, axis=(1.0, 0.0, 0.0)) -> None:
         p = torch.tensor([list(map(float, position))], dtype=torch.float32)
@@ -133,6 +143,10 @@ class VirtualRig:
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
             if ok:
                 self.slots[v].publish(jpg.tobytes(), t)
+                if self.live is not None:
+                    self.live.image(v, jpg.tobytes())
+        if self.live is not None:
+            self.live.step(pos, axis, self.sim.currents[0].tolist(), self.sim.field[0].double().numpy())
         self.frames += 1
 
     def _command(self, line: str) -> dict:
@@ -192,6 +206,8 @@ class VirtualRig:
                 t_next = now
 
     def close(self) -> None:
+        if self.live is not None:
+            self.live_stats, self.live = self.live.close(), None
         if self.server is not None:
             self.server.close()
             self.server = None
@@ -319,4 +335,5 @@ class VirtualRigProcess:
 def config_from_args(a) -> VirtualRigConfig:
     """The ``microbot rig virtual`` arguments (mm at the edge) as a VirtualRigConfig (m)."""
     return VirtualRigConfig(field_model=a.field_model, fps=a.fps, physics_dt=a.physics_dt, fov=a.fov_mm * 1e-3,
-                            start=(*(x * 1e-3 for x in a.start_mm), 1.0, 0.0, 0.0), seed=a.seed)
+                            start=(*(x * 1e-3 for x in a.start_mm), 1.0, 0.0, 0.0), seed=a.seed,
+                            live=from_cli(getattr(a, "live", None)))

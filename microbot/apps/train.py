@@ -72,10 +72,13 @@ class TrainingDiverged(UserError):
 
 
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
-          overwrite: bool = False, origin: dict | None = None) -> Path:
+          overwrite: bool = False, origin: dict | None = None, live: str | None = None) -> Path:
     """Train PPO as ``cfg`` says; returns the run folder. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards. ``origin`` (``recipe``, ``overrides``)
-    goes into summary.json's provenance (``microbot.runs.provenance``)."""
+    goes into summary.json's provenance (``microbot.runs.provenance``). ``live`` (``"[HOST:]PORT"``) serves the
+    sampled worlds' log live (rank 0), its counts in summary.json's ``live``."""
+    if live is not None and not cfg.log.mcap:
+        raise ConfigError("--live serves what the MCAP log writes: it needs log.mcap=true")
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
     # checkpoints travel from rank 0 to the others as CPU tensors; one process maps them onto its device at once
@@ -87,7 +90,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
             torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
         origin = origin or {"recipe": cfg.name, "overrides": None}
         now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
-        return _train(cfg, device, run, start, progress, now)
+        return _train(cfg, device, run, start, progress, now, live)
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
 
@@ -154,7 +157,8 @@ def _finite(*modules: torch.nn.Module) -> bool:
     return all(bool(torch.isfinite(p).all()) for m in modules for p in m.parameters())
 
 
-def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict) -> Path:
+def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict,
+           live: str | None = None) -> Path:
     """The training proper; ``origin`` is the provenance collected at the start."""
     ranks, main = distributed.world_size(), distributed.is_main()
     seed = distributed.rank_seed(cfg.seed)  # the env's and the sampling's; rank 0 (or one process): cfg.seed
@@ -192,7 +196,7 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
                          "state": state, "config": config.to_container(cfg)}, run / "checkpoints" / name)
 
     tb = _tensorboard(cfg, run) if main else None
-    mcap = _mcap_logger(cfg, run, env, resume="resume" in start) if main else None
+    mcap = _mcap_logger(cfg, run, env, resume="resume" in start, live=live) if main else None
     stopped = 0
     try:
         with _stop_on_signals() as flag:
@@ -208,7 +212,8 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         if tb is not None:
             tb.close()
         if main:
-            _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped))
+            _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
+                           live=mcap.live_stats if mcap is not None else None)
     if stopped:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
                           f"continue with --resume {run}", stopped)
@@ -311,8 +316,9 @@ def _tensorboard(cfg: TrainConfig, run: Path):
     return SummaryWriter(str(run / "tb"))
 
 
-def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool):
-    """The training log; a resumed run continues in the next free segment and keeps every earlier one."""
+def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None):
+    """The training log; a resumed run continues in the next free segment and keeps every earlier one; ``live``
+    serves it live too."""
     if not cfg.log.mcap:
         return None
     base = env.base_env
@@ -320,16 +326,16 @@ def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool):
         return RolloutLogger(run / "rollouts" / "train.mcap", mode="train", worlds=cfg.log.mcap_worlds,
                              control_period_s=cfg.env.control_period, roi=base.roi, floor_z=base.floor_z,
                              coil_poses=base.field_model.coil_poses(), i_max=cfg.env.i_max,
-                             required=cfg.log.required, overwrite=not resume, resume=resume)
+                             required=cfg.log.required, overwrite=not resume, resume=resume, live=live)
     except LoggingError:
-        if cfg.log.required:
+        if cfg.log.required or live is not None:
             raise
         warnings.warn(f"MCAP logging disabled: cannot write under {run / 'rollouts'}", stacklevel=2)
         return None
 
 
 def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.device, origin: dict,
-                   interrupted: bool = False) -> None:
+                   interrupted: bool = False, live: dict | None = None) -> None:
     """summary.json: what the run did, and its provenance (of its first start; a resume adds to ``resumes``)."""
     hist = state["history"]
     valid = [h["final_distance_um"] for h in hist if h["final_distance_um"] == h["final_distance_um"]]
@@ -344,6 +350,8 @@ def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.devic
         "interrupted": interrupted, "ranks": distributed.world_size(),
         "stage": asdict(cfg.stage), "num_worlds": cfg.env.num_worlds, "history": hist,
     }
+    if live is not None:
+        summary["live"] = live  # the live view: clients, messages sent and dropped
     path = run / "summary.json"
     old = read_json(path)  # keep what evaluation added
     old = old if isinstance(old, dict) else {}

@@ -7,6 +7,7 @@ from pathlib import Path
 from microbot.apps.follow import follow_recipe
 from microbot.errors import UserError
 from microbot.jsonio import strict
+from microbot.live_address import LIVE_HELP, from_cli
 
 
 def add_arguments(parser) -> None:
@@ -16,12 +17,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", default=".", help="folder for <name>.json and <name>.mcap (default: here)")
     parser.add_argument("--field-model", default="paper", help="the PID's world (a run uses its own)")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--live", metavar="[HOST:]PORT", help=LIVE_HELP)
 
 
 def run(args) -> int:
+    live = from_cli(args.live)
     try:
         summary = follow_recipe(args.trajectory, args.policy, Path(args.out), args.field_model, args.overrides,
-                                args.device)
+                                args.device, live=live)
     except ValueError as e:
         raise UserError(str(e)) from None
     print(json.dumps(strict({k: v for k, v in summary.items() if k not in ("error_um", "steps")}), indent=1))

@@ -10,6 +10,7 @@ from microbot.apps.navigate_dynamic import SUMMARY_KEYS as DYNAMIC_KEYS
 from microbot.apps.navigate_dynamic import run_recipe
 from microbot.errors import UserError
 from microbot.jsonio import strict
+from microbot.live_address import LIVE_HELP, from_cli
 from microbot.planning.scene_mjcf import write_scenes
 from microbot.recipes import DynamicNavConfig, load_navigation
 
@@ -21,6 +22,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", default=".", help="folder for <name>.json and <name>.mcap (default: here)")
     parser.add_argument("--no-replan", action="store_true", help="moving obstacles: follow the t = 0 plan only")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--live", metavar="[HOST:]PORT", help=LIVE_HELP)
     parser.add_argument("--write-scenes", action="store_true",
                         help="regenerate assets/scenes/*.xml from their .yaml descriptions (into --out if given)")
 
@@ -34,13 +36,14 @@ def run(args) -> int:
     if not args.recipe:
         raise UserError("a navigation recipe is needed (or --write-scenes)")
     cfg = load_navigation(args.recipe, args.overrides)
+    live = from_cli(args.live)
     try:
         if isinstance(cfg, DynamicNavConfig):
-            res = run_recipe(cfg, args.policy, Path(args.out), False if args.no_replan else None, args.device)
+            res = run_recipe(cfg, args.policy, Path(args.out), False if args.no_replan else None, args.device, live)
             keys = DYNAMIC_KEYS
         else:
-            res, keys = navigate_recipe(cfg, args.policy, Path(args.out), args.device), SUMMARY_KEYS
+            res, keys = navigate_recipe(cfg, args.policy, Path(args.out), args.device, live), SUMMARY_KEYS
     except ValueError as e:
         raise UserError(str(e)) from None
-    print(json.dumps(strict({k: res[k] for k in keys if k in res}), indent=1))
+    print(json.dumps(strict({k: res[k] for k in (*keys, "live") if k in res}), indent=1))
     return 0

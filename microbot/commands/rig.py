@@ -20,6 +20,9 @@ def add_arguments(parser) -> None:
     v.add_argument("--start-mm", type=float, nargs=3, default=[x * 1e3 for x in d.start[:3]],
                    help="initial MR position, mm (lying along x)")
     v.add_argument("--seed", type=int, default=d.seed)
+    v.add_argument("--live", metavar="[HOST:]PORT", help="also serve the rig's true state and both camera views live "
+                                                         "to Foxglove/Lichtblick (ws://HOST:PORT; host 127.0.0.1 "
+                                                         "unless given)")
     v.add_argument("--commands", choices=("stdin", "none"), default="stdin",
                    help="stdin (default): read test commands from stdin, stop at its EOF; none: read nothing, run "
                         "until SIGINT/SIGTERM (for a background job or a service)")
