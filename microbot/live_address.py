@@ -2,6 +2,7 @@
 heavy imports). The server itself is ``microbot.logging.live``."""
 from __future__ import annotations
 
+import socket
 import sys
 from dataclasses import dataclass
 
@@ -45,13 +46,29 @@ LIVE_HELP = ("also serve the run live to Foxglove/Lichtblick (Open connection ->
              "ws://HOST:PORT); host 127.0.0.1 unless given")
 
 
+def check_free(addr: LiveAddress) -> None:
+    """``ValueError`` unless a TCP server could listen on ``addr`` now (the host resolves, the port is free)."""
+    try:
+        infos = socket.getaddrinfo(addr.host, addr.port, type=socket.SOCK_STREAM)
+    except socket.gaierror as e:
+        raise ValueError(f"live address {addr}: unknown host {addr.host!r} ({e.strerror})") from None
+    family, kind, proto, _, where = infos[0]
+    with socket.socket(family, kind, proto) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server does: a closed port is free
+        try:
+            s.bind(where)
+        except OSError as e:
+            raise ValueError(f"live address {addr}: cannot listen there ({e.strerror})") from None
+
+
 def from_cli(text: str | None) -> LiveAddress | None:
-    """A command's ``--live`` value, or None without one; ``UserError`` (one line) for a bad address. Says on
-    stderr where to connect."""
+    """A command's ``--live`` value, or None without one; ``UserError`` (one line) for a bad address or one that
+    cannot be listened on. Says on stderr where to connect."""
     if text is None:
         return None
     try:
         addr = parse_address(text)
+        check_free(addr)
     except ValueError as e:
         raise UserError(f"--live: {e}") from None
     print(f"live view: ws://{addr} (Foxglove or Lichtblick: Open connection -> Foxglove WebSocket)",

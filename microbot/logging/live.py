@@ -54,9 +54,11 @@ class _Listener:
 class LiveServer:
     """The SDK WebSocket server and its sender thread; ``publish`` from any thread, ``close`` once.
 
-    ``stats()``: ``address``, ``clients_max`` (most clients at once), ``sent`` (messages handed to the SDK),
-    ``dropped`` (messages the full queue refused), ``resent`` (static messages sent again to a new subscriber),
-    ``queue_size`` and ``client_backlog``.
+    ``stats()``: ``address``, ``clients`` (connected and subscribed now), ``clients_max`` (most at once),
+    ``subscriptions`` (client-topic pairs now), ``offered`` (messages published while a client subscribed to their
+    topic, static re-sends included), ``sent`` (of those, handed to the SDK), ``dropped`` (refused by the full
+    queue; ``offered == sent + dropped`` once closed), ``resent`` (static messages sent again to a new
+    subscriber), ``queue_size`` and ``client_backlog``.
     """
 
     def __init__(self, address: LiveAddress, *, queue_size: int = QUEUE_SIZE, client_backlog: int = CLIENT_BACKLOG,
@@ -68,7 +70,7 @@ class LiveServer:
         self._lock = threading.Lock()
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_size))
         self._clients: dict[int, set[str]] = {}
-        self.sent = self.dropped = self.resent = self.clients_max = 0
+        self.offered = self.sent = self.dropped = self.resent = self.clients_max = 0
         self.queue_size, self.client_backlog = int(queue_size), int(client_backlog)
         try:
             self.server = foxglove.start_server(name=name, host=address.host, port=address.port, context=self.ctx,
@@ -100,8 +102,11 @@ class LiveServer:
             self._put(ch, msg, int(log_time))
 
     def stats(self) -> dict:
-        return {"address": self.url, "clients_max": self.clients_max, "sent": self.sent, "dropped": self.dropped,
-                "resent": self.resent, "queue_size": self.queue_size, "client_backlog": self.client_backlog}
+        with self._lock:
+            clients, subs = len(self._clients), sum(map(len, self._clients.values()))
+        return {"address": self.url, "clients": clients, "clients_max": self.clients_max, "subscriptions": subs,
+                "offered": self.offered, "sent": self.sent, "dropped": self.dropped, "resent": self.resent,
+                "queue_size": self.queue_size, "client_backlog": self.client_backlog}
 
     def close(self) -> dict:
         """Send what is queued (at most ``CLOSE_TIMEOUT_S``), stop the server; returns ``stats()``."""
@@ -123,6 +128,8 @@ class LiveServer:
         return ch
 
     def _put(self, ch, msg, log_time: int) -> None:
+        with self._lock:
+            self.offered += 1
         try:
             self._queue.put_nowait((ch, msg, log_time))
         except queue.Full:

@@ -190,6 +190,8 @@ class RolloutLogger:
         try:
             self._sink = open_sink(cfg, background)
         except LoggingError as e:
+            if live_at is not None:  # a live view was asked for by name: not starting it is an error, always
+                raise
             self._fail(e)
         atexit.register(_close_at_exit, weakref.ref(self))  # a forgotten close() still ends the file properly
 

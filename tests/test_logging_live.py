@@ -1,0 +1,256 @@
+"""The live view: a Foxglove WebSocket client subscribed to a run gets what the run writes to its MCAP file.
+
+The client (``tests/live/client.py``) speaks the Foxglove WebSocket protocol as a viewer does: it subscribes to
+every channel as it is advertised and keeps each message's bytes and log time. A slow or absent client never
+blocks the producer: messages are dropped and counted instead.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from microbot.errors import UserError
+from microbot.live_address import LiveAddress, from_cli, parse_address
+from microbot.logging import LoggingError, RolloutLogger
+from microbot.logging.check import check_file, check_seek
+from microbot.logging.contract_env import ContractEnv
+from microbot.logging.live import LiveServer
+from microbot.logging.schemas import TOPIC_SCENE_STATIC, TOPIC_TF, TOPIC_TF_STATIC
+from tests.live.client import SUBPROTOCOLS, FoxgloveClient
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def file_messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """topic -> [(log time, raw bytes)] of an MCAP file, in log-time order."""
+    out = defaultdict(list)
+    with open(path, "rb") as f:
+        for _, ch, msg in make_reader(f).iter_messages(log_time_order=True):
+            out[ch.topic].append((msg.log_time, msg.data))
+    return out
+
+
+def step_env(env, td, lg, steps: int):
+    for _ in range(steps):
+        td.set("action", env.action_spec.rand())
+        stepped, td = env.step_and_maybe_reset(td)
+        lg.log(stepped)
+    return td
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def all_sent(client: FoxgloveClient, lg) -> bool:
+    return sum(len(v) for v in client.messages.values()) >= lg.live_stats["sent"]
+
+
+# --------------------------------------------------------------------------------------------- the address
+@pytest.mark.parametrize("text, host, port", [("8765", "127.0.0.1", 8765), ("0.0.0.0:9000", "0.0.0.0", 9000),
+                                              ("localhost:1", "localhost", 1), ("[::1]:8765", "::1", 8765)])
+def test_address_binds_loopback_unless_a_host_is_given(text, host, port):
+    assert parse_address(text) == LiveAddress(host, port)
+
+
+@pytest.mark.parametrize("text, expect", [("notaport", "the port must be a number"), ("host:70000", "0 to 65535"),
+                                          (":8765", "empty host"), ("::1:8765", "IPv6 host in brackets")])
+def test_a_bad_address_says_what_is_wrong(text, expect):
+    with pytest.raises(ValueError, match=expect):
+        parse_address(text)
+
+
+def test_a_taken_port_is_refused_in_one_line_before_anything_runs(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(UserError, match=f"--live: live address 127.0.0.1:{port}: cannot listen there"):
+            from_cli(f"127.0.0.1:{port}")
+        with pytest.raises(LoggingError, match=f"cannot start the live view server on 127.0.0.1:{port}"):
+            LiveServer(LiveAddress("127.0.0.1", port))
+        # asked for by name, a live view that cannot start stops the logger even where logging may fail quietly
+        with pytest.raises(LoggingError, match="live view"):
+            RolloutLogger(tmp_path / "x.mcap", live=f"127.0.0.1:{port}", required=False)
+    assert not (tmp_path / "x.mcap").exists()  # the server starts first: no file left behind
+
+
+def test_the_command_line_says_a_bad_live_address_in_one_line():
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-m", "microbot", "follow", "traj_spiral", "--live", "host:port"],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "microbot follow: --live: live address 'host:port': the port must be a number from 0 to 65535 "
+        "([HOST:]PORT)"]
+
+
+# --------------------------------------------------------------------------------------------- the stream
+def test_a_live_client_gets_what_the_run_writes_to_its_mcap(tmp_path):
+    env = ContractEnv(num_worlds=3, max_steps=12, seed=3)
+    path = tmp_path / "live.mcap"
+    lg = RolloutLogger(path, mode="eval", live="127.0.0.1:0")
+    td = env.reset()
+    lg.log(td)  # the first log opens the run's channels; a client that connects now subscribes to each
+    client = FoxgloveClient(lg.live_stats["address"])
+    try:
+        client.wait(lambda: len(client.topics) >= 10 and lg.live_stats["subscriptions"] == len(client.topics),
+                    what="subscriptions")
+        step_env(env, td, lg, 40)
+        lg.flush()
+        client.wait(lambda: all_sent(client, lg), what="messages")
+    finally:
+        lg.close()
+        client.close()
+    stats = lg.live_stats
+    assert stats["dropped"] == 0 and stats["offered"] == stats["sent"] > 0 and stats["clients_max"] == 1
+    assert client.server_info["name"] == "microbot"
+    written = file_messages(path)
+    got = client.messages
+    # the static topics: sent again to the client that subscribed after they were written
+    for topic in (TOPIC_SCENE_STATIC, TOPIC_TF_STATIC):
+        assert got[topic] == written[topic]
+    # every step after the reset (logged before the client subscribed): plot rows, transforms, episode events and
+    # log lines, byte for byte as in the file
+    reset_t = written[TOPIC_TF_STATIC][0][0]
+    for topic in ("/env0/plot", "/env1/plot", "/env2/plot", TOPIC_TF, "/episodes", "/log"):
+        after = [m for m in written[topic] if m[0] > reset_t]
+        assert len(after) > 0, topic
+        assert [m for m in got[topic] if m[0] > reset_t] == after, topic
+    rows = [m for _, m in client.decoded("/env1/plot")]
+    assert {"distance_mm", "currents_A", "reward"} <= set(rows[-1])
+    assert any(m["event"] == "end" for _, m in client.decoded("/episodes"))
+    tfs = client.decoded(TOPIC_TF)[-1][1]
+    assert {tf.child_frame_id for tf in tfs.transforms} == {f"env{w}/{f}" for w in range(3) for f in ("mr", "target")}
+
+
+def test_a_viewer_that_connects_late_gets_the_scene_and_can_place_every_frame(tmp_path):
+    env = ContractEnv(num_worlds=2, max_steps=50, seed=4)
+    path = tmp_path / "late.mcap"
+    lg = RolloutLogger(path, mode="train", worlds="all", live="127.0.0.1:0")
+    td = step_env(env, env.reset(), lg, 5)
+    client = FoxgloveClient(lg.live_stats["address"])
+    try:
+        client.wait(lambda: {TOPIC_SCENE_STATIC, TOPIC_TF_STATIC} <= {t for t, v in client.messages.items() if v},
+                    what="static scene")
+        step_env(env, td, lg, 5)
+        lg.flush()
+        client.wait(lambda: all_sent(client, lg) and client.messages.get(TOPIC_TF), what="steps")
+    finally:
+        lg.close()
+        client.close()
+    written = file_messages(path)
+    assert client.messages[TOPIC_SCENE_STATIC] == written[TOPIC_SCENE_STATIC]
+    assert lg.live_stats["resent"] >= 2
+    # what the viewer holds: its newest message of each topic must place every frame in the display frame
+    index = defaultdict(list)
+    for topic in (TOPIC_TF, TOPIC_TF_STATIC):
+        for t, msg in client.decoded(topic):
+            index[topic].append((t, "tf", tuple((tf.child_frame_id, tf.parent_frame_id) for tf in msg.transforms)))
+    for t, msg in client.decoded(TOPIC_SCENE_STATIC):
+        index[TOPIC_SCENE_STATIC].append((t, "uses", tuple(e.frame_id for e in msg.entities)))
+    check_seek(index, max(t for t, _ in client.received(TOPIC_TF)), "live view")
+
+
+def test_nobody_watching_queues_nothing_and_a_full_queue_drops_and_counts():
+    live = LiveServer(LiveAddress("127.0.0.1", 0), queue_size=2)
+    try:
+        for i in range(100):
+            live.publish("/env0/plot", b'{"world": 0}', i)
+        assert live.stats()["offered"] == 0 and live.stats()["sent"] == 0
+        client = FoxgloveClient(live.url)
+        live.open(["/env0/plot"])
+        client.wait(lambda: live.stats()["subscriptions"] == 1, what="subscription")
+        for i in range(5000):  # far faster than one thread can hand them to the server
+            live.publish("/env0/plot", json.dumps({"world": 0, "step": i}).encode(), 1000 + i)
+    finally:
+        stats = live.close()
+    client.close()
+    assert stats["dropped"] > 0 and stats["sent"] > 0
+    assert stats["offered"] == 5000 == stats["sent"] + stats["dropped"]
+
+
+def test_a_client_that_stops_reading_never_blocks_the_producer():
+    """A stalled viewer: subscribed, then never reads. 100 MB published to it must not block ``publish``."""
+    from foxglove.messages import CompressedImage
+    from websockets.sync.client import connect
+
+    live = LiveServer(LiveAddress("127.0.0.1", 0), queue_size=64, client_backlog=16)
+    try:
+        live.open(["/env0/camera/top"])
+        with connect(live.url, subprotocols=SUBPROTOCOLS, compression=None) as ws:
+            channels = {}
+            while not channels:
+                msg = json.loads(ws.recv(timeout=10))
+                if msg["op"] == "advertise":
+                    channels = {c["topic"]: c["id"] for c in msg["channels"]}
+            sub = {"id": 0, "channelId": channels["/env0/camera/top"]}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+            while live.stats()["subscriptions"] < 1:
+                pass
+            frame = CompressedImage(frame_id="env0", data=bytes(100_000), format="jpeg")
+            for i in range(1000):
+                live.publish("/env0/camera/top", frame, i)
+            reader = FoxgloveClient(live.url)  # and the server still serves another viewer
+            reader.wait(lambda: reader.topics, what="advertise")
+            reader.close()
+    finally:
+        stats = live.close()
+    assert stats["offered"] == 1000 == stats["sent"] + stats["dropped"]
+
+
+# --------------------------------------------------------------------------------------------- a command
+@pytest.mark.slow
+def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
+    """``microbot follow ... --live``: a viewer receives plot rows before the command ends; the file it leaves
+    shows the follower's episode start and its real end."""
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "microbot", "follow", "traj_scurve", "n=4", "max_steps=30",
+                             "reach_radius_um=1600", "--policy", "pid", "--out", str(tmp_path),
+                             "--live", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    client = None
+    try:
+        client = connect_with_retries(f"ws://127.0.0.1:{port}", proc)
+        client.wait(lambda: len(client.received("/env0/plot")) >= 5 or proc.poll() is not None, timeout=600,
+                    what="plot rows")
+        assert proc.poll() is None, "the run ended before the viewer saw it run"
+        out, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if client is not None:
+            client.close()
+    assert proc.returncode == 0, err[-2000:]
+    assert f"live view: ws://127.0.0.1:{port}" in err
+    summary = json.loads(out)
+    assert summary["live"]["sent"] > 0 and summary["live"]["dropped"] == 0
+    rep = check_file(tmp_path / "traj_scurve.mcap")  # strict schemas, every frame placed at every seek time
+    texts = [m.message for _, m in rep.decoded["/log"]]
+    assert texts[0].startswith("env0 episode 0 started to target")
+    assert any("finished the trajectory (4 of 4 waypoints reached" in t for t in texts), texts
+    assert not any("still running" in t for t in texts)
+
+
+def connect_with_retries(url: str, proc, timeout: float = 300.0) -> FoxgloveClient:
+    import time
+
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            return FoxgloveClient(url, timeout=2)
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > end:
+                raise
+            time.sleep(0.2)
