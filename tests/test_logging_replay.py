@@ -7,13 +7,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from microbot.commands import main as cli_main
 from microbot.logging import RolloutLogger
 from microbot.logging.check import check_file
 from microbot.logging.contract_env import ContractEnv, synthetic_rollout
-from microbot.logging.layout import ASSET, build_layout, layout_topics, render
+from microbot.logging.layout import ASSET, RIG_ASSET, RIG_CAMERAS, build_layout, layout_topics, render
 from microbot.logging.replay import summarize, write_plots
 from microbot.logging.schemas import STEP_PLOT_SCHEMA
 
@@ -90,15 +91,20 @@ def test_replay_counts_warnings_and_episodes_exactly(tmp_path):
     assert len(run.episodes) == 4  # plus one unfinished episode per world
 
 
-def test_layout_asset_is_current_and_reads_only_logged_topics(tmp_path):
+def test_layout_assets_are_current_and_read_only_logged_topics(tmp_path):
     assert ASSET.read_text() == render(), "regenerate with: python -m microbot.logging.layout"
-    layout = build_layout()
-    assert set(layout["configById"]) == set(re.findall(r'"([A-Za-z0-9]+![a-z_]+)"', json.dumps(layout["layout"])))
+    assert RIG_ASSET.read_text() == render(RIG_CAMERAS), "regenerate with: python -m microbot.logging.layout"
+    sim = build_layout()
+    assert not any(k.startswith("Image!") for k in sim["configById"])  # no camera panel where no file has one
+    layout = build_layout(cameras=RIG_CAMERAS)
+    for lay in (sim, layout):
+        assert set(lay["configById"]) == set(re.findall(r'"([A-Za-z0-9]+![a-z_]+)"', json.dumps(lay["layout"])))
     env = ContractEnv(num_worlds=2, pixels=(16, 16), seed=0)
     path = tmp_path / "cam.mcap"
     with RolloutLogger(path, mode="eval", obstacles=[{"type": "sphere", "center": (0, 0, 0), "radius": 1e-3}],
                        planned_path=[[0, 0, 0], [1e-3, 0, 0]]) as lg:
         lg.log(env.rollout(3))
+        lg.log_image("side", np.zeros((16, 16), np.uint8))  # the rig's second camera
     written = set(check_file(path).by_topic)
     assert layout_topics(layout) <= written
     fields = set(STEP_PLOT_SCHEMA["properties"])

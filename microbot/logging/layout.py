@@ -1,5 +1,6 @@
-"""The Foxglove/Lichtblick layout shipped as ``assets/foxglove/microbot-layout.json`` (regenerate: ``python -m
-microbot.logging.layout``).
+"""The Foxglove/Lichtblick layouts shipped in ``assets/foxglove/`` (regenerate: ``python -m microbot.logging.layout``):
+``microbot-layout.json`` for simulated runs (train, eval, follow, navigate) and ``microbot-rig-layout.json`` for the
+rig (the same panels plus both camera views), so no panel waits for a topic its kind of file never has.
 
 Every key is one the viewer's panels read: the 3D panel's ``RendererConfig`` (``cameraState``, ``followTf``,
 ``followMode``, ``scene`` with ``scene.transforms.axisScale``, per-frame settings under the top-level
@@ -8,6 +9,10 @@ panel's ``Config`` and the Image panel's ``imageMode``. ``tests/viewer`` checks 
 lists taken from the viewer's source, and reads every kind of project MCAP with the viewer's own schema parser.
 Written as plain dicts in the layout file format the apps import (``configById`` + a mosaic ``layout`` tree).
 Open a run: Foxglove or Lichtblick -> open the .mcap; then Layouts -> Import from file -> this JSON.
+
+What a person sees first: the whole ROI framed from above at an angle (the MR with its halo and the target's
+crosshair a few tens of pixels across in a half-screen panel), the coils as coloured rings without labels (each in
+its colour in the coil-current plot), and plot legends above the plots, where they hide no data.
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from typing import Any
 
 from microbot.spec import ROI
 
+from .scene import COIL_COLOURS
 from .schemas import (
     DISPLAY_FRAME,
     TOPIC_LOG,
@@ -29,9 +35,12 @@ from .schemas import (
 )
 
 ASSET = Path(__file__).resolve().parents[2] / "assets" / "foxglove" / "microbot-layout.json"
+RIG_ASSET = ASSET.with_name("microbot-rig-layout.json")
 WORLD = 0  # world 0 is always among the logged worlds (the sample is strided from 0)
-COIL_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"]
-CAMERA_DISTANCE_PER_SIDE = 3.0  # camera distance as a multiple of the ROI's largest side (20 mm -> 60 mm)
+RIG_CAMERAS = ("top", "side")  # RealEAS's camera keys pixels_top / pixels_side, the virtual rig's views
+# camera distance as a multiple of the ROI's largest side: at 1.7 (34 mm for 20 mm) and a 45 degree field of view
+# the ROI fills the panel; the coils, 50+ mm out, stay at its edges
+CAMERA_DISTANCE_PER_SIDE = 1.7
 AXIS_SCALE = 0.005  # frame axes 1 mm long (the viewer's unit axis is 0.2 m): small beside a 0.8 mm MR
 TITLE_KEYS = ("foxglovePanelTitle", "lichtblickPanelTitle")  # Foxglove's and Lichtblick's custom-title key
 
@@ -46,9 +55,10 @@ def _series(field: str, label: str, color: str) -> dict[str, Any]:
 
 
 def _plot(title: str, series: list[dict[str, Any]]) -> dict[str, Any]:
-    return _titled({"paths": series, "showLegend": True, "legendDisplay": "floating",
-                    "showPlotValuesInLegend": True, "showXAxisLabels": True, "showYAxisLabels": True,
-                    "isSynced": True, "xAxisVal": "timestamp", "sidebarDimension": 240}, title)
+    # the legend above the plot ("top"), names only: a floating one covered a third of the data
+    return _titled({"paths": series, "showLegend": True, "legendDisplay": "top",
+                    "showPlotValuesInLegend": False, "showXAxisLabels": True, "showYAxisLabels": True,
+                    "isSynced": True, "xAxisVal": "timestamp"}, title)
 
 
 def three_d_config(roi: ROI | None = None) -> dict[str, Any]:
@@ -72,38 +82,44 @@ def three_d_config(roi: ROI | None = None) -> dict[str, Any]:
     }, "Workspace")
 
 
-def panel_configs(roi: ROI | None = None) -> dict[str, dict[str, Any]]:
-    """Panel id -> config; the id's prefix before ``!`` is the panel type."""
+def panel_configs(roi: ROI | None = None, cameras: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
+    """Panel id -> config (an ``Image!<camera>`` panel per name in ``cameras``); the id's prefix before ``!`` is
+    the panel type."""
     env = f"env{WORLD}"
     return {
         "3D!workspace": three_d_config(roi),
         "Plot!distance": _plot(f"Distance to target (mm), {env}",
                                [_series("distance_mm", "distance (mm)", "#2ca02c")]),
         "Plot!currents": _plot(f"Coil currents (A), {env}",
-                               [_series(f"currents_A[{c}]", f"coil {c} (A)", COIL_COLOURS[c]) for c in range(8)]),
+                               [_series(f"currents_A[{c}]", f"coil {c}", COIL_COLOURS[c]) for c in range(8)]),
         "Plot!field": _plot(f"|B| at the MR (mT), {env}",
                             [_series("field_magnitude_mT", "|B| (mT)", "#1f77b4")]),
         "Plot!reward": _plot(f"Reward per step, {env}", [_series("reward", "reward", "#ff7f0e")]),
         "RosOut!log": _titled({"searchTerms": [], "minLogLevel": 1, "topicToRender": TOPIC_LOG}, "Log"),
-        "Image!camera": _titled({"imageMode": {"imageTopic": camera_topic(WORLD, "top")}}, f"Camera (top), {env}"),
-    }
+    } | {f"Image!{c}": _titled({"imageMode": {"imageTopic": camera_topic(WORLD, c)}}, f"Camera ({c}), {env}")
+         for c in cameras}
 
 
-def build_layout(roi: ROI | None = None) -> dict[str, Any]:
-    """The layout as Foxglove and Lichtblick import it."""
+def build_layout(roi: ROI | None = None, cameras: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The layout as Foxglove and Lichtblick import it; ``cameras`` (e.g. ``RIG_CAMERAS``) adds their views beside
+    the log."""
     plots = {"first": "Plot!distance", "second": {
         "first": "Plot!currents", "second": {"first": "Plot!field", "second": "Plot!reward", "direction": "column"},
         "direction": "column", "splitPercentage": 40}, "direction": "column", "splitPercentage": 25}
+    bottom: Any = "RosOut!log"
+    for i, c in enumerate(cameras):
+        bottom = {"first": bottom, "second": f"Image!{c}", "direction": "row",
+                  "splitPercentage": round(100 * (i + 1) / (i + 2))}
     return {
-        "configById": panel_configs(roi),
+        "configById": panel_configs(roi, cameras),
         "globalVariables": {},
         "userNodes": {},
         "playbackConfig": {"speed": 1},
         "layout": {
             "first": {"first": "3D!workspace", "second": plots, "direction": "row", "splitPercentage": 55},
-            "second": {"first": "RosOut!log", "second": "Image!camera", "direction": "row", "splitPercentage": 60},
+            "second": bottom,
             "direction": "column",
-            "splitPercentage": 72,
+            "splitPercentage": 72 if not cameras else 62,
         },
     }
 
@@ -122,14 +138,15 @@ def layout_topics(layout: dict[str, Any]) -> set[str]:
     return topics
 
 
-def render() -> str:
-    return json.dumps(build_layout(), indent=2) + "\n"
+def render(cameras: tuple[str, ...] = ()) -> str:
+    return json.dumps(build_layout(cameras=cameras), indent=2) + "\n"
 
 
 def main() -> None:
     ASSET.parent.mkdir(parents=True, exist_ok=True)
-    ASSET.write_text(render())
-    print(f"wrote {ASSET}")
+    for path, cameras in ((ASSET, ()), (RIG_ASSET, RIG_CAMERAS)):
+        path.write_text(render(cameras))
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":
