@@ -78,7 +78,9 @@ def check_file(path: str | Path, keep: bool = True) -> CheckReport:
         if any(not ci.message_index_offsets for ci in summary.chunk_indexes):
             raise CheckError(f"{path}: a chunk without message indexes")
         rep.chunks = len(summary.chunk_indexes)
+        span = (None, None)  # first and last log time (ns)
         for schema, channel, msg in reader.iter_messages(log_time_order=True):
+            span = (msg.log_time if span[0] is None else span[0], msg.log_time)
             rep.messages += 1
             rep.by_topic[channel.topic] += 1
             if schema is None:
@@ -121,9 +123,8 @@ def check_file(path: str | Path, keep: bool = True) -> CheckReport:
     for t, frame, what in uses:
         _chain(frame, t, tf_by_child, what)
         rep.frames_checked += 1
-    times = [t for ts in rep.frames_by_topic.values() for t, _, _ in ts]
-    if times:
-        first, last = min(times), max(times)
+    if rep.messages:
+        first, last = span
         for t in sorted({min(first + SEEK_AFTER_START_NS, last), (first + last) // 2, last}):
             check_seek(rep.frames_by_topic, t, path.name)
             rep.seek_times.append(t)
