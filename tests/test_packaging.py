@@ -46,6 +46,7 @@ def test_wheel_carries_the_package_data(wheel):
     for rel in ("microbot/_data/recipes/quickstart.yaml", "microbot/_data/recipes/navigation/nav_two_cylinders.yaml",
                 "microbot/_data/recipes/trajectories/traj_spiral.yaml", "microbot/_data/assets/scenes/workspace.xml",
                 "microbot/_data/assets/fields/paper_coils.yaml", "microbot/_data/assets/foxglove/microbot-layout.json",
+                "microbot/_data/assets/foxglove/microbot-rig-layout.json",
                 "microbot/_data/hw/firmware/coils.c", "microbot/_data/hw/Makefile"):
         assert rel in names, rel
     assert not any(n.startswith(("tests/", "logs/", "benchmarks/")) or "/build/" in n for n in names)

@@ -98,6 +98,8 @@ class Recorder:
         self.cfg = cfg
         self.live = LiveServer(cfg.live) if cfg.live is not None else None  # first: a taken port leaves no file
         self.live_stats: dict | None = None
+        if self.live is not None:  # advertised at once: a viewer that connects before the first step sees them
+            self.live.open([TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, TOPIC_LOG, TOPIC_EPISODES])
         try:
             self.writer = McapWriter(cfg.path, overwrite=cfg.overwrite, resume=cfg.resume,
                                      chunk_size=cfg.chunk_size, max_segment_bytes=cfg.max_segment_bytes)
@@ -128,8 +130,7 @@ class Recorder:
         self.plots = [self.writer.plot(w) for w in self.worlds]
         self.tracker = EpisodeTracker(len(self.worlds))
         if self.live is not None:
-            self.live.open([TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, TOPIC_LOG, TOPIC_EPISODES,
-                            TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH, *map(plot_topic, self.worlds)])
+            self.live.open([TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH, *map(plot_topic, self.worlds)])
 
     def set_obstacles(self, per_world: dict, t_ns: int) -> None:
         """Replace the obstacles of the given worlds (dicts in m, see ``scene.obstacle_primitives``) from ``t_ns``."""
