@@ -131,7 +131,7 @@ def test_coils_drawn_whatever_the_field_model(tmp_path):
     with RolloutLogger(tmp_path / "paper.mcap") as lg:
         lg.log(synthetic_rollout(1, 2))
     (_, upd), = check_file(tmp_path / "paper.mcap").decoded["/scene/static"]
-    coils_pos = [e.cylinders[0].pose.position for e in upd.entities if "/coil" in e.id]
+    coils_pos = [e.lines[0].pose.position for e in upd.entities if "/coil" in e.id]
     assert np.allclose([(q.x, q.y, q.z) for q in coils_pos], [c["position"] for c in paper])
     assert all(0.05 < np.linalg.norm(c["position"]) < 0.15 for c in paper)  # the EAS's coils, ~83-95 mm out
 

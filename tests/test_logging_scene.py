@@ -64,12 +64,14 @@ def test_static_scene_coils_obstacles_and_path(tmp_path):
     for w in (0, 1):
         assert {f"env{w}/workspace", f"env{w}/floor", f"env{w}/mr", f"env{w}/target"} <= set(ents)
         for i, c in enumerate(coils):
-            cyl = ents[f"env{w}/coil{i}"].cylinders[0]
-            pos = cyl.pose.position
+            ring = ents[f"env{w}/coil{i}"].lines[0]  # a ring in the coil's plot colour, no label
+            pos = ring.pose.position
             assert (pos.x, pos.y, pos.z) == pytest.approx(c["position"])
-            o = cyl.pose.orientation
+            o = ring.pose.orientation
             assert rot_z((o.x, o.y, o.z, o.w)) == pytest.approx(np.array(c["axis"]), abs=1e-9)
-            assert cyl.size.x == pytest.approx(2 * c["radius"])
+            radii = [np.hypot(q.x, q.y) for q in ring.points]
+            assert radii == pytest.approx([c["radius"]] * len(radii)) and all(q.z == 0 for q in ring.points)
+            assert not ents[f"env{w}/coil{i}"].texts
     box = ents["env0/workspace"].cubes[0].size
     assert (box.x, box.y, box.z) == pytest.approx((0.020, 0.020, 0.010))
     floor = ents["env0/floor"].cubes[0]

@@ -41,7 +41,7 @@ RIG_CAMERAS = ("top", "side")  # RealEAS's camera keys pixels_top / pixels_side,
 # camera distance as a multiple of the ROI's largest side: at 1.7 (34 mm for 20 mm) and a 45 degree field of view
 # the ROI fills the panel; the coils, 50+ mm out, stay at its edges
 CAMERA_DISTANCE_PER_SIDE = 1.7
-AXIS_SCALE = 0.005  # frame axes 1 mm long (the viewer's unit axis is 0.2 m): small beside a 0.8 mm MR
+AXIS_SCALE = 0.0025  # frame axes 0.5 mm long (the viewer's unit axis is 0.2 m): smaller than the 0.8 mm MR
 TITLE_KEYS = ("foxglovePanelTitle", "lichtblickPanelTitle")  # Foxglove's and Lichtblick's custom-title key
 
 
@@ -73,8 +73,8 @@ def three_d_config(roi: ROI | None = None) -> dict[str, Any]:
         "followTf": DISPLAY_FRAME,
         "followMode": "follow-none",
         "scene": {"backgroundColor": "#15171c", "labelScaleFactor": 1.0,
-                  "transforms": {"showLabel": False, "axisScale": AXIS_SCALE, "lineWidth": 1.0,
-                                 "lineColor": "#5a6270"}},
+                  "transforms": {"showLabel": False, "axisScale": AXIS_SCALE, "lineWidth": 0.5,
+                                 "lineColor": "#3a404a"}},
         # the display frame and world 0's frame sit at the ROI centre: their axes would only clutter it
         "transforms": {f"frame:{DISPLAY_FRAME}": {"visible": False}, f"frame:{env_frame(WORLD)}": {"visible": False}},
         "topics": {t: {"visible": True} for t in (TOPIC_SCENE_STATIC, TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH)},

@@ -233,11 +233,8 @@ def world_entities(world: int, slot: int, roi: ROI, floor_z: float, coils: list[
         ang = np.linspace(0, 2 * math.pi, n, endpoint=False)
         ring = np.stack([c.radius * np.cos(ang), c.radius * np.sin(ang), np.zeros(n)], -1)
         rgb_c = hex_rgb(COIL_COLOURS[i % len(COIL_COLOURS)])
-        ents.append(SceneEntity(
+        ents.append(SceneEntity(  # a ring only: filled discs this close to the camera hid the workspace
             timestamp=ts, frame_id=f, id=f"env{world}/coil{i}", frame_locked=True,
-            cylinders=[CylinderPrimitive(pose=pose(c.position, q),
-                                         size=Vector3(x=2 * c.radius, y=2 * c.radius, z=0.3 * c.radius),
-                                         bottom_scale=1.0, top_scale=1.0, color=color(rgb_c, 0.15))],
             lines=[LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=pose(c.position, q), thickness=2,
                                  scale_invariant=True, color=color(rgb_c, 1.0),
                                  points=[Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in ring])],
