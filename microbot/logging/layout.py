@@ -12,7 +12,7 @@ Open a run: Foxglove or Lichtblick -> open the .mcap; then Layouts -> Import fro
 
 What a person sees first: the whole ROI framed from above at an angle (the MR with its halo and the target's
 crosshair a few tens of pixels across in a half-screen panel), the coils as coloured rings without labels (each in
-its colour in the coil-current plot), and plot legends above the plots, where they hide no data.
+its colour in the coil-current plot), and plot legends beside the plots, where they hide no data.
 """
 from __future__ import annotations
 
@@ -42,6 +42,7 @@ RIG_CAMERAS = ("top", "side")  # RealEAS's camera keys pixels_top / pixels_side,
 # the ROI fills the panel; the coils, 50+ mm out, stay at its edges
 CAMERA_DISTANCE_PER_SIDE = 1.7
 AXIS_SCALE = 0.0025  # frame axes 0.5 mm long (the viewer's unit axis is 0.2 m): smaller than the 0.8 mm MR
+LEGEND_WIDTH_PX = 90  # the coil-current plot's legend sidebar
 TITLE_KEYS = ("foxglovePanelTitle", "lichtblickPanelTitle")  # Foxglove's and Lichtblick's custom-title key
 
 
@@ -55,10 +56,12 @@ def _series(field: str, label: str, color: str) -> dict[str, Any]:
 
 
 def _plot(title: str, series: list[dict[str, Any]]) -> dict[str, Any]:
-    # the legend above the plot ("top"), names only: a floating one covered a third of the data
-    return _titled({"paths": series, "showLegend": True, "legendDisplay": "top",
-                    "showPlotValuesInLegend": False, "showXAxisLabels": True, "showYAxisLabels": True,
-                    "isSynced": True, "xAxisVal": "timestamp"}, title)
+    """One Plot panel. One series: no legend (the title names it). Several: the legend in a narrow sidebar beside
+    the plot, names only (a floating legend covered a third of the data; one on top left the plot a strip)."""
+    legend = {"showLegend": False} if len(series) == 1 else {
+        "showLegend": True, "legendDisplay": "left", "sidebarDimension": LEGEND_WIDTH_PX}
+    return _titled({"paths": series, **legend, "showPlotValuesInLegend": False, "showXAxisLabels": True,
+                    "showYAxisLabels": True, "isSynced": True, "xAxisVal": "timestamp"}, title)
 
 
 def three_d_config(roi: ROI | None = None) -> dict[str, Any]:
