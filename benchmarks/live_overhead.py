@@ -110,7 +110,7 @@ def _stalled_viewer(url: str, stop: list) -> int:
 
 
 # ----------------------------------------------------------------------------------------------------- rig
-def rig_part(steps: int, episode: int, repeats: int, out_dir: Path) -> dict:
+def rig_part(steps: int, episode: int, repeats: int, out_dir: Path, max_frame_age_s: float = 0.25) -> dict:
     import torch
 
     from microbot.apps.rig import VirtualRigProcess
@@ -124,7 +124,8 @@ def rig_part(steps: int, episode: int, repeats: int, out_dir: Path) -> dict:
     env = None
     results: dict[str, list[dict]] = {v: [] for v in RIG_VARIANTS}
     try:
-        env = open_rig(rig.port, rig.cameras, "auto", config=RealEASConfig(control_period=0.05), seed=0)
+        env = open_rig(rig.port, rig.cameras, "auto", seed=0,
+                       config=RealEASConfig(control_period=0.05, max_frame_age_s=max_frame_age_s))
         policy = make_pid(env)
         for r in range(repeats):
             for variant in RIG_VARIANTS:
@@ -169,7 +170,7 @@ def _rig_variant(env, policy, variant: str, steps: int, episode: int, out: Path,
                 r = env.rollout(n, policy, break_when_any_done=True, callback=on_step)
             except RigSafeStop:  # the starved rig's camera fell behind: the env stopped the coils; go on
                 stops += 1
-                if stops > 5:
+                if stops > 50:
                     raise
                 continue
             log.log(r[..., -1])
@@ -223,6 +224,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=300, help="rig: steps per variant")
     ap.add_argument("--episode", type=int, default=100, help="rig: steps per target")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--max-frame-age", type=float, default=0.25,
+                    help="rig: the oldest camera frame RealEAS accepts, s (raise it where the shared cores starve the "
+                         "virtual rig's cameras)")
     ap.add_argument("--recipe", default="quickstart")
     ap.add_argument("overrides", nargs="*", default=["ppo.total_frames=25600"])
     ap.add_argument("--out", default="/tmp/microbot-live-bench")
@@ -235,7 +239,8 @@ def main() -> None:
         return
     out = {"machine": f"{os.cpu_count()} CPU cores", "load_avg_1min_start": round(os.getloadavg()[0], 2)}
     if a.part in ("both", "rig"):
-        out["rig"] = rig_part(a.steps, a.episode, a.repeats, Path(a.out))
+        out["rig"] = rig_part(a.steps, a.episode, a.repeats, Path(a.out), a.max_frame_age)
+        out["rig_max_frame_age_s"] = a.max_frame_age
     if a.part in ("both", "train"):
         out["train"] = train_part(a.recipe, a.overrides, a.repeats)
     out["load_avg_1min_end"] = round(os.getloadavg()[0], 2)
