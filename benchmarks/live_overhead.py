@@ -11,8 +11,10 @@ variants run one after another in the same process, ``--repeats`` times interlea
 and ``live_stalled`` (a viewer that subscribed and stopped reading). Per step: ``busy`` = deadline -> observation
 ready + the policy and logging after it (what must fit the 50 ms period), and the loop's ``period``; p50/p99 in ms.
 
-Train: the recipe (default ``quickstart``, 10 batches, every batch logged: ``log.mcap_every=1``) trained without
-and with ``--live`` and a client attached, alternating, ``--repeats`` times; frames/s medians (summary.json).
+Train: the recipe (default ``quickstart``, 5 batches, every batch logged: ``log.mcap_every=1``) trained without
+and with ``--live`` and a client attached, alternating, ``--repeats`` times; frames/s medians (summary.json), and
+the share of the wall time the loop spent inside ``RolloutLogger.log`` (``mcap_log_s``), the figure to trust
+where the shared cores' noise exceeds the effect.
 
 A viewer is a separate process (``--client URL``: the test suite's Foxglove WebSocket client, ``tests/live``),
 as Foxglove or Lichtblick would be, so its own work competes for the cores as a real one does, not for our GIL.
@@ -198,6 +200,7 @@ def train_part(recipe: str, overrides: list[str], repeats: int) -> dict:
 
     base = [*overrides, "eval.after_train=false", "log.tensorboard=false", "log.mcap=true", "log.mcap_every=1"]
     got: dict[str, list[float]] = {"mcap": [], "live_client": []}
+    share: dict[str, list[float]] = {"mcap": [], "live_client": []}  # of the wall time inside RolloutLogger.log
     live_stats = None
     for _ in range(repeats):
         for variant in got:
@@ -209,12 +212,14 @@ def train_part(recipe: str, overrides: list[str], repeats: int) -> dict:
                 received = stop_viewer(viewer) if viewer is not None else None
             s = json.loads((run / "summary.json").read_text())
             got[variant].append(s["frames_per_s"])
+            share[variant].append(100 * s["mcap_log_s"] / s["wall_s"])
             if live:
                 live_stats = {**{k: s["live"][k] for k in ("clients_max", "offered", "sent", "dropped")},
                               "viewer_received": received}
-            print(variant, f"{s['frames_per_s']:.0f} frames/s", live_stats if live else "", flush=True)
+            print(variant, f"{s['frames_per_s']:.0f} frames/s, {share[variant][-1]:.2f} % in RolloutLogger.log",
+                  live_stats if live else "", flush=True)
     med = {k: statistics.median(v) for k, v in got.items()}
-    return {"recipe": recipe, "overrides": base, "frames_per_s": got, "median": med,
+    return {"recipe": recipe, "overrides": base, "frames_per_s": got, "median": med, "in_logger_percent": share,
             "live_vs_mcap_percent": 100 * (med["live_client"] / med["mcap"] - 1), "live": live_stats}
 
 
@@ -228,7 +233,7 @@ def main() -> None:
                     help="rig: the oldest camera frame RealEAS accepts, s (raise it where the shared cores starve the "
                          "virtual rig's cameras)")
     ap.add_argument("--recipe", default="quickstart")
-    ap.add_argument("overrides", nargs="*", default=["ppo.total_frames=25600"])
+    ap.add_argument("overrides", nargs="*", default=["ppo.total_frames=12800"])
     ap.add_argument("--out", default="/tmp/microbot-live-bench")
     ap.add_argument("--json", default=None)
     ap.add_argument("--client", help=argparse.SUPPRESS)  # internal: run as the viewer process
@@ -237,6 +242,7 @@ def main() -> None:
     if a.client:
         run_client(a.client, a.stalled)
         return
+    os.environ.setdefault("MICROBOT_LOGS", str(Path(a.out) / "logs"))  # the training runs' folders
     out = {"machine": f"{os.cpu_count()} CPU cores", "load_avg_1min_start": round(os.getloadavg()[0], 2)}
     if a.part in ("both", "rig"):
         out["rig"] = rig_part(a.steps, a.episode, a.repeats, Path(a.out), a.max_frame_age)

@@ -254,3 +254,36 @@ def connect_with_retries(url: str, proc, timeout: float = 300.0) -> FoxgloveClie
             if proc.poll() is not None or time.monotonic() > end:
                 raise
             time.sleep(0.2)
+
+
+@pytest.mark.slow
+def test_the_virtual_rig_streams_its_true_state_and_both_cameras(tmp_path):
+    """``microbot rig virtual --live``: the MR's pose, the currents and both camera views, placed in the display
+    frame by the newest message of each transform topic; no target (the rig has none)."""
+    from microbot.apps.rig import VirtualRigProcess
+
+    port = free_port()
+    with VirtualRigProcess(["--live", f"127.0.0.1:{port}"]) as rig:
+        assert rig.live == f"ws://127.0.0.1:{port}"
+        client = FoxgloveClient(rig.live)
+        try:
+            client.wait(lambda: all(len(client.received(t)) >= 3 for t in
+                                    ("/env0/plot", TOPIC_TF, "/env0/camera/top", "/env0/camera/side")),
+                        timeout=120, what="rig state and camera frames")
+            rig.command("place 0.002 0.001 -0.003")
+            client.wait(lambda: abs(client.decoded("/env0/plot")[-1][1]["mr_pos_m"][0] - 0.002) < 5e-4,
+                        timeout=30, what="the MR where it was placed")
+        finally:
+            client.close()
+    row = client.decoded("/env0/plot")[-1][1]
+    assert {"currents_A", "mr_pos_m", "field_magnitude_mT"} <= set(row) and "distance_mm" not in row
+    (_, scene), = client.decoded(TOPIC_SCENE_STATIC)
+    assert "env0/target" not in {e.id for e in scene.entities} and "env0/mr" in {e.id for e in scene.entities}
+    img = client.decoded("/env0/camera/top")[-1][1]
+    assert img.format == "jpeg" and img.data[:2] == b"\xff\xd8"
+    index = defaultdict(list)
+    for topic in (TOPIC_TF, TOPIC_TF_STATIC):
+        for t, msg in client.decoded(topic):
+            index[topic].append((t, "tf", tuple((tf.child_frame_id, tf.parent_frame_id) for tf in msg.transforms)))
+    index[TOPIC_SCENE_STATIC].append((0, "uses", tuple(e.frame_id for e in scene.entities)))
+    check_seek(index, max(t for t, _ in client.received(TOPIC_TF)), "rig live view")

@@ -298,6 +298,7 @@ class VirtualRigProcess:
             self.close()
             raise
         self.port, self.cameras = info["port"], list(info["cameras"])
+        self.live = info.get("live")  # ws://HOST:PORT with --live
 
     def _readline(self, timeout: float) -> dict:
         if not self._sel.select(timeout):
