@@ -61,11 +61,14 @@ class LiveServer:
     subscriber), ``queue_size`` and ``client_backlog``.
     """
 
-    def __init__(self, address: LiveAddress, *, queue_size: int = QUEUE_SIZE, client_backlog: int = CLIENT_BACKLOG,
-                 name: str = "microbot") -> None:
+    def __init__(self, address: LiveAddress, topics=(), *, queue_size: int = QUEUE_SIZE,
+                 client_backlog: int = CLIENT_BACKLOG, name: str = "microbot") -> None:
+        """``topics``: the channels to open before the server starts. Open every topic known up front here: the
+        SDK may refuse a subscription that arrives right after it advertised a channel created while a client was
+        connected ("subscribe to unknown channel"), and a viewer subscribes as soon as it sees the advertisement."""
         self.address = address
         self.ctx = foxglove.Context()
-        self._channels: dict[str, foxglove.Channel] = {}
+        self._channels: dict[str, foxglove.Channel] = {t: open_channel(t, self.ctx) for t in topics}
         self._static: dict[str, tuple[object, int]] = {}
         self._lock = threading.Lock()
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_size))

@@ -48,12 +48,11 @@ class LiveWorld:
         """``roi`` and ``floor_z`` (m) as the world has them; ``coils`` as ``FieldModel.coil_poses()`` gives them
         (None: the paper EAS's)."""
         self.roi = roi
-        self.server = LiveServer(address)
-        self.start_ns = time.time_ns()
-        self.steps = 0
         topics = [TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, _plot_topic(WORLD),
                   *(camera_topic(WORLD, v) for v in views)]
-        self.server.open(topics)
+        self.server = LiveServer(address, topics)
+        self.start_ns = time.time_ns()
+        self.steps = 0
         t = self.start_ns
         self.server.publish(TOPIC_TF_STATIC, FrameTransforms(transforms=[_tf(DISPLAY_FRAME, env_frame(WORLD), t,
                                                                              (0, 0, 0))]), t, static=True)

@@ -27,11 +27,13 @@ import numpy as np
 from foxglove.messages import CompressedImage, FrameTransform, FrameTransforms, Log, LogLevel, Quaternion, Vector3
 
 import microbot
+from microbot.live_address import check_free
 from microbot.spec import ROI
 
 from . import rows as R
 from . import scene as S
 from .episodes import EpisodeTracker
+from .errors import LoggingError
 from .images import encode_jpeg
 from .live import LiveAddress, LiveServer
 from .schemas import (
@@ -83,6 +85,7 @@ class RecorderConfig:
     jpeg_quality: int = 85
     metadata: dict = field(default_factory=dict)
     live: LiveAddress | None = None  # serve the messages live on this address too
+    cameras: tuple = ()  # camera keys whose live topics open with the others (the rig's)
 
 
 def _tf(parent: str, child: str, ts, xyz, q=S.IDENTITY) -> FrameTransform:
@@ -96,10 +99,13 @@ class Recorder:
 
     def __init__(self, cfg: RecorderConfig) -> None:
         self.cfg = cfg
-        self.live = LiveServer(cfg.live) if cfg.live is not None else None  # first: a taken port leaves no file
+        self.live: LiveServer | None = None  # started at ``setup``, once every topic is known (see LiveServer)
         self.live_stats: dict | None = None
-        if self.live is not None:  # advertised at once: a viewer that connects before the first step sees them
-            self.live.open([TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, TOPIC_LOG, TOPIC_EPISODES])
+        if cfg.live is not None:  # first: a taken port leaves no file
+            try:
+                check_free(cfg.live)
+            except ValueError as e:
+                raise LoggingError(f"cannot start the live view server on {cfg.live}: {e}") from None
         try:
             self.writer = McapWriter(cfg.path, overwrite=cfg.overwrite, resume=cfg.resume,
                                      chunk_size=cfg.chunk_size, max_segment_bytes=cfg.max_segment_bytes)
@@ -129,8 +135,11 @@ class Recorder:
         self.frames = [(env_frame(w), mr_frame(w), target_frame(w)) for w in self.worlds]
         self.plots = [self.writer.plot(w) for w in self.worlds]
         self.tracker = EpisodeTracker(len(self.worlds))
-        if self.live is not None:
-            self.live.open([TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH, *map(plot_topic, self.worlds)])
+        if self.cfg.live is not None and self.live is None:
+            cams = [camera_topic(w, c.removeprefix("pixels_")) for w in self.worlds for c in self.cfg.cameras]
+            self.live = LiveServer(self.cfg.live, [TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, TOPIC_LOG,
+                                                   TOPIC_EPISODES, TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH,
+                                                   *map(plot_topic, self.worlds), *cams])
 
     def set_obstacles(self, per_world: dict, t_ns: int) -> None:
         """Replace the obstacles of the given worlds (dicts in m, see ``scene.obstacle_primitives``) from ``t_ns``."""

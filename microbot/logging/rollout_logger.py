@@ -176,7 +176,7 @@ class RolloutLogger:
             wall_clock=wall, start_ns=self._clock.start_ns, max_segment_bytes=max_segment_bytes,
             chunk_size=int(chunk_size), flush_interval_s=flush_interval_s, image_every=int(image_every),
             jpeg_quality=int(jpeg_quality), metadata={str(k): str(v) for k, v in (metadata or {}).items()},
-            live=live_at)
+            live=live_at, cameras=self.cameras if mode == "rig" else ())
         self.failed: LoggingError | None = None
         self.worlds: list[int] | None = None  # logged world indices, known after the first log()
         self._closed = self._disabled = False
