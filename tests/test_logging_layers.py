@@ -115,7 +115,7 @@ def test_no_observation_key_needed_and_observed_position_logged(tmp_path):
     a, b = (check_file(tmp_path / n).decoded["/env1/plot"] for n in ("obs.mcap", "plain.mcap"))
     for (_, ra), (_, rb) in zip(a, b, strict=True):
         observed = ra.pop("mr_pos_observed_m")
-        assert observed == pytest.approx(np.add(rb["mr_pos_m"], 1e-5 if rb["reward"] is None else -1e-5), abs=1e-9)
+        assert observed == pytest.approx(np.add(rb["mr_pos_m"], 1e-5 if "reward" not in rb else -1e-5), abs=1e-9)
         assert ra == rb
     assert "mr_pos_observed_m" not in b[0][1]
 
@@ -131,7 +131,7 @@ def test_coils_drawn_whatever_the_field_model(tmp_path):
     with RolloutLogger(tmp_path / "paper.mcap") as lg:
         lg.log(synthetic_rollout(1, 2))
     (_, upd), = check_file(tmp_path / "paper.mcap").decoded["/scene/static"]
-    coils_pos = [e.cylinders[0].pose.position for e in upd.entities if "/coil" in e.id]
+    coils_pos = [e.lines[0].pose.position for e in upd.entities if "/coil" in e.id]
     assert np.allclose([(q.x, q.y, q.z) for q in coils_pos], [c["position"] for c in paper])
     assert all(0.05 < np.linalg.norm(c["position"]) < 0.15 for c in paper)  # the EAS's coils, ~83-95 mm out
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from microbot import config
 from microbot.apps.evaluate import OUTPUTS, evaluate
 from microbot.jsonio import strict
+from microbot.live_address import from_cli
 from microbot.recipes import TrainConfig
 from microbot.runs import checkpoint_config, distributed, load_checkpoint, migrate_config, output_dir, source_label
 from microbot.task import resolve_device
@@ -19,6 +20,7 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
+    live = from_cli(args.live) if distributed.is_main() else None
     ck = distributed.on_main(load_checkpoint, args.run)
     cfg = checkpoint_config(ck, args.run)
     if args.overrides:
@@ -28,7 +30,7 @@ def _run(args) -> int:
                               writes=OUTPUTS, overwrite=args.overwrite)
     if distributed.is_main():
         print(f"out: {out}", flush=True)
-    result = evaluate(args.run, cfg=cfg, out=out, device=args.device, figures=not args.no_figures)
+    result = evaluate(args.run, cfg=cfg, out=out, device=args.device, figures=not args.no_figures, live=live)
     brief = {k: v for k, v in result.items() if k not in ("heatmap", "time_to_target")}
     if distributed.is_main():
         print(json.dumps(strict(brief), indent=1))

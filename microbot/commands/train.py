@@ -8,6 +8,7 @@ from pathlib import Path
 from microbot.apps.chain import train_chain
 from microbot.apps.evaluate import evaluate
 from microbot.apps.train import train
+from microbot.live_address import from_cli
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import distributed
 
@@ -23,15 +24,17 @@ def _announce(folder: Path) -> None:
 
 def _run(args) -> int:
     cfg = load_recipe(args.recipe, args.overrides)
+    live = from_cli(args.live) if distributed.is_main() else None
     target = Path(args.resume) if args.resume else (Path(args.run_dir) if args.run_dir else None)
     kwargs = {"run": target, "resume": bool(args.resume), "progress": not args.quiet, "overwrite": args.overwrite,
-              "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}, "on_run_dir": _announce}
+              "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}, "on_run_dir": _announce,
+              "live": live}
     if isinstance(cfg, ChainConfig):
         last, evaluate_after = train_chain(cfg, **kwargs)[-1], True
     else:
         last, evaluate_after = train(cfg, **kwargs), cfg.eval.after_train
     if not args.no_eval and evaluate_after:
-        r = evaluate(last, record=True)  # the training's own evaluation: into the run's record (gathered on rank 0)
+        r = evaluate(last, record=True, live=live)  # the training's own evaluation: its record (gathered on rank 0)
         if distributed.is_main():
             print(f"eval: final distance {r['final_distance_um_mean']:.0f} ± {r['final_distance_um_std']:.0f} µm "
                   f"(n={r['n']}); untrained {r['untrained_final_distance_um_mean']:.0f} µm")

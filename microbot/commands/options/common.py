@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 
 from microbot import folders, preflight
+from microbot.errors import UserError
+from microbot.live_address import LIVE_HELP, parse_address
 
 
 def add_out(parser: argparse.ArgumentParser, writes: str) -> None:
@@ -33,3 +35,18 @@ def check_out_and_device(args: argparse.Namespace) -> None:
     else:
         folders.logs_root()
     preflight.check_device(getattr(args, "device", None))
+
+
+def add_live(parser: argparse.ArgumentParser) -> None:
+    """``--live [HOST:]PORT``: also serve the command's log live (``microbot.logging.live``)."""
+    parser.add_argument("--live", metavar="[HOST:]PORT", help=LIVE_HELP)
+
+
+def check_live(args: argparse.Namespace) -> None:
+    """A ``--live`` address that does not parse is refused before the heavy imports (a taken port is refused when
+    the command starts, ``microbot.live_address.from_cli``)."""
+    if getattr(args, "live", None) is not None:
+        try:
+            parse_address(args.live)
+        except ValueError as e:
+            raise UserError(f"--live: {e}") from None

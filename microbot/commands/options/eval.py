@@ -4,7 +4,14 @@ from __future__ import annotations
 import argparse
 
 from microbot import preflight
-from microbot.commands.options.common import add_device, add_no_figures, add_out, check_out_and_device
+from microbot.commands.options.common import (
+    add_device,
+    add_live,
+    add_no_figures,
+    add_out,
+    check_live,
+    check_out_and_device,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -13,10 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_out(parser, "eval.json, the figures and rollouts/eval.mcap")
     add_device(parser, None)
     add_no_figures(parser, "heatmap_xy.png, time_to_target.png and distance_over_training.png")
+    add_live(parser)
 
 
 def check(args: argparse.Namespace) -> None:
     """The run is there, the overrides name keys of a run's config, ``--out`` may take the results."""
+    check_live(args)
     preflight.check_source(args.run)
     preflight.check_overrides("train", args.overrides)
     check_out_and_device(args)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 
 from microbot import preflight
-from microbot.commands.options.common import add_device, add_out, check_out_and_device
+from microbot.commands.options.common import add_device, add_live, add_out, check_live, check_out_and_device
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,9 +15,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--field-model", default="paper",
                         help="the PID's world (a run uses its own; default: %(default)s)")
     add_device(parser)
+    add_live(parser)
 
 
 def check(args: argparse.Namespace) -> None:
+    check_live(args)
     preflight.check_kind_recipe("trajectory", args.trajectory, args.overrides)
     preflight.check_source(args.policy)
     check_out_and_device(args)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 
 from microbot import preflight
-from microbot.commands.options.common import add_device, add_out, check_out_and_device
+from microbot.commands.options.common import add_device, add_live, add_out, check_live, check_out_and_device
 from microbot.errors import UserError
 
 
@@ -17,9 +17,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device(parser)
     parser.add_argument("--write-scenes", action="store_true",
                         help="regenerate assets/scenes/*.xml from their .yaml descriptions (into --out if given)")
+    add_live(parser)
 
 
 def check(args: argparse.Namespace) -> None:
+    check_live(args)
     if args.write_scenes:
         return
     if not args.recipe:

@@ -5,6 +5,7 @@ import argparse
 from pathlib import Path
 
 from microbot import folders, preflight
+from microbot.commands.options.common import add_live, check_live
 from microbot.errors import RunDirError
 
 
@@ -16,10 +17,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace the run already in --run-dir")
     parser.add_argument("--no-eval", action="store_true", help="skip the evaluation after training")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_live(parser)
 
 
 def check(args: argparse.Namespace) -> None:
     """The recipe and the overrides' keys, and the run folder (values are checked by the config classes)."""
+    check_live(args)
     chain = preflight.check_train_recipe(args.recipe, args.overrides)
     target = Path(args.resume or args.run_dir) if (args.resume or args.run_dir) else None
     if not chain:
