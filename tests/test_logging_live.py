@@ -234,7 +234,9 @@ def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
             client.close()
     assert proc.returncode == 0, err[-2000:]
     assert f"live view: ws://127.0.0.1:{port}" in err
-    summary = json.loads(out)
+    first, rest = out.split("\n", 1)
+    assert first == f"out: {tmp_path}"  # every command prints its output folder first
+    summary = json.loads(rest)
     assert summary["live"]["sent"] > 0 and summary["live"]["dropped"] == 0
     rep = check_file(tmp_path / "traj_scurve.mcap")  # strict schemas, every frame placed at every seek time
     texts = [m.message for _, m in rep.decoded["/log"]]
