@@ -1,11 +1,12 @@
-"""JSON results as strict JSON (a non-finite number is written as null), written atomically."""
+"""JSON results as strict JSON (a non-finite number is written as null), written atomically (``microbot.atomic``)."""
 from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
+
+from microbot import atomic
 
 
 def strict(obj: Any) -> Any:
@@ -20,12 +21,9 @@ def strict(obj: Any) -> Any:
 
 
 def write_json(path: Path, obj: Any) -> None:
-    """Write ``obj`` as strict JSON to ``path`` (via a temporary file and a rename: never half-written)."""
-    path = Path(path)
-    text = json.dumps(strict(obj), indent=1, allow_nan=False)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    """Write ``obj`` as strict JSON to ``path`` (via a temporary file and a rename: never half-written; a failed write
+    is a ``WriteError`` naming the file and the cause, and leaves the old file as it was)."""
+    atomic.write_text(path, json.dumps(strict(obj), indent=1, allow_nan=False))
 
 
 def read_json(path: Path) -> Any | None:

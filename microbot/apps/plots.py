@@ -2,9 +2,12 @@
 as the axis labels say; error scales that span decades are logarithmic."""
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import torch
+
+from microbot import atomic
 
 HEIGHT_LABELS_MM = (-2.5, 0.0, 2.5)
 
@@ -18,6 +21,14 @@ def _pyplot():
     return plt
 
 
+def _save(fig, path: Path, **kwargs) -> None:
+    """``fig`` as a PNG (or ``path``'s format) drawn in memory, then written atomically (``microbot.atomic``): a full
+    disk leaves the previous figure, not half of a new one, and is a ``WriteError`` naming the file."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", **kwargs)
+    atomic.write_bytes(path, buffer.getvalue())
+
+
 def evaluation(out: Path, history: list, heat: torch.Tensor | None, ttt: dict, untrained_um: float) -> None:
     """``distance_over_training.png``, ``heatmap_xy.png`` (log colour scale) and ``time_to_target.png``."""
     plt = _pyplot()
@@ -27,14 +38,14 @@ def evaluation(out: Path, history: list, heat: torch.Tensor | None, ttt: dict, u
         ax.plot(f, [h["final_distance_um"] for h in history], label="training episodes (stochastic)")
         ax.axhline(untrained_um, color="grey", ls="--", label="untrained (eval targets)")
         ax.set_xlabel("frames"), ax.set_ylabel("final distance (µm)"), ax.set_yscale("log"), ax.legend()
-        fig.tight_layout(), fig.savefig(out / "distance_over_training.png", dpi=120), plt.close(fig)
+        fig.tight_layout(), _save(fig, out / "distance_over_training.png", dpi=120), plt.close(fig)
     if heat is not None:
         heatmap(out / "heatmap_xy.png", heat * 1e6)
     fig, ax = plt.subplots(figsize=(5, 3.2))
     m, s = torch.tensor(ttt["curve_mean_um"]), torch.tensor(ttt["curve_std_um"])
     ax.plot(ttt["t_s"], m), ax.fill_between(ttt["t_s"], (m - s).clamp_min(1), m + s, alpha=0.3)
     ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (µm)"), ax.set_yscale("log")
-    ax.set_title("4 mm target"), fig.tight_layout(), fig.savefig(out / "time_to_target.png", dpi=120), plt.close(fig)
+    ax.set_title("4 mm target"), fig.tight_layout(), _save(fig, out / "time_to_target.png", dpi=120), plt.close(fig)
 
 
 def heatmap(path: Path, heat_um: torch.Tensor, title: str | None = None, paper_um: float | None = None) -> None:
@@ -54,7 +65,7 @@ def heatmap(path: Path, heat_um: torch.Tensor, title: str | None = None, paper_u
     if paper_um is not None:
         text += f"; paper {paper_um:g} µm"
     fig.suptitle(f"{title + ': ' if title else ''}{text}")
-    fig.savefig(path, dpi=120), plt.close(fig)
+    _save(fig, path, dpi=120), plt.close(fig)
 
 
 def compare(out: Path, result: dict) -> None:
@@ -69,14 +80,14 @@ def compare(out: Path, result: dict) -> None:
         ax.fill_between(t, ((m - s) / 1e3).clamp_min(0), (m + s) / 1e3, color=colour, alpha=0.25)
     ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (mm)")
     ax.set_title(f"{result['rise']['distance_mm']:g} mm target, n = {result['n']}"), ax.legend()
-    fig.tight_layout(), fig.savefig(out / "compare_rise.png", dpi=120), plt.close(fig)
+    fig.tight_layout(), _save(fig, out / "compare_rise.png", dpi=120), plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(3.6, 3.2))
     names = result["controllers"]
     ax.boxplot([result["min_distance"][k]["values_um"] for k in names], showmeans=True)
     ax.set_xticks(range(1, len(names) + 1), [n.upper() for n in names])
     ax.set_yscale("log"), ax.set_ylabel("minimum distance (µm)"), ax.set_title("random targets")
-    fig.tight_layout(), fig.savefig(out / "compare_min_distance.png", dpi=120), plt.close(fig)
+    fig.tight_layout(), _save(fig, out / "compare_min_distance.png", dpi=120), plt.close(fig)
 
 
 def robustness(path: Path, result: dict) -> None:
@@ -89,7 +100,7 @@ def robustness(path: Path, result: dict) -> None:
     ax.set_xlabel("test parameter / training nominal"), ax.set_ylabel("mean final error (µm)"), ax.set_yscale("log")
     ax.set_title(f"robustness to parameter mismatch (n={result['n']})")
     ax.legend(fontsize=8)
-    fig.tight_layout(), fig.savefig(path), plt.close(fig)
+    fig.tight_layout(), _save(fig, path), plt.close(fig)
 
 
 def training_curve(path: Path, hist: list[tuple[int, float, str]], title: str) -> None:
@@ -101,7 +112,7 @@ def training_curve(path: Path, hist: list[tuple[int, float, str]], title: str) -
         if pts:
             ax.plot(*zip(*pts), label=stage)
     ax.set_xlabel("frames (stages one after another)"), ax.set_ylabel("final distance (µm)"), ax.set_yscale("log")
-    ax.set_title(title), ax.legend(fontsize=7), fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    ax.set_title(title), ax.legend(fontsize=7), fig.tight_layout(), _save(fig, path, dpi=120), plt.close(fig)
 
 
 def trajectory(path: Path, waypoints_m, positions_m, title: str) -> None:
@@ -112,7 +123,7 @@ def trajectory(path: Path, waypoints_m, positions_m, title: str) -> None:
         ax.plot(waypoints_m[:, i] * 1e3, waypoints_m[:, j] * 1e3, "o", ms=3, color="0.6", label="waypoints")
         ax.plot(positions_m[:, i] * 1e3, positions_m[:, j] * 1e3, lw=1, label="MR")
         ax.set_xlabel("x (mm)"), ax.set_ylabel(f"{lab} (mm)"), ax.set_aspect("equal", adjustable="datalim")
-    axes[0].legend(fontsize=7), fig.suptitle(title), fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    axes[0].legend(fontsize=7), fig.suptitle(title), fig.tight_layout(), _save(fig, path, dpi=120), plt.close(fig)
 
 
 def navigation(path: Path, path_mm, positions_mm, title: str, obstacles_mm=None) -> None:
@@ -125,7 +136,7 @@ def navigation(path: Path, path_mm, positions_mm, title: str, obstacles_mm=None)
     ax.plot(positions_mm[:, 0], positions_mm[:, 1], lw=1, label="MR")
     ax.set_xlim(-10, 10), ax.set_ylim(-10, 10), ax.set_aspect("equal")
     ax.set_xlabel("x (mm)"), ax.set_ylabel("y (mm)"), ax.set_title(title, fontsize=9), ax.legend(fontsize=7)
-    fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    fig.tight_layout(), _save(fig, path, dpi=120), plt.close(fig)
 
 
 def bars(path: Path, labels: list[str], values: list[float], ylabel: str, title: str) -> None:
@@ -135,5 +146,5 @@ def bars(path: Path, labels: list[str], values: list[float], ylabel: str, title:
     ax.bar(labels, values, color=["tab:blue", "tab:orange", "tab:green"][: len(values)])
     if min(values) > 0 and max(values) / min(values) > 10:
         ax.set_yscale("log")
-    ax.set_ylabel(ylabel), ax.set_title(title, fontsize=9), fig.tight_layout(), fig.savefig(path, dpi=120)
+    ax.set_ylabel(ylabel), ax.set_title(title, fontsize=9), fig.tight_layout(), _save(fig, path, dpi=120)
     plt.close(fig)

@@ -3,7 +3,8 @@
 Each sub-command is a module of this package with ``add_arguments(parser)`` and ``run(args) -> int``; a module is
 imported only when its command runs, so ``microbot --help`` stays fast and a machine without the optional packages
 (OpenCV, pyserial, matplotlib) can still run the others. A user's error (a bad recipe, a missing checkpoint, a
-device that is not there) is one line on stderr and exit status 2; training stopped by a signal exits 128 + signal.
+device that is not there) is one line on stderr and exit status 2; a failed write (a full disk) 74; training stopped
+by a signal exits 128 + signal.
 Under ``torchrun`` (several processes) only the commands in ``SPREAD`` run, in one process group
 (``microbot.runs.distributed.session``); the others refuse, as every process would do the same work.
 """
@@ -66,4 +67,4 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except UserError as e:
         print(f"microbot {name}: {e}", file=sys.stderr)
-        return 128 + e.signum if hasattr(e, "signum") else 2
+        return 128 + e.signum if hasattr(e, "signum") else e.exit_status

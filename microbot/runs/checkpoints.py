@@ -8,14 +8,14 @@ checkpoint with ``actor``, ``config`` and ``state`` only.
 """
 from __future__ import annotations
 
-import os
+import io
 import pickle
 import zipfile
 from pathlib import Path
 
 import torch
 
-from microbot import config
+from microbot import atomic, config
 from microbot.errors import CheckpointError, ConfigError
 from microbot.recipes import TrainConfig
 from microbot.runs import zoo
@@ -26,11 +26,16 @@ _OLD_OBS_KEYS = ("obs_extension", "obs_history", "obs_velocity_scale", "obs_targ
 
 
 def save_atomic(obj: dict, path: Path) -> None:
-    """torch.save to a temporary file, then rename: a crash never leaves a half-written checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    """torch.save into memory, then ``microbot.atomic.write_bytes``: a crash or a full disk never leaves a
+    half-written checkpoint, and the last complete one stays. ``path``'s folder is created, its parent is not (a run
+    folder that vanished is a ``WriteError``, not a new folder on another disk)."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)  # serialised before the disk is touched: a failed write is a plain OSError, with errno
+    try:
+        path.parent.mkdir(exist_ok=True)
+    except OSError as e:
+        raise atomic.write_error(path, e) from None
+    atomic.write_bytes(path, buffer.getvalue())
 
 
 def checkpoint_file(path_or_run: str | Path) -> Path:
