@@ -10,9 +10,9 @@ from dataclasses import replace
 from pathlib import Path
 
 from microbot.apps.train import train
-from microbot.errors import RunDirError
+from microbot.errors import RunDirError, WriteError
 from microbot.recipes import ChainConfig, stage_configs
-from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir
+from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir, space
 
 
 def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
@@ -32,8 +32,12 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
         if previous is not None:
             cfg = replace(cfg, init_from=str(previous / "checkpoints" / "final.pt"))
         if again is not None:
-            train(cfg, run=stage_dir, resume=again, progress=progress, overwrite=overwrite and not again,
-                  origin=origin or {"recipe": chain.name, "overrides": None})
+            fresh = (overwrite or resume) and not again  # resumed, a stage without a checkpoint starts again
+            try:
+                train(cfg, run=stage_dir, resume=again, progress=progress, overwrite=fresh,
+                      origin=origin or {"recipe": chain.name, "overrides": None})
+            except WriteError as e:  # the chain folder is what --resume continues
+                raise e.but(hint=space.resume_hint(stage_dir, chain=root)) from None
         runs.append(stage_dir)
         previous = stage_dir
     return runs

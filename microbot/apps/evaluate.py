@@ -26,7 +26,7 @@ from microbot.curriculum import FixedTargets, StageConfig
 from microbot.jsonio import read_json, write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import TrainConfig
-from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir
+from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir, space
 from microbot.task import build_env, eval_stage, evaluation_config, resolve_device
 
 HEIGHTS = (-0.0025, 0.0, 0.0025)  # m, the heat map's three planes
@@ -114,6 +114,7 @@ def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, step
             "reach_fraction": float((~reach.isnan()).float().mean())}
 
 
+@space.tells_failed_writes("free space, then evaluate again (microbot eval {0})")
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
              device: str | None = None, figures: bool = True) -> dict:
     """Evaluate a run folder or checkpoint; writes eval.json (+ figures) and returns its content (on every rank)."""

@@ -12,12 +12,16 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from microbot import atomic
 from microbot.apps.repro_base import SCALES, Context
 from microbot.apps.repro_items import ITEMS, RUNS
+from microbot.errors import RunDirError
 from microbot.jsonio import read_json, write_json
-from microbot.runs import distributed
+from microbot.runs import distributed, space
 
 
+@space.tells_failed_writes("free space, then run the same command again: it goes on from the items and runs that "
+                           "are finished")
 def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list[str] | None = None,
               runs: Path | None = None, device: str = "cpu", force: bool = False,
               log: Callable[[str], None] = print, seeds: list[int] | None = None,
@@ -42,7 +46,10 @@ def reproduce(scale: str = "smoke", out: Path = Path("reproduction"), only: list
         f" --seeds {' '.join(map(str, seeds))}" if seeds is not None else "")
     ctx = Context(sizes, out, Path(runs) if runs else out / "runs", device, log, zoo=zoo_dir, flags=flags)
     for d in (out / "items", ctx.figures, ctx.mcap, ctx.runs):
-        d.mkdir(parents=True, exist_ok=True)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RunDirError(f"cannot create the output folder {d}: {atomic.reason(e, d)}") from None
     todo = [name for name in ITEMS if not (only and name not in only)]
     if distributed.world_size() > 1:
         left = distributed.on_main(lambda: [n for n in todo if force or not (out / "items" / f"{n}.json").is_file()])
@@ -100,5 +107,5 @@ def write_report(out: Path, scale: str) -> Path:
     lines += [f"![{Path(f).stem}](figures/{Path(f).name})" for f in figures]
     lines += ["", "## Wall time per item (s)", "", json.dumps(seconds)]
     path = out / "report.md"
-    path.write_text("\n".join(lines) + "\n")
+    atomic.write_text(path, "\n".join(lines) + "\n")
     return path

@@ -8,6 +8,9 @@ Nothing is written before the config, the run folder, ``--resume`` and ``init_fr
 SIGINT (Ctrl-C, ``timeout``, a scheduler's preemption) the current batch finishes, a checkpoint, the MCAP index and
 ``summary.json`` are written, and :class:`Interrupted` is raised; ``--resume`` continues exactly there. A
 non-finite loss or weight stops training (:class:`TrainingDiverged`) without overwriting the last good checkpoint.
+A write that fails (a full disk, a read-only or vanished folder) stops training with one
+``WriteError`` that names the file, the cause, the last complete checkpoint kept and the ``--resume`` that continues
+from it; every file is written whole or not at all (``microbot.atomic``).
 
 Under ``torchrun`` (``microbot.runs.distributed``) each of N ranks simulates ``env.num_worlds / N`` worlds on its own
 device with the seed ``seed + rank``, and each minibatch is N shards of ``ppo.minibatch_size / N`` frames, one per
@@ -31,7 +34,8 @@ import torch
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from microbot import config
+from microbot import atomic, config
+from microbot.apps.scalars import Scalars
 from microbot.control.ppo import (
     annealed_lr,
     learn,
@@ -43,7 +47,7 @@ from microbot.control.ppo import (
     make_update,
     set_lr,
 )
-from microbot.errors import ConfigError, UserError
+from microbot.errors import ConfigError, UserError, WriteError
 from microbot.jsonio import read_json, write_json
 from microbot.logging import LoggingError, RolloutLogger
 from microbot.recipes import TrainConfig
@@ -55,6 +59,7 @@ from microbot.runs import (
     prepare_run_dir,
     provenance,
     save_atomic,
+    space,
 )
 from microbot.task import build_env, resolve_device
 
@@ -88,6 +93,8 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
         origin = origin or {"recipe": cfg.name, "overrides": None}
         now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
         return _train(cfg, device, run, start, progress, now)
+    except (WriteError, LoggingError) as e:  # a full disk, a read-only or vanished folder: one line, what is kept
+        raise space.as_write_error(e).but(kept=space.kept(run), hint=space.resume_hint(run)) from None
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
 
@@ -106,7 +113,10 @@ def _check_ranks(cfg: TrainConfig) -> None:
 def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, device: torch.device):
     """The checks, then the run folder (rank 0 only): ``(start, run)``."""
     start = _check_start(cfg, run, resume, device)  # before anything is written
-    return start, prepare_run_dir(run, cfg.name, resume=resume, overwrite=overwrite)
+    run = prepare_run_dir(run, cfg.name, resume=resume, overwrite=overwrite)
+    if resume:
+        space.remove_temporaries(run)  # a killed process's half-written files
+    return start, run
 
 
 def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.device) -> dict:
@@ -161,7 +171,7 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
     torch.manual_seed(seed)
     env = build_env(cfg, device, num_worlds=cfg.env.num_worlds // ranks, seed=seed)
     if main:
-        (run / "config.yaml").write_text(config.to_yaml(cfg))
+        atomic.write_text(run / "config.yaml", config.to_yaml(cfg))
     n_obs = cfg.env.obs.width
     actor, critic = make_actor(cfg.ppo, device, n_obs), make_critic(cfg.ppo, device, n_obs)
     loss_fn, gae = make_loss(actor, critic, cfg.ppo, normalize_advantage=ranks == 1)  # else: learn, across ranks
@@ -194,6 +204,8 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
     tb = _tensorboard(cfg, run) if main else None
     mcap = _mcap_logger(cfg, run, env, resume="resume" in start) if main else None
     stopped = 0
+    closers = [mcap.close if mcap is not None else None, tb.close if tb is not None else None,
+               (lambda: _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped))) if main else None]
     try:
         with _stop_on_signals() as flag:
             _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag)
@@ -202,17 +214,28 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         checkpoint("latest.pt")
         if not stopped:
             checkpoint("final.pt")
-    finally:
-        if mcap is not None:
-            mcap.close()
-        if tb is not None:
-            tb.close()
-        if main:
-            _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped))
+    except BaseException:
+        _close_all(closers, quiet=True)  # the first failure is the one to tell: a full disk fails these again
+        raise
+    _close_all(closers, quiet=False)
     if stopped:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
                           f"continue with --resume {run}", stopped)
     return run
+
+
+def _close_all(closers: list, quiet: bool) -> None:
+    """Call every closer (the MCAP log, the scalars, the summary), each even if one before it failed; then raise
+    the first failure, unless ``quiet`` (another error is on its way)."""
+    first = None
+    for close in closers:
+        try:
+            if close is not None:
+                close()
+        except Exception as e:
+            first = first or e
+    if first is not None and not quiet:
+        raise first
 
 
 def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag) -> None:
@@ -300,15 +323,15 @@ def _log_scalars(tb, row: dict, frames: int) -> None:
             tb.add_scalar(f"train/{k}", v, frames)
 
 
-def _tensorboard(cfg: TrainConfig, run: Path):
+def _tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
     if not cfg.log.tensorboard:
         return None
     try:
-        from torch.utils.tensorboard import SummaryWriter  # optional: tensorboard may be absent
+        import torch.utils.tensorboard  # noqa: F401 - optional: tensorboard may be absent
     except ImportError:
         warnings.warn("tensorboard is not installed: no TensorBoard scalars", stacklevel=2)
         return None
-    return SummaryWriter(str(run / "tb"))
+    return Scalars(run / "tb", required=cfg.log.required)
 
 
 def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool):

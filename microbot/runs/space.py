@@ -1,0 +1,75 @@
+"""A run folder after a failed write (a full disk, a read-only or vanished folder): what it keeps, how to go on,
+and the temporary files a killed process left behind.
+
+Every file of a run is written whole or not at all (``microbot.atomic``), so after a failure the folder holds the
+last complete checkpoint and every file finished before; :func:`kept` says which, read back from the disk.
+"""
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+from typing import TypeVar
+
+from microbot.atomic import TMP_SUFFIX
+from microbot.errors import CheckpointError, WriteError
+from microbot.logging import LoggingError
+from microbot.runs.checkpoints import load_checkpoint
+
+F = TypeVar("F", bound=Callable)
+
+
+def kept(run: Path) -> str:
+    """``kept <run>/checkpoints/latest.pt (12800 frames) and every finished file``, checked by reading the checkpoint
+    back; or that no checkpoint was complete yet."""
+    latest = Path(run) / "checkpoints" / "latest.pt"
+    if not latest.is_file():
+        return "no checkpoint was complete yet"
+    try:
+        frames = load_checkpoint(latest)["state"]["frames"]
+    except (CheckpointError, KeyError, TypeError, OSError):
+        return f"{latest} is not readable"
+    return f"kept {latest} ({frames} frames) and every finished file"
+
+
+def resume_hint(run: Path, chain: Path | None = None) -> str:
+    """How to go on once there is space: ``--resume`` of the run (of its ``chain`` folder: a chain resumes its
+    first unfinished stage), or, without a checkpoint, start again."""
+    if chain is not None:
+        return f"free space, then continue with --resume {chain}"
+    if (Path(run) / "checkpoints" / "latest.pt").is_file():
+        return f"free space, then continue with --resume {run}"
+    return f"free space, then start again (--overwrite for --run-dir {run}: it holds no checkpoint to resume)"
+
+
+def remove_temporaries(run: Path) -> list[Path]:
+    """Remove the ``*.tmp`` files of ``microbot.atomic`` that a killed process left in ``run`` (its checkpoints and
+    results, not its logs); returns them. Called before a run continues, so the folder holds finished files only."""
+    run = Path(run)
+    found = [p for folder in (run, run / "checkpoints") if folder.is_dir()
+             for p in folder.glob(f"*{TMP_SUFFIX}") if p.is_file()]
+    for p in found:
+        p.unlink(missing_ok=True)
+    return found
+
+
+def as_write_error(e: WriteError | LoggingError) -> WriteError:
+    """A failed write of a file (``WriteError``) or of the MCAP log (``LoggingError``, which names its file and
+    cause) as a ``WriteError``."""
+    return e if isinstance(e, WriteError) else WriteError(str(e))
+
+
+def tells_failed_writes(hint: str, kept: str = "every file finished before is kept") -> Callable[[F], F]:
+    """Decorate an app's entry point: a failed write in it ends as one ``WriteError`` saying what is kept (unless
+    a deeper caller said it already, e.g. a training run's checkpoint) and ``hint``, how to go on (``{0}`` is
+    replaced by the call's first argument)."""
+    def decorate(fn: F) -> F:
+        @functools.wraps(fn)
+        def wrapped(*args, **kwargs):
+            try:
+                return fn(*args, **kwargs)
+            except (WriteError, LoggingError) as e:
+                failed = as_write_error(e)
+                raise failed.but(kept=failed.kept or kept, hint=hint.format(*args)) from None
+        return wrapped
+    return decorate
