@@ -27,10 +27,11 @@ from microbot.jsonio import read_json, write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import TrainConfig
 from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir, space
-from microbot.task import build_env, eval_stage, evaluation_config, resolve_device
+from microbot.task import build_env, eval_stage, evaluation_config, memory, resolve_device
 
 HEIGHTS = (-0.0025, 0.0, 0.0025)  # m, the heat map's three planes
 SEED_STRIDE = 10007  # rank r evaluates with seed + SEED_STRIDE * r
+TTT_STEPS = 60  # steps of the time-to-target episodes
 
 
 def rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, seed: int, device,
@@ -101,7 +102,7 @@ def first_time_below(d: torch.Tensor, threshold: torch.Tensor | float, t: torch.
     return torch.where(hit.any(1), t[idx], torch.full((d.shape[0],), float("nan")))
 
 
-def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, steps: int = 60) -> dict:
+def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, steps: int = TTT_STEPS) -> dict:
     stage = replace(eval_stage(cfg), target="fixed_distance", target_distance=distance, max_steps=steps)
     r = spread_rollout(cfg, actor, stage, cfg.eval.n, steps, cfg.eval.seed + 7, device)
     d = _gathered(r, lambda r: r["next", "distance"][..., 0], (steps,)).cpu()  # (n, steps)
@@ -121,6 +122,7 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     ck = distributed.on_main(load_checkpoint, run_or_checkpoint)
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
     dev = distributed.rank_device(resolve_device(device or cfg.env.device))
+    memory.check_evaluation(cfg, dev, max(distributed.share(cfg.eval.n)[1], 1), max(cfg.eval.steps, TTT_STEPS))
     out = distributed.on_main(output_dir, run_or_checkpoint, out, "eval")
     actor = actor_from(cfg, ck["actor"], dev)
     torch.manual_seed(cfg.seed)

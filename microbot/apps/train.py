@@ -8,7 +8,8 @@ Nothing is written before the config, the run folder, ``--resume`` and ``init_fr
 SIGINT (Ctrl-C, ``timeout``, a scheduler's preemption) the current batch finishes, a checkpoint, the MCAP index and
 ``summary.json`` are written, and :class:`Interrupted` is raised; ``--resume`` continues exactly there. A
 non-finite loss or weight stops training (:class:`TrainingDiverged`) without overwriting the last good checkpoint.
-A write that fails (a full disk, a read-only or vanished folder) stops training with one
+A run that would not fit in the device's memory is refused before anything is allocated or written
+(``microbot.task.memory``). A write that fails (a full disk, a read-only or vanished folder) stops training with one
 ``WriteError`` that names the file, the cause, the last complete checkpoint kept and the ``--resume`` that continues
 from it; every file is written whole or not at all (``microbot.atomic``).
 
@@ -61,7 +62,7 @@ from microbot.runs import (
     save_atomic,
     space,
 )
-from microbot.task import build_env, resolve_device
+from microbot.task import build_env, memory, resolve_device
 
 
 class Interrupted(UserError):
@@ -83,6 +84,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     goes into summary.json's provenance (``microbot.runs.provenance``)."""
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
+    memory.check_training(cfg, device)  # before anything is allocated or written
     # checkpoints travel from rank 0 to the others as CPU tensors; one process maps them onto its device at once
     where = device if distributed.world_size() == 1 else torch.device("cpu")
     start, run = distributed.on_main(_start, cfg, run, resume, overwrite, where)

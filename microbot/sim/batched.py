@@ -21,6 +21,9 @@ from microbot.sim import kernels
 from microbot.sim.config import SimConfig
 from microbot.sim.flow import DuctFlow
 
+# MuJoCo-Warp's per-world buffers: contacts and constraint rows (microbot.task.memory sizes the worlds with them)
+NCONMAX, NJMAX = 16, 64
+
 
 def _warp_device(device: torch.device) -> str:
     return "cpu" if device.type == "cpu" else f"cuda:{device.index or 0}"
@@ -144,7 +147,7 @@ class BatchedSim:
         W, mr = self.num_worlds, self.cfg.mr
         self.mjw = mjw
         self.m = mjw.put_model(self.mjm, batch_sizes={"dof_damping": W, "geom_friction": W})
-        self.d = mjw.put_data(self.mjm, mujoco.MjData(self.mjm), nworld=W, nconmax=16, njmax=64)  # per world
+        self.d = mjw.put_data(self.mjm, mujoco.MjData(self.mjm), nworld=W, nconmax=NCONMAX, njmax=NJMAX)
         t = wp.to_torch  # zero-copy views
         self.qpos, self.qvel = t(self.d.qpos), t(self.d.qvel)
         self.xfrc = t(self.d.xfrc_applied)

@@ -1,0 +1,256 @@
+"""The memory a run needs, estimated from its config before anything is allocated, against what the device has.
+
+The estimate (bytes) is a sum of named parts, each ``fixed + per_world * num_worlds``:
+
+- ``sim``: MuJoCo-Warp's model and data of every world (measured on one and two worlds of the scene,
+  ``microbot.sim.footprint``), the solver's scratch arrays of a step (``SIM_SCRATCH`` times the data: freed after
+  each step on the CPU, held by the captured CUDA graph on a GPU), and the env's own per-world tensors and step
+  tensordicts (``ENV_FRAMES`` frames a world);
+- ``field grid``: the baked table, nodes x 12 x coils float32 (while it is baked, in float64 rows and their
+  concatenation: ``GRID_COPIES`` tables on the host; one on a GPU);
+- ``rollout buffer``: ``rollout_steps x num_worlds`` frames of every key of the spec (:func:`frame_bytes`), held
+  ``ROLLOUT_COPIES`` times (the collector's buffer and the batch the learner reads, with GAE's keys);
+- ``learner``: GAE's value pass over every frame of the batch, its root and next observations at once (at the
+  widest layer of the critic: its input, its linear and its ReLU output), and one minibatch through the actor and
+  critic, forward and backward;
+- ``runtime``: what does not grow with the worlds (the networks, Adam, loaded kernels, allocator slack):
+  ``RUNTIME_BYTES`` for the device type.
+
+The factors were measured against the peak resident memory of training runs on the CPU (``benchmarks/memory.py``,
+BENCHMARKS.md); on a GPU they are not measured (no GPU was at hand), the GPU runtime allowance is a guess, and
+the check compares with the free memory CUDA reports. Above what is available, :func:`check_training` refuses with
+one line: the estimate, what is there, and the largest ``env.num_worlds`` that fits. ``MICROBOT_MEMORY_CHECK=off``
+skips the check (for an estimate that is wrong on some machine: please report it).
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from microbot import spec as S
+from microbot.errors import UserError
+from microbot.recipes import TrainConfig
+from microbot.runs import distributed
+from microbot.sim import footprint
+
+CHECK_ENV = "MICROBOT_MEMORY_CHECK"
+F32 = 4  # bytes
+SIM_SCRATCH = {"cpu": 0.0, "cuda": 1.0}  # the solver's scratch arrays held at once, in units of the worlds' data
+ENV_FRAMES = 4  # the env's per-world tensors and its step tensordicts, in frames (root and next)
+GRID_COPIES = {"cpu": 5, "cuda": 1}  # tables of the field grid held at once
+ROLLOUT_COPIES = 2
+RUNTIME_BYTES = {"cpu": 200 * 2**20, "cuda": 768 * 2**20}
+# keys the stage's transforms and the collector add to every frame: step_count (int64), episode_reward (float32);
+# the policy's loc, scale and action (8 float32 each) and action_log_prob; the collector's traj_ids (int64)
+TRANSFORM_BYTES = 8 + F32
+POLICY_BYTES = 3 * S.NUM_COILS * F32 + F32
+COLLECTOR_BYTES = 8
+GAE_BYTES = 4 * F32  # state_value, next state_value, advantage, value_target
+
+
+class MemoryRefused(UserError):
+    """A run would not fit in the device's memory (the message gives the estimate, what is available and the
+    largest ``env.num_worlds`` that fits); nothing was allocated or written."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Bytes a run of ``num_worlds`` worlds needs: ``parts`` maps a name to ``(fixed, per_world)`` bytes."""
+
+    num_worlds: int
+    parts: dict[str, tuple[int, int]]
+
+    @property
+    def fixed(self) -> int:
+        return sum(f for f, _ in self.parts.values())
+
+    @property
+    def per_world(self) -> int:
+        return sum(w for _, w in self.parts.values())
+
+    @property
+    def total(self) -> int:
+        """Bytes at ``num_worlds``."""
+        return self.fixed + self.per_world * self.num_worlds
+
+    def part(self, name: str) -> int:
+        """Bytes of one part at ``num_worlds``."""
+        f, w = self.parts[name]
+        return f + w * self.num_worlds
+
+
+
+def spec_bytes(spec) -> int:
+    """Bytes of one element of a TorchRL spec (every leaf of a Composite)."""
+    leaves = spec.values(True, True) if hasattr(spec, "values") else [spec]
+    return sum(int(torch.Size(leaf.shape).numel()) * torch.empty((), dtype=leaf.dtype).element_size()
+               for leaf in leaves)
+
+
+def frame_bytes(obs_width: int) -> int:
+    """Bytes of one frame of a training batch: the env's keys and the policy's ``observation`` (``obs_width``
+    floats) at the step and in ``next``, the reward, the transforms', the policy's and the collector's keys."""
+    one = torch.Size([])
+    side = (spec_bytes(S.observation_spec(one, "cpu")) + spec_bytes(S.done_spec(one, "cpu")) + obs_width * F32
+            + TRANSFORM_BYTES)
+    return 2 * side + spec_bytes(S.reward_spec(one, "cpu")) + POLICY_BYTES + COLLECTOR_BYTES
+
+
+def _widest_step(layers: list[int]) -> int:
+    """Floats a frame holds at once in a forward pass without gradients (the largest over the layers of its input,
+    its linear output and its ReLU output), ``layers`` being the widths from the input to the output."""
+    return max(a + 2 * b for a, b in zip(layers, layers[1:]))
+
+
+def estimate(cfg: TrainConfig, device_type: str, num_worlds: int | None = None, steps: int | None = None,
+             learner: bool = True, minibatch: int | None = None) -> Estimate:
+    """The memory (bytes) a run of ``cfg`` needs on a ``device_type`` (``cpu`` or ``cuda``) device with
+    ``num_worlds`` worlds (default ``env.num_worlds``) and ``steps`` frames a world per batch (default
+    ``ppo.rollout_steps``); ``learner=False`` for an evaluation (rollouts only); ``minibatch`` frames (default
+    ``ppo.minibatch_size``)."""
+    env, ppo = cfg.env, cfg.ppo
+    worlds = env.num_worlds if num_worlds is None else num_worlds
+    steps = ppo.rollout_steps if steps is None else steps
+    width = env.obs.width
+    frame = frame_bytes(width)
+    sim_fixed, sim_world = footprint.world_bytes(env.scene_file)
+    grid = footprint.grid_nodes(env.scene_file, env.grid_spacing, env.grid_margin) * 12 * S.NUM_COILS * F32
+    parts = {
+        "sim": (sim_fixed, round(sim_world * (1 + SIM_SCRATCH[device_type])) + ENV_FRAMES * frame),
+        "field grid": (grid * GRID_COPIES[device_type], 0),
+        "rollout buffer": (0, steps * ROLLOUT_COPIES * (frame + (GAE_BYTES if learner else 0))),
+        "runtime": (RUNTIME_BYTES[device_type], 0),
+    }
+    if learner:
+        layers = [width, *ppo.hidden, 1]
+        gae = 2 * steps * F32 * (_widest_step(layers) + width)  # root and next frames through the critic at once
+        mb = min(ppo.minibatch_size if minibatch is None else minibatch, worlds * steps)
+        # saved activations (a layer's linear and ReLU outputs) and their gradients, actor and critic
+        activations = 2 * 2 * F32 * sum(ppo.hidden) * 2
+        parts["learner"] = (mb * (activations + frame), gae)
+    return Estimate(worlds, parts)
+
+
+def available(device: torch.device) -> tuple[int | None, str]:
+    """Bytes this process can still allocate on ``device`` (None if unknown) and how to say so ("is free on
+    cuda:0"): on a GPU the free memory CUDA reports, on the CPU the smaller of the kernel's MemAvailable and what the
+    cgroup's limit leaves (a container's, a batch job's)."""
+    if device.type == "cuda":
+        free, _ = torch.cuda.mem_get_info(device)
+        return int(free), f"is free on {device}"
+    found = [v for v in (_meminfo_available(), _cgroup_available()) if v is not None]
+    if not found:
+        return None, "unknown"
+    return min(found), "of RAM is available"
+
+
+def _meminfo_available(meminfo: Path = Path("/proc/meminfo")) -> int | None:
+    """MemAvailable of /proc/meminfo (bytes): what the kernel can give without swapping."""
+    try:
+        for line in meminfo.read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _cgroup_available(proc: Path = Path("/proc/self/cgroup"), root: Path = Path("/sys/fs/cgroup")) -> int | None:
+    """The memory limit of this process's cgroup minus its usage (bytes; a container's or a batch job's), None
+    without a limit (``proc`` and ``root``: where the kernel shows them; cgroup v2 and v1)."""
+    try:
+        lines = proc.read_text().splitlines()
+    except OSError:
+        return None
+    left = []
+    for line in lines:
+        _, controllers, path = line.split(":", 2)
+        if controllers == "":  # v2, or the unified part of a hybrid set-up
+            base = root / path.lstrip("/")
+            left.append(_left(base / "memory.max", base / "memory.current"))
+        elif "memory" in controllers.split(","):  # v1
+            base = root / "memory" / path.lstrip("/")
+            left.append(_left(base / "memory.limit_in_bytes", base / "memory.usage_in_bytes"))
+    found = [v for v in left if v is not None]
+    return min(found) if found else None
+
+
+def _left(limit: Path, usage: Path) -> int | None:
+    """``limit`` minus ``usage`` (bytes), None if there is no limit (``max``, or v1's huge number) or no such files."""
+    try:
+        text = limit.read_text().strip()
+        if text == "max" or int(text) >= 2**60:
+            return None
+        return max(int(text) - int(usage.read_text()), 0)
+    except (OSError, ValueError):
+        return None
+
+
+def human(n: float) -> str:
+    """``n`` bytes as ``1.5 GiB``."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} PiB"
+
+
+def largest_fit(size: Callable[[int], Estimate], available: int, most: int) -> int:
+    """The most worlds (at most ``most``) whose ``size(worlds)`` is within ``available`` bytes; 0 if not one."""
+    lo, hi = 0, most
+    while lo < hi:  # the estimate grows with the worlds
+        mid = (lo + hi + 1) // 2
+        lo, hi = (mid, hi) if size(mid).total <= available else (lo, mid - 1)
+    return lo
+
+
+def check_training(cfg: TrainConfig, device: torch.device) -> None:
+    """A :class:`MemoryRefused` if training ``cfg`` on ``device`` would need more memory than it has; under
+    ``torchrun`` every rank checks its share and all refuse together."""
+    ranks = distributed.world_size()
+    sharing = int(os.environ.get("LOCAL_WORLD_SIZE", "1")) if device.type == "cpu" else 1  # ranks on one RAM
+    size = lambda worlds: estimate(cfg, device.type, num_worlds=worlds,
+                                   minibatch=max(cfg.ppo.minibatch_size // ranks, 1))
+    _check(size, cfg.env.num_worlds // ranks, device, ranks, sharing, f"ppo.rollout_steps={cfg.ppo.rollout_steps}")
+
+
+def check_evaluation(cfg: TrainConfig, device: torch.device, worlds: int, steps: int, what: str = "eval.n") -> None:
+    """A :class:`MemoryRefused` if rollouts of ``worlds`` worlds and ``steps`` steps would not fit on ``device``."""
+    size = lambda n: estimate(cfg, device.type, num_worlds=n, steps=steps, learner=False)
+    _check(size, worlds, device, 1, 1, f"{steps} steps", what=what)
+
+
+def _check(size: Callable[[int], Estimate], worlds: int, device: torch.device, ranks: int, sharing: int,
+           context: str, what: str = "env.num_worlds") -> None:
+    """Refuse (all ranks together) if ``size(worlds)``, the estimate of this rank's ``worlds``, times the ranks that
+    share this memory (``sharing``), is more than the device has."""
+    if os.environ.get(CHECK_ENV, "").lower() in ("off", "0", "false", "no"):
+        return
+    est = size(worlds)
+    have, source = available(device)
+    short = have is not None and est.total * sharing > have
+    if distributed.agree_max(int(short), "agreeing on the memory check") == 0:
+        return
+    if not short:
+        raise MemoryRefused(f"rank {distributed.rank()}: another rank's device has too little memory for this run "
+                            "(see its message)")
+    parts = ", ".join(f"{name} {human(est.part(name))}" for name in est.parts)
+    fits = _round_down(largest_fit(size, have // sharing, worlds), ranks)
+    verdict = (f"{what}={fits} fits (at {context})" if fits >= ranks else f"not even {ranks} world(s) fit")
+    count = est.num_worlds * ranks
+    raise MemoryRefused(f"{what}={count} needs about {human(est.total * sharing)} of memory on {device} ({parts}"
+                        f"{f', times {sharing} ranks' if sharing > 1 else ''}), but {human(have)} {source}: "
+                        f"{verdict}; nothing was allocated or written")
+
+
+def _round_down(worlds_per_rank: int, ranks: int) -> int:
+    """The worlds of all ranks, rounded down to two significant digits and to a multiple of ``ranks``."""
+    total = worlds_per_rank * ranks
+    if total >= 100:
+        step = 10 ** (len(str(total)) - 2)
+        total -= total % step
+    return total - total % ranks
