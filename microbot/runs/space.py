@@ -22,24 +22,31 @@ F = TypeVar("F", bound=Callable)
 def kept(run: Path) -> str:
     """``kept <run>/checkpoints/latest.pt (12800 frames) and every finished file``, checked by reading the checkpoint
     back; or that no checkpoint was complete yet."""
-    latest = Path(run) / "checkpoints" / "latest.pt"
-    if not latest.is_file():
+    frames = _latest_frames(run)
+    if frames is None:
         return "no checkpoint was complete yet"
-    try:
-        frames = load_checkpoint(latest)["state"]["frames"]
-    except (CheckpointError, KeyError, TypeError, OSError):
-        return f"{latest} is not readable"
-    return f"kept {latest} ({frames} frames) and every finished file"
+    return f"kept {Path(run) / 'checkpoints' / 'latest.pt'} ({frames} frames) and every finished file"
 
 
 def resume_hint(run: Path, chain: Path | None = None) -> str:
     """How to go on once there is space: ``--resume`` of the run (of its ``chain`` folder: a chain resumes its
-    first unfinished stage), or, without a checkpoint, start again."""
+    first unfinished stage), or, without a complete checkpoint, start again."""
     if chain is not None:
         return f"free space, then continue with --resume {chain}"
-    if (Path(run) / "checkpoints" / "latest.pt").is_file():
+    if _latest_frames(run) is not None:
         return f"free space, then continue with --resume {run}"
     return f"free space, then start again (--overwrite for --run-dir {run}: it holds no checkpoint to resume)"
+
+
+def _latest_frames(run: Path) -> int | None:
+    """The frames of the run's ``checkpoints/latest.pt``; None if there is none or it cannot be read."""
+    latest = Path(run) / "checkpoints" / "latest.pt"
+    if not latest.is_file():
+        return None
+    try:
+        return int(load_checkpoint(latest)["state"]["frames"])
+    except (CheckpointError, KeyError, TypeError, ValueError):
+        return None
 
 
 def remove_temporaries(run: Path) -> list[Path]:
