@@ -42,7 +42,9 @@ def test_an_absurd_world_count_is_refused_in_seconds(tmp_path, capsys, monkeypat
     assert seconds < 10, seconds
     assert (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) < 200 * 1024  # nothing big was allocated
     assert "env.num_worlds=100000000 needs about" in err and "TiB" in err and "of RAM is available" in err, err
-    assert "env.num_worlds=" in err.split("available:", 1)[1] and "nothing was allocated or written" in err, err
+    assert "env.num_worlds=" in err.split("of it): ", 1)[1] and "nothing was allocated or written" in err, err
+    assert not (tmp_path / "logs").exists()
+    _refusal(capsys, cli(["train", "chain_fast", "env.num_worlds=100000000"]))  # a chain: before its folder is made
     assert not (tmp_path / "logs").exists()
 
 
@@ -56,9 +58,9 @@ def test_the_suggested_world_count_fits(monkeypatch, capsys, tmp_path):
     assert "2.0 GiB of RAM is available" in err and "sim " in err and "rollout buffer " in err, err
     fits = int(err.split("env.num_worlds=")[2].split()[0])
     cfg = load_recipe("quickstart", [f"env.num_worlds={fits}", "ppo.minibatch_size=65536"])
-    assert 0 < fits < 65536 and memory.estimate(cfg, "cpu").total <= have
+    assert 0 < fits < 65536 and memory.estimate(cfg, "cpu").total <= memory.HEADROOM * have
     over = load_recipe("quickstart", [f"env.num_worlds={int(fits * 1.2)}", "ppo.minibatch_size=65536"])
-    assert memory.estimate(over, "cpu").total > have  # and not far below what would fit
+    assert memory.estimate(over, "cpu").total > memory.HEADROOM * have  # and not far below what would fit
     assert not (tmp_path / "r").exists()
     monkeypatch.setenv(memory.CHECK_ENV, "off")
     memory.check_training(load_recipe("quickstart", ["env.num_worlds=65536"]), torch.device("cpu"))  # skipped
@@ -73,7 +75,7 @@ def trained(tmp_path_factory):
 
 def test_an_evaluation_too_big_is_refused(trained, capsys):
     err = _refusal(capsys, cli(["eval", str(trained), "eval.n=100000000"]))
-    assert "eval.n=100000000 needs about" in err and "eval.n=" in err.split("available:", 1)[1], err
+    assert "eval.n=100000000 needs about" in err and "eval.n=" in err.split("of it): ", 1)[1], err
     assert not (trained / "eval.json").exists()
 
 

@@ -13,6 +13,7 @@ from microbot.apps.train import train
 from microbot.errors import RunDirError, WriteError
 from microbot.recipes import ChainConfig, stage_configs
 from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir, space
+from microbot.task import memory, resolve_device
 
 
 def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
@@ -26,6 +27,8 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
     and decides what is left to train, and every rank trains it. ``origin`` (the chain's ``recipe`` and
     ``overrides``) goes into each stage's provenance."""
     configs = stage_configs(chain)  # every stage checked before anything is written
+    for cfg in configs:  # and whether it fits in memory
+        memory.check_training(cfg, distributed.rank_device(resolve_device(cfg.env.device)))
     root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite)
     runs, previous = [], None
     for cfg, stage_dir, again in zip(configs, stage_dirs(root, chain), todo):

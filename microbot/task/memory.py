@@ -1,26 +1,29 @@
 """The memory a run needs, estimated from its config before anything is allocated, against what the device has.
 
-The estimate (bytes) is a sum of named parts, each ``fixed + per_world * num_worlds``:
+The estimate (bytes) is a sum of named parts:
 
 - ``sim``: MuJoCo-Warp's model and data of every world (measured on one and two worlds of the scene,
   ``microbot.sim.footprint``), the solver's scratch arrays of a step (``SIM_SCRATCH`` times the data: freed after
   each step on the CPU, held by the captured CUDA graph on a GPU), and the env's own per-world tensors and step
   tensordicts (``ENV_FRAMES`` frames a world);
-- ``field grid``: the baked table, nodes x 12 x coils float32 (while it is baked, in float64 rows and their
-  concatenation: ``GRID_COPIES`` tables on the host; one on a GPU);
-- ``rollout buffer``: ``rollout_steps x num_worlds`` frames of every key of the spec (:func:`frame_bytes`), held
-  ``ROLLOUT_COPIES`` times (the collector's buffer and the batch the learner reads, with GAE's keys);
+- ``field grid``: the baked table, nodes x 12 x coils float32 (``GRID_COPIES`` tables at once: on the host the
+  float64 rows being baked and their concatenation; on a GPU the simulator's copy);
+- ``rollout buffer``: ``rollout_steps x num_worlds`` frames of every key of the spec (:func:`frame_bytes`),
+  ``ROLLOUT_COPIES`` times (the collector's buffer, the batch it hands out, the learner's reads of it);
 - ``learner``: GAE's value pass over every frame of the batch, its root and next observations at once (at the
   widest layer of the critic: its input, its linear and its ReLU output), and one minibatch through the actor and
-  critic, forward and backward;
-- ``runtime``: what does not grow with the worlds (the networks, Adam, loaded kernels, allocator slack):
+  critic with their saved activations. On the CPU the two come one after the other (the larger counts); on a GPU the
+  update's CUDA graph keeps the minibatch's memory, so both count;
+- ``runtime``: what does not grow with the worlds (networks, Adam, loaded kernels, allocator slack):
   ``RUNTIME_BYTES`` for the device type.
 
-The factors were measured against the peak resident memory of training runs on the CPU (``benchmarks/memory.py``,
-BENCHMARKS.md); on a GPU they are not measured (no GPU was at hand), the GPU runtime allowance is a guess, and
-the check compares with the free memory CUDA reports. Above what is available, :func:`check_training` refuses with
-one line: the estimate, what is there, and the largest ``env.num_worlds`` that fits. ``MICROBOT_MEMORY_CHECK=off``
-skips the check (for an estimate that is wrong on some machine: please report it).
+The factors come from the peak resident memory of training runs on the CPU (``benchmarks/memory.py``, BENCHMARKS.md,
+"Memory check"): there the estimate is within a few per cent above the peak of large runs. On a GPU they are not
+measured (no GPU was at hand): the scratch, the runtime allowance and the overlap of the learner's parts there are
+reasoned, not measured. A run may take ``HEADROOM`` of what is available (the rest is the system's and the
+allocator's); above it, :func:`check_training` refuses with one line: the estimate and its parts, what is there and
+the largest ``env.num_worlds`` that fits. ``MICROBOT_MEMORY_CHECK=off`` skips the check (for an estimate that is
+wrong on some machine).
 """
 from __future__ import annotations
 
@@ -38,12 +41,13 @@ from microbot.runs import distributed
 from microbot.sim import footprint
 
 CHECK_ENV = "MICROBOT_MEMORY_CHECK"
+HEADROOM = 0.9  # of the available memory a run may take
 F32 = 4  # bytes
 SIM_SCRATCH = {"cpu": 0.0, "cuda": 1.0}  # the solver's scratch arrays held at once, in units of the worlds' data
-ENV_FRAMES = 4  # the env's per-world tensors and its step tensordicts, in frames (root and next)
+ENV_FRAMES = 12  # the env's per-world tensors and its step tensordicts, in frames (measured on the CPU)
 GRID_COPIES = {"cpu": 5, "cuda": 1}  # tables of the field grid held at once
-ROLLOUT_COPIES = 2
-RUNTIME_BYTES = {"cpu": 200 * 2**20, "cuda": 768 * 2**20}
+ROLLOUT_COPIES = 3  # measured on the CPU
+RUNTIME_BYTES = {"cpu": 96 * 2**20, "cuda": 768 * 2**20}  # CPU: measured 69 MiB; GPU: an allowance, not measured
 # keys the stage's transforms and the collector add to every frame: step_count (int64), episode_reward (float32);
 # the policy's loc, scale and action (8 float32 each) and action_log_prob; the collector's traj_ids (int64)
 TRANSFORM_BYTES = 8 + F32
@@ -59,29 +63,14 @@ class MemoryRefused(UserError):
 
 @dataclass(frozen=True)
 class Estimate:
-    """Bytes a run of ``num_worlds`` worlds needs: ``parts`` maps a name to ``(fixed, per_world)`` bytes."""
+    """Bytes a run of ``num_worlds`` worlds needs, by part (``parts``: name -> bytes)."""
 
     num_worlds: int
-    parts: dict[str, tuple[int, int]]
-
-    @property
-    def fixed(self) -> int:
-        return sum(f for f, _ in self.parts.values())
-
-    @property
-    def per_world(self) -> int:
-        return sum(w for _, w in self.parts.values())
+    parts: dict[str, int]
 
     @property
     def total(self) -> int:
-        """Bytes at ``num_worlds``."""
-        return self.fixed + self.per_world * self.num_worlds
-
-    def part(self, name: str) -> int:
-        """Bytes of one part at ``num_worlds``."""
-        f, w = self.parts[name]
-        return f + w * self.num_worlds
-
+        return sum(self.parts.values())
 
 
 def spec_bytes(spec) -> int:
@@ -115,24 +104,29 @@ def estimate(cfg: TrainConfig, device_type: str, num_worlds: int | None = None, 
     env, ppo = cfg.env, cfg.ppo
     worlds = env.num_worlds if num_worlds is None else num_worlds
     steps = ppo.rollout_steps if steps is None else steps
-    width = env.obs.width
-    frame = frame_bytes(width)
+    frame = frame_bytes(env.obs.width)
     sim_fixed, sim_world = footprint.world_bytes(env.scene_file)
     grid = footprint.grid_nodes(env.scene_file, env.grid_spacing, env.grid_margin) * 12 * S.NUM_COILS * F32
+    frames = worlds * steps
     parts = {
-        "sim": (sim_fixed, round(sim_world * (1 + SIM_SCRATCH[device_type])) + ENV_FRAMES * frame),
-        "field grid": (grid * GRID_COPIES[device_type], 0),
-        "rollout buffer": (0, steps * ROLLOUT_COPIES * (frame + (GAE_BYTES if learner else 0))),
-        "runtime": (RUNTIME_BYTES[device_type], 0),
+        "sim": sim_fixed + worlds * (round(sim_world * (1 + SIM_SCRATCH[device_type])) + ENV_FRAMES * frame),
+        "field grid": grid * GRID_COPIES[device_type],
+        "rollout buffer": frames * ROLLOUT_COPIES * (frame + (GAE_BYTES if learner else 0)),
+        "runtime": RUNTIME_BYTES[device_type],
     }
     if learner:
-        layers = [width, *ppo.hidden, 1]
-        gae = 2 * steps * F32 * (_widest_step(layers) + width)  # root and next frames through the critic at once
-        mb = min(ppo.minibatch_size if minibatch is None else minibatch, worlds * steps)
-        # saved activations (a layer's linear and ReLU outputs) and their gradients, actor and critic
-        activations = 2 * 2 * F32 * sum(ppo.hidden) * 2
-        parts["learner"] = (mb * (activations + frame), gae)
+        parts["learner"] = _learner(cfg, device_type, frames, min(minibatch or ppo.minibatch_size, frames), frame)
     return Estimate(worlds, parts)
+
+
+def _learner(cfg: TrainConfig, device_type: str, frames: int, minibatch: int, frame: int) -> int:
+    """Bytes of GAE's value pass over ``frames`` frames and of one ``minibatch`` through the networks."""
+    width, hidden = cfg.env.obs.width, cfg.ppo.hidden
+    layers = [width, *hidden, 1]
+    gae = 2 * frames * F32 * (_widest_step(layers) + width)  # root and next frames through the critic at once
+    saved = 2 * F32 * (sum(layers[:-1]) + sum(hidden))  # actor and critic: each layer's input and ReLU output
+    update = minibatch * (saved + frame)
+    return gae + update if device_type == "cuda" else max(gae, update)
 
 
 def available(device: torch.device) -> tuple[int | None, str]:
@@ -232,18 +226,19 @@ def _check(size: Callable[[int], Estimate], worlds: int, device: torch.device, r
         return
     est = size(worlds)
     have, source = available(device)
-    short = have is not None and est.total * sharing > have
+    short = have is not None and est.total * sharing > HEADROOM * have
     if distributed.agree_max(int(short), "agreeing on the memory check") == 0:
         return
     if not short:
         raise MemoryRefused(f"rank {distributed.rank()}: another rank's device has too little memory for this run "
                             "(see its message)")
-    parts = ", ".join(f"{name} {human(est.part(name))}" for name in est.parts)
-    fits = _round_down(largest_fit(size, have // sharing, worlds), ranks)
+    parts = ", ".join(f"{name} {human(n)}" for name, n in est.parts.items())
+    fits = _round_down(largest_fit(size, int(HEADROOM * have) // sharing, worlds), ranks)
     verdict = (f"{what}={fits} fits (at {context})" if fits >= ranks else f"not even {ranks} world(s) fit")
     count = est.num_worlds * ranks
     raise MemoryRefused(f"{what}={count} needs about {human(est.total * sharing)} of memory on {device} ({parts}"
-                        f"{f', times {sharing} ranks' if sharing > 1 else ''}), but {human(have)} {source}: "
+                        f"{f', times {sharing} ranks' if sharing > 1 else ''}), but {human(have)} {source} "
+                        f"(a run may take {HEADROOM:.0%} of it): "
                         f"{verdict}; nothing was allocated or written")
 
 
