@@ -144,12 +144,13 @@ print(json.dumps({"estimate": estimate, "peak": resource.getrusage(resource.RUSA
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="reads the resident memory from /proc")
 def test_the_estimate_bounds_a_real_runs_peak(tmp_path):
-    """One batch of 512 worlds x 20 steps on the CPU: the estimate is above the peak the run adds to the process,
-    and not more than twice it (BENCHMARKS.md has the measurements at several sizes)."""
+    """One batch of 512 worlds x 20 steps on the CPU: a run the check lets through (its estimate within HEADROOM
+    of what is available) stays within what is available, and the estimate is not more than twice the peak the run
+    adds to the process (BENCHMARKS.md has the measurements at several sizes)."""
     args = ["env.num_worlds=512", "ppo.rollout_steps=20", "ppo.total_frames=10240", "ppo.epochs=1"]
     root = str(Path(__file__).resolve().parents[1])
     out = subprocess.run([sys.executable, "-c", CHILD, str(tmp_path / "r"), *args], capture_output=True, text=True,
                          timeout=600, env={**os.environ, "PYTHONPATH": root})
     assert out.returncode == 0, out.stderr[-2000:]
     r = json.loads(out.stdout.strip().splitlines()[-1])
-    assert r["peak"] <= r["estimate"] <= 2 * r["peak"], r
+    assert r["peak"] <= r["estimate"] / memory.HEADROOM and r["estimate"] <= 2 * r["peak"], r

@@ -18,7 +18,7 @@ The estimate (bytes) is a sum of named parts:
   ``RUNTIME_BYTES`` for the device type.
 
 The factors come from the peak resident memory of training runs on the CPU (``benchmarks/memory.py``, BENCHMARKS.md,
-"Memory check"): there the estimate is within a few per cent above the peak of large runs. On a GPU they are not
+"Memory check"): there the estimate is 5-24 % above the peak (the least at the largest runs). On a GPU they are not
 measured (no GPU was at hand): the scratch, the runtime allowance and the overlap of the learner's parts there are
 reasoned, not measured. A run may take ``HEADROOM`` of what is available (the rest is the system's and the
 allocator's); above it, :func:`check_training` refuses with one line: the estimate and its parts, what is there and
@@ -47,7 +47,8 @@ SIM_SCRATCH = {"cpu": 0.0, "cuda": 1.0}  # the solver's scratch arrays held at o
 ENV_FRAMES = 12  # the env's per-world tensors and its step tensordicts, in frames (measured on the CPU)
 GRID_COPIES = {"cpu": 5, "cuda": 1}  # tables of the field grid held at once
 ROLLOUT_COPIES = 3  # measured on the CPU
-RUNTIME_BYTES = {"cpu": 96 * 2**20, "cuda": 768 * 2**20}  # CPU: measured 69 MiB; GPU: an allowance, not measured
+# CPU: 69 MiB fitted, and ~60 MiB for what varies between runs of one size; GPU: an allowance, not measured
+RUNTIME_BYTES = {"cpu": 128 * 2**20, "cuda": 768 * 2**20}
 # keys the stage's transforms and the collector add to every frame: step_count (int64), episode_reward (float32);
 # the policy's loc, scale and action (8 float32 each) and action_log_prob; the collector's traj_ids (int64)
 TRANSFORM_BYTES = 8 + F32
