@@ -28,7 +28,7 @@ class Scalars:
         try:
             self._writer = SummaryWriter(str(self.folder))
         except OSError as e:
-            self._writer = None
+            self._writer, threading.excepthook = None, self._hook  # no writer thread was started
             self._fail(e)
 
     def add_scalar(self, tag: str, value: float, step: int) -> None:
