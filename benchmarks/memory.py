@@ -2,7 +2,7 @@
 
 Each size runs in a fresh process: the quickstart recipe for one batch (``ppo.total_frames = num_worlds x
 rollout_steps``, one epoch), with its MCAP log and TensorBoard scalars as usual. The peak is the process's peak
-resident memory (``ru_maxrss``) minus its resident memory just before ``train`` (after the imports), which is what
+resident memory (``VmHWM``) minus its resident memory just before ``train`` (after the imports), which is what
 the estimate stands for: the memory the run adds, compared with MemAvailable.
 
     python benchmarks/memory.py [WORLDSxSTEPS[:MINIBATCH] ...]
@@ -21,10 +21,11 @@ import time
 SIZES = ["256x20", "1024x20", "4096x5", "4096x20", "4096x40", "8192x20", "4096x20:16384"]
 
 
-def _rss() -> int:
-    """Resident memory of this process now (bytes)."""
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * resource.getpagesize()
+def _status(key: str) -> int:
+    """``VmRSS`` (resident now) or ``VmHWM`` (its peak) of this process, bytes. Not ``ru_maxrss``: Linux carries
+    the peak of the process that started this one over ``exec`` into it."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith(key + ":"))
 
 
 def child(size: str) -> None:
@@ -38,9 +39,9 @@ def child(size: str) -> None:
             "ppo.epochs=1", *([f"ppo.minibatch_size={minibatch}"] if minibatch else [])]
     cfg = load_recipe("quickstart", args)
     est = memory.estimate(cfg, "cpu")
-    base, t = _rss(), time.perf_counter()
+    base, t = _status("VmRSS"), time.perf_counter()
     train(cfg, run=tempfile.mkdtemp(prefix="memory-bench-"), progress=False)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base
+    peak = _status("VmHWM") - base
     print(json.dumps({"size": size, "estimate": est.total, "peak": peak, "base": base,
                       "parts": est.parts, "seconds": round(time.perf_counter() - t, 1)}))
 

@@ -125,24 +125,25 @@ def test_available_memory_reads_the_cgroup_limit(tmp_path):
     assert memory._meminfo_available(info) == 1000 * 1024
 
 
+# the peak from VmHWM, not ru_maxrss: Linux carries the parent's peak over exec into the child's ru_maxrss
 CHILD = """
-import json, resource, sys
+import json, sys
 from microbot.apps.train import train
 from microbot.recipes import load_recipe
 from microbot.task import memory
-def rss():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * resource.getpagesize()
+def status(key):
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith(key + ":"))
 cfg = load_recipe("quickstart", sys.argv[2:])
 estimate = memory.estimate(cfg, "cpu").total
-base = rss()
+base = status("VmRSS")
 train(cfg, run=sys.argv[1], progress=False)
-print(json.dumps({"estimate": estimate, "peak": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base}))
+print(json.dumps({"estimate": estimate, "peak": status("VmHWM") - base}))
 """
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="reads the resident memory from /proc")
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the resident memory from /proc")
 def test_the_estimate_bounds_a_real_runs_peak(tmp_path):
     """One batch of 512 worlds x 20 steps on the CPU: a run the check lets through (its estimate within HEADROOM
     of what is available) stays within what is available, and the estimate is not more than twice the peak the run
