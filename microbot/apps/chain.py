@@ -11,9 +11,10 @@ from dataclasses import replace
 from pathlib import Path
 
 from microbot.apps.train import train
-from microbot.errors import RunDirError
+from microbot.errors import RunDirError, WriteError
 from microbot.recipes import ChainConfig, stage_configs
-from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir
+from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir, space
+from microbot.task import memory, resolve_device
 
 
 def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
@@ -29,14 +30,20 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
     ``overrides``) goes into each stage's provenance; ``on_run_dir`` is told the chain folder once it is made;
     ``live`` serves each stage's log live in turn."""
     configs = stage_configs(chain)  # every stage checked before anything is written
+    for cfg in configs:  # and whether it fits in memory
+        memory.check_training(cfg, distributed.rank_device(resolve_device(cfg.env.device)))
     root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite, on_run_dir)
     runs, previous = [], None
     for cfg, stage_dir, again in zip(configs, stage_dirs(root, chain), todo):
         if previous is not None:
             cfg = replace(cfg, init_from=str(previous / "checkpoints" / "final.pt"))
         if again is not None:
-            train(cfg, run=stage_dir, resume=again, progress=progress, overwrite=overwrite and not again,
-                  origin=origin or {"recipe": chain.name, "overrides": None}, live=live)
+            fresh = (overwrite or resume) and not again  # resumed, a stage without a checkpoint starts again
+            try:
+                train(cfg, run=stage_dir, resume=again, progress=progress, overwrite=fresh,
+                      origin=origin or {"recipe": chain.name, "overrides": None}, live=live)
+            except WriteError as e:  # the chain folder is what --resume continues
+                raise e.but(hint=space.resume_hint(stage_dir, chain=root)) from None
         runs.append(stage_dir)
         previous = stage_dir
     return runs

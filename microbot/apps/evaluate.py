@@ -27,12 +27,13 @@ from microbot.curriculum import FixedTargets, StageConfig
 from microbot.jsonio import read_json, write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import TrainConfig
-from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir, source_label
-from microbot.task import build_env, eval_stage, evaluation_config, resolve_device
+from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir, source_label, space
+from microbot.task import build_env, eval_stage, evaluation_config, memory, resolve_device
 
 HEIGHTS = (-0.0025, 0.0, 0.0025)  # m, the heat map's three planes
 OUTPUTS = ("eval.json", "rollouts", "heatmap_xy.png", "time_to_target.png", "distance_over_training.png")
 SEED_STRIDE = 10007  # rank r evaluates with seed + SEED_STRIDE * r
+TTT_STEPS = 60  # steps of the time-to-target episodes
 
 
 def rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, seed: int, device,
@@ -124,7 +125,7 @@ def first_time_below(d: torch.Tensor, threshold: torch.Tensor | float, t: torch.
     return torch.where(hit.any(1), t[idx], torch.full((d.shape[0],), float("nan")))
 
 
-def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, steps: int = 60) -> dict:
+def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, steps: int = TTT_STEPS) -> dict:
     """``eval.n`` episodes of ``steps`` steps from ``distance`` (m) to the target: the mean and std distance per step
     (µm), how many fell below 10 % of ``distance`` (rise) and below ``eval.reach_radius`` (reach), and when (the
     means are over the episodes that got there)."""
@@ -145,6 +146,7 @@ def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, step
             "reach_time_s_mean": results.seconds(float(reach.nanmean()))}
 
 
+@space.tells_failed_writes("free space, then evaluate again (microbot eval {0})")
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
              device: str | None = None, figures: bool = True, record: bool = False,
              live: str | None = None) -> dict:
@@ -156,6 +158,7 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     ck = distributed.on_main(load_checkpoint, run_or_checkpoint)
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
     dev = distributed.rank_device(resolve_device(device or cfg.env.device))
+    memory.check_evaluation(cfg, dev, max(distributed.share(cfg.eval.n)[1], 1), max(cfg.eval.steps, TTT_STEPS))
     label = source_label(run_or_checkpoint)
     out = Path(run_or_checkpoint) if record else distributed.on_main(output_dir, "eval", label, out)
     actor = actor_from(cfg, ck["actor"], dev)

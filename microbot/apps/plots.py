@@ -2,10 +2,13 @@
 as the axis labels say; error scales that span decades are logarithmic."""
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from microbot import atomic
 
 HEIGHT_LABELS_MM = (-2.5, 0.0, 2.5)
 
@@ -17,6 +20,14 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _save(fig, path: Path, **kwargs) -> None:
+    """``fig`` as a PNG (or ``path``'s format) drawn in memory, then written atomically (``microbot.atomic``): a full
+    disk leaves the previous figure, not half of a new one, and is a ``WriteError`` naming the file."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", **kwargs)
+    atomic.write_bytes(path, buffer.getvalue())
 
 
 def _array(values) -> np.ndarray:
@@ -43,7 +54,7 @@ def evaluation(out: Path, history: list, heat: torch.Tensor | None, result: dict
         ax.set_xlim(0, max(h["frames"] for h in history))
         ax.set_xlabel("frames trained"), ax.set_ylabel("mean final distance (µm)"), ax.set_yscale("log")
         ax.set_title(f"final distance over training; evaluation: {task}", fontsize=8), ax.legend(fontsize=6.5)
-        fig.tight_layout(), fig.savefig(out / "distance_over_training.png", dpi=120), plt.close(fig)
+        fig.tight_layout(), _save(fig, out / "distance_over_training.png", dpi=120), plt.close(fig)
     if heat is not None:
         h = result["heatmap"]
         note = (f"final error after {h['steps']} steps ({h['steps'] * result['control_period_s']:g} s) from random "
@@ -79,7 +90,7 @@ def time_to_target(path: Path, ttt: dict, eval_steps: int, dt: float) -> None:
     ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (µm, log)"), ax.set_yscale("log")
     ax.set_title(f"{ttt['distance_m'] * 1e3:g} mm target, {ttt['steps']} steps of {dt * 1e3:g} ms", fontsize=9)
     ax.legend(fontsize=6.5, loc="lower left")
-    fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    fig.tight_layout(), _save(fig, path, dpi=120), plt.close(fig)
 
 
 def heatmap(path: Path, heat_um: torch.Tensor, title: str | None = None, paper_um: float | None = None,
@@ -104,7 +115,7 @@ def heatmap(path: Path, heat_um: torch.Tensor, title: str | None = None, paper_u
     if paper_um is not None:
         text += f"; paper {paper_um:g} µm"
     fig.suptitle(f"{title + ': ' if title else ''}{text}" + (f"\n{note}" if note else ""), fontsize=9)
-    fig.savefig(path, dpi=120), plt.close(fig)
+    _save(fig, path, dpi=120), plt.close(fig)
 
 
 def compare(out: Path, result: dict) -> None:
@@ -124,7 +135,7 @@ def compare(out: Path, result: dict) -> None:
     ax.set_title(f"{result['rise']['distance_mm']:g} mm target, {result['rise']['steps']} steps, same starts and "
                  f"targets, n = {result['n']}", fontsize=9)
     ax.legend(fontsize=7)
-    fig.tight_layout(), fig.savefig(out / "compare_rise.png", dpi=120), plt.close(fig)
+    fig.tight_layout(), _save(fig, out / "compare_rise.png", dpi=120), plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(4.2, 3.4))
     names = result["controllers"]
@@ -133,7 +144,7 @@ def compare(out: Path, result: dict) -> None:
     ax.set_yscale("log"), ax.set_ylabel("minimum distance over the episode (µm)")
     ax.set_title(f"random targets in the ROI, {result['min_distance']['steps']} steps, n = {result['n']}\n"
                  "box: quartiles, line: median, triangle: mean", fontsize=8)
-    fig.tight_layout(), fig.savefig(out / "compare_min_distance.png", dpi=120), plt.close(fig)
+    fig.tight_layout(), _save(fig, out / "compare_min_distance.png", dpi=120), plt.close(fig)
 
 
 def robustness(path: Path, result: dict) -> None:
@@ -154,7 +165,7 @@ def robustness(path: Path, result: dict) -> None:
     axes[0][0].set_ylabel("mean final error (µm)")
     fig.suptitle(f"parameter mismatch: {result['n']} worlds per point, {result['steps']} steps to "
                  f"{_target_words(result)}\ndashed: the value the policy was trained with", fontsize=9)
-    fig.tight_layout(), fig.savefig(path, dpi=120), plt.close(fig)
+    fig.tight_layout(), _save(fig, path, dpi=120), plt.close(fig)
 
 
 def training_curve(path: Path, hist: list[tuple[int, float, str]], title: str) -> None:
@@ -166,7 +177,7 @@ def training_curve(path: Path, hist: list[tuple[int, float, str]], title: str) -
         if pts:
             ax.plot(*zip(*pts), label=stage)
     ax.set_xlabel("frames (stages one after another)"), ax.set_ylabel("final distance (µm)"), ax.set_yscale("log")
-    ax.set_title(title, fontsize=8), ax.legend(fontsize=7), fig.tight_layout(), fig.savefig(path, dpi=120)
+    ax.set_title(title, fontsize=8), ax.legend(fontsize=7), fig.tight_layout(), _save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -178,7 +189,7 @@ def trajectory(path: Path, waypoints_m, positions_m, title: str) -> None:
         ax.plot(waypoints_m[:, i] * 1e3, waypoints_m[:, j] * 1e3, "o", ms=3, color="0.6", label="waypoints")
         ax.plot(positions_m[:, i] * 1e3, positions_m[:, j] * 1e3, lw=1, label="MR")
         ax.set_xlabel("x (mm)"), ax.set_ylabel(f"{lab} (mm)"), ax.set_aspect("equal", adjustable="datalim")
-    axes[0].legend(fontsize=7), fig.suptitle(title, fontsize=8), fig.tight_layout(), fig.savefig(path, dpi=120)
+    axes[0].legend(fontsize=7), fig.suptitle(title, fontsize=8), fig.tight_layout(), _save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -205,7 +216,7 @@ def navigation(path: Path, path_mm, positions_mm, title: str, scene=None,
     axes[0].legend(fontsize=7, loc="lower left")
     if im is not None:
         fig.colorbar(im, ax=axes, shrink=0.7, label="share of the depth that is solid")
-    fig.suptitle(title, fontsize=9), fig.savefig(path, dpi=120), plt.close(fig)
+    fig.suptitle(title, fontsize=9), _save(fig, path, dpi=120), plt.close(fig)
 
 
 def _solids(ax, scene, roi_mm, i: int, j: int, k: int, cells: int = 160, depth: int = 21):
@@ -232,5 +243,5 @@ def bars(path: Path, labels: list[str], values: list[float], ylabel: str, title:
     ax.bar(labels, values, color=["tab:blue", "tab:orange", "tab:green"][: len(values)])
     if min(values) > 0 and max(values) / min(values) > 10:
         ax.set_yscale("log")
-    ax.set_ylabel(ylabel), ax.set_title(title, fontsize=9), fig.tight_layout(), fig.savefig(path, dpi=120)
+    ax.set_ylabel(ylabel), ax.set_title(title, fontsize=9), fig.tight_layout(), _save(fig, path, dpi=120)
     plt.close(fig)

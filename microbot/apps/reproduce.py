@@ -12,17 +12,21 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from microbot import atomic
 from microbot.apps.repro_base import GPU_PARTS, ZOO_ENTRIES, Context, trains_here
 from microbot.apps.repro_items import ITEMS
 from microbot.apps.repro_plan import RUNS, SCALES, Scale, refusal
+from microbot.errors import RunDirError
 from microbot.jsonio import read_json, write_json
-from microbot.runs import distributed, new_run_dir, zoo
+from microbot.runs import distributed, new_run_dir, space, zoo
 
 SMOKE_HEADER = ("Scale smoke checks that every item's pipeline runs end to end, with policies trained for a few dozen "
                 "frames and evaluations of a few episodes. Its numbers say nothing about the method and are not set "
                 "beside the paper's; `--scale full` (or `--scale cpu --runs DIR`) gives results.")
 
 
+@space.tells_failed_writes("free space, then run the same command again: it goes on from the items and runs that "
+                           "are finished")
 def reproduce(scale: str = "smoke", out: Path | None = None, only: list[str] | None = None,
               runs: Path | None = None, device: str = "cpu", force: bool = False,
               log: Callable[[str], None] = print, seeds: list[int] | None = None,
@@ -49,7 +53,10 @@ def reproduce(scale: str = "smoke", out: Path | None = None, only: list[str] | N
     if on_out is not None and distributed.is_main():
         on_out(out)
     for d in (out / "items", ctx.figures, ctx.mcap, ctx.runs):
-        d.mkdir(parents=True, exist_ok=True)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RunDirError(f"cannot create the output folder {d}: {atomic.reason(e, d)}") from None
     if distributed.world_size() > 1:
         left = distributed.on_main(lambda: [n for n in todo if force or not (out / "items" / f"{n}.json").is_file()])
         for kind, n_seeds in (run for name in left for run in RUNS[name]):
@@ -157,7 +164,7 @@ def write_report(ctx: Context) -> Path:
     lines += ["", "## Figures", "", *[f"![{Path(f).stem}](figures/{Path(f).name})" for f in figures]]
     lines += ["", "## Wall time per item", "", "| item | s |", "|---|---|", *seconds]
     path = out / "report.md"
-    path.write_text("\n".join(lines) + "\n")
+    atomic.write_text(path, "\n".join(lines) + "\n")
     return path
 
 

@@ -5,9 +5,9 @@ and ``check(args)`` in ``microbot.commands.options.<name>`` (light: no torch, no
 without one, in the module itself. A module is imported only when its command runs, and only after its arguments
 parse and pass their checks, so ``--help`` and a bad argument answer in well under a second and a machine without
 the optional packages (OpenCV, pyserial, matplotlib) can still run the others. A user's error (a bad recipe, a
-missing checkpoint, a device that is not there) is one line on stderr and exit status 2; training stopped by a
-signal exits 128 + signal. A command that writes prints the folder it writes into as its first line, ``out: DIR``
-(``microbot.folders``).
+missing checkpoint, a device that is not there) is one line on stderr and exit status 2; a failed write (a full
+disk) 74; training stopped by a signal exits 128 + signal. A command that writes prints the folder it writes into
+as its first line, ``out: DIR`` (``microbot.folders``).
 Under ``torchrun`` (several processes) only the commands in ``SPREAD`` run, in one process group
 (``microbot.runs.distributed.session``); the others refuse, as every process would do the same work.
 """
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(importlib.import_module(f"microbot.commands.{name}").run(args) or 0)
     except UserError as e:
         print(f"microbot {name}: {e}", file=sys.stderr)
-        return 128 + e.signum if hasattr(e, "signum") else 2
+        return 128 + e.signum if hasattr(e, "signum") else e.exit_status
     except BrokenPipeError:  # stdout closed early (`microbot eval RUN | head -1` for the folder): the work is done
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error when Python flushes it
         return 0

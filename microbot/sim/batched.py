@@ -19,6 +19,9 @@ from microbot.sim.config import SimConfig
 
 __all__ = ["BatchedSim", "axis_from_quat", "quat_from_z_axis"]
 
+# MuJoCo-Warp's per-world buffers: contacts and constraint rows (microbot.task.memory sizes the worlds with them)
+NCONMAX, NJMAX = 16, 64
+
 
 class BatchedSim(SimBase):
     """W worlds of one MR in the container on MuJoCo-Warp (CUDA, or Warp's CPU device for tests)."""
@@ -37,7 +40,7 @@ class BatchedSim(SimBase):
         W = self.num_worlds
         self.mjw = mjw
         self.m = mjw.put_model(self.mjm, batch_sizes={"dof_damping": W, "geom_friction": W})
-        self.d = mjw.put_data(self.mjm, mujoco.MjData(self.mjm), nworld=W, nconmax=16, njmax=64)  # per world
+        self.d = mjw.put_data(self.mjm, mujoco.MjData(self.mjm), nworld=W, nconmax=NCONMAX, njmax=NJMAX)
         t = wp.to_torch  # zero-copy views
         self.qpos, self.qvel = t(self.d.qpos), t(self.d.qvel)
         self.xfrc = t(self.d.xfrc_applied)
