@@ -201,8 +201,6 @@ def trained(tmp_path_factory):
 
 def test_evaluation_on_a_full_disk(trained, tmp_path, monkeypatch, capsys):
     out = tmp_path / "eval"
-    out.mkdir()
-    (out / "eval.json").write_text('{"old": true}')
     weights = (trained / "checkpoints" / "final.pt").read_bytes()
     disk = FakeDisk(monkeypatch, room=1)  # eval.json; then the first figure fails
     _one_line(capsys, cli(["eval", str(trained), "--out", str(out)]), "distance_over_training.png",
@@ -211,14 +209,17 @@ def test_evaluation_on_a_full_disk(trained, tmp_path, monkeypatch, capsys):
     assert not (out / "distance_over_training.png").exists()
     _no_temporaries(out)
     assert (trained / "checkpoints" / "final.pt").read_bytes() == weights
-    disk.free()
-    assert cli(["eval", str(trained), "--out", str(out)]) == 0
+    disk.free()  # evaluate again: the folder holds the first attempt's eval.json, replaced on purpose
+    assert cli(["eval", str(trained), "--out", str(out), "--overwrite"]) == 0
     assert (out / "time_to_target.png").stat().st_size > 1000
 
 
 def test_reproduce_on_a_full_disk(tmp_path, monkeypatch, capsys):
     out = tmp_path / "repro"
-    args = ["reproduce", "--scale", "cpu", "--out", str(out), "--runs", str(tmp_path / "none"), "--only", "other_mr"]
+    args = ["reproduce", "--scale", "smoke", "--out", str(out), "--only", "other_mr"]
+    assert cli(args) == 0  # trains the item's tiny run; then the item is redone on a full disk
+    (out / "report.md").unlink(), (out / "items" / "other_mr.json").unlink()
+    capsys.readouterr()
     disk = FakeDisk(monkeypatch, room=1)  # the item's JSON; the report does not fit
     _one_line(capsys, cli(args), f"cannot write {out / 'report.md'}: no space left on device",
               "run the same command again", progress=True)
