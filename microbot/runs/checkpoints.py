@@ -69,7 +69,7 @@ def load_checkpoint(path_or_run: str | Path, map_location: str | torch.device = 
                               f"evaluate {'its run ' + str(run) if run else 'a run folder'})")
     try:
         ck = torch.load(p, map_location=map_location, weights_only=True)
-    except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, ValueError, OSError) as e:
+    except Exception as e:  # garbage makes torch's unpickler raise almost anything (seen: AssertionError, EOFError)
         raise CheckpointError(f"{p}: not a readable microbot checkpoint ({_why(e)})") from None
     if not isinstance(ck, dict) or any(k not in ck for k in REQUIRED):
         raise CheckpointError(f"{p}: not a microbot checkpoint (needs {', '.join(REQUIRED)})")
