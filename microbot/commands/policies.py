@@ -3,11 +3,12 @@ package, each with a card (provenance and held-out evaluation). Use one anywhere
 (``microbot eval zoo:NAME``, ``microbot follow traj_spiral --policy zoo:NAME``)."""
 from __future__ import annotations
 
+import importlib
 import json
 from pathlib import Path
 
-from microbot.apps.zoo import add
-from microbot.runs import zoo
+from microbot import zoo_cards as zoo
+from microbot.errors import CheckpointError
 
 
 def add_arguments(parser) -> None:
@@ -31,6 +32,11 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     where = Path(args.zoo) if getattr(args, "zoo", None) else None
     if args.action == "add":
+        zoo.check_name(args.name)  # before the heavy imports: a bad name or a missing run answers at once
+        if not Path(args.run).exists():
+            raise CheckpointError(f"{args.run}: no such run folder or packed run")
+        # the evaluation's imports (torch, the simulator) only for adding: listing and showing stay light
+        add = importlib.import_module("microbot.apps.zoo").add
         dest = add(args.run, args.name, into=Path(args.into) if args.into else where, n=args.eval_n,
                    device=args.device, overwrite=args.overwrite)
         print(_line(zoo.read_card(dest)))
