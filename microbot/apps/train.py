@@ -151,15 +151,18 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
 
 @contextmanager
 def _stop_on_signals():
-    """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch."""
-    flag = {"signum": 0}
+    """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch.
+
+    The handler writes ``raised`` alone; the loop writes what the ranks agreed in ``signum``. One key for both lost a
+    signal that came while the ranks were agreeing (the agreed 0 overwrote it)."""
+    flag = {"raised": 0, "signum": 0}
     if threading.current_thread() is not threading.main_thread():
         yield flag
         return
     previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
 
     def handler(signum, frame):
-        flag["signum"] = signum
+        flag["raised"] = signum
 
     for s in previous:
         signal.signal(s, handler)
@@ -294,7 +297,7 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
             bar.update(batch.numel() * ranks)
             bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}", fps=f"{state['frames'] / state['wall_s']:.0f}")
             t_prev = time.perf_counter()
-            flag["signum"] = distributed.agree_max(flag["signum"], "agreeing to stop on a signal")
+            flag["signum"] = distributed.agree_max(flag["raised"], "agreeing to stop on a signal")
             if flag["signum"]:  # every rank stops after the same batch
                 break
     finally:
