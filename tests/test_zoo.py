@@ -199,3 +199,4 @@ def test_reproduce_reads_the_zoo_and_names_each_entry(tmp_path, capsys):
     assert cli([*args, "curriculum_ours"]) == 0  # the entry changed: redone (now a single stage: no chain)
     redone = json.loads((out / "items" / "curriculum_ours.json").read_text())
     assert redone["rows"][0]["ours"] == "not run"
+    assert redone["policies"] == [], "a row names only the entries its figures came from"

@@ -102,6 +102,11 @@ class Context:
             self.used.add(self.label(kind, seed))
         return self.trained[key]
 
+    def left_out(self, kind: str, seed: int, why: str) -> None:
+        """``kind``-s``seed`` was read but this item cannot use it (``why``): logged, and not named in its row."""
+        self.log(f"{kind}-s{seed}: {why}")
+        self.used.discard(self.label(kind, seed))
+
     def zoo_entry(self, kind: str, seed: int) -> str | None:
         """The zoo entry that stands for ``kind``-s``seed`` (None: none in the zoo)."""
         have = set(zoo.names(self.zoo))

@@ -64,7 +64,7 @@ def curriculum(ctx: Context, kind: str, label: str) -> tuple[list[Row], list[str
         if folder is None:
             continue
         if len(stage_folders(folder)) < 2:  # a single run given through --runs is no curriculum
-            ctx.log(f"{kind}-s{seed}: {folder} is a single run, not a chain; left out of curriculum_{kind}")
+            ctx.left_out(kind, seed, f"{folder} is a single run, not a chain; left out of curriculum_{kind}")
             continue
         per_seed.append(stage_errors(ctx, folder, seed))
         heads.append(headline(ctx, folder, f"{kind}-s{seed}"))
@@ -73,7 +73,7 @@ def curriculum(ctx: Context, kind: str, label: str) -> tuple[list[Row], list[str
     cmd, n = ctx.command(f"curriculum_{kind}"), seeds(len(per_seed))
     if not per_seed:
         return [Row(f"Fig. 3b, {label}", "470.6 → 222.4 → 135 → 29.8 µm (rig, n = 20)", "not run", "", cmd,
-                    "needs the trained chain: " + _train_hint(ctx, kind))], []
+                    "needs the trained chain: " + _train_hint(ctx, kind, chain=True))], []
     stages = list(zip(*per_seed))
     norm = [s[0] / 20e3 for s in per_seed]  # step 1 normalised over the 20-mm ROI (Fig. 2d)
     rows = [
@@ -131,12 +131,13 @@ def curriculum_paper(ctx):
 def ablation(ctx: Context):
     alone, chained = [], []
     for seed in ctx.scale.seeds:
-        a, c = ctx.run("ablation", seed), ctx.run("ours", seed)
+        a = ctx.run("ablation", seed)
+        c = ctx.run("ours", seed) if a is not None else None  # the chained side alone compares nothing
         if a is not None and c is not None:
             alone.append(headline(ctx, a, f"ablation-s{seed}")["mean"])
             chained.append(headline(ctx, c, f"chained-s{seed}")["mean"])
     return [Row("Curriculum ablation: step 4 alone vs after steps 1-3 (same frames and seeds)",
-                "(no ablation in the paper)", f"alone {mean_std(alone)} µm vs chained {mean_std(chained)} µm",
+                "(no ablation in the paper)", f"alone {mean_std(alone)} µm vs chained {mean_std(chained)} µm" if alone else "not run",
                 seeds(len(alone)), ctx.command("ablation"),
                 "" if alone else "needs the ablation runs: " + _train_hint(ctx, "ablation"))], []
 
@@ -294,10 +295,12 @@ def sim2real(ctx: Context):
         r["figures"]
 
 
-def _train_hint(ctx: Context, kind: str) -> str:
+def _train_hint(ctx: Context, kind: str, chain: bool = False) -> str:
+    """Where the runs of ``kind`` that an item lacks come from; ``chain``: only a curriculum's entries count."""
     if ctx.zoo is not None:
         part, time = GPU_PARTS[kind]
-        names = " or ".join(f"{n}-s<seed>" for n in ZOO_ENTRIES[kind])
+        entries = ZOO_ENTRIES[kind][:1] if chain else ZOO_ENTRIES[kind]
+        names = " or ".join(f"{n}-s<seed>" for n in entries)
         return (f"not in the zoo ({names}): on one GPU, `bash benchmarks/gpu_session.sh OUT {part}:<seed>` ({time} "
                 "of device time per seed) trains it and adds the entry")
     item = next(name for name, runs in RUNS.items() if any(k == kind for k, _ in runs))
