@@ -136,8 +136,9 @@ def ablation(ctx: Context):
         if a is not None and c is not None:
             alone.append(headline(ctx, a, f"ablation-s{seed}")["mean"])
             chained.append(headline(ctx, c, f"chained-s{seed}")["mean"])
+    ours = f"alone {mean_std(alone)} µm vs chained {mean_std(chained)} µm" if alone else "not run"
     return [Row("Curriculum ablation: step 4 alone vs after steps 1-3 (same frames and seeds)",
-                "(no ablation in the paper)", f"alone {mean_std(alone)} µm vs chained {mean_std(chained)} µm" if alone else "not run",
+                "(no ablation in the paper)", ours,
                 seeds(len(alone)), ctx.command("ablation"),
                 "" if alone else "needs the ablation runs: " + _train_hint(ctx, "ablation"))], []
 
