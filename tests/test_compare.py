@@ -51,7 +51,7 @@ def test_json_structure(result, out):
         assert got["n"] == 4 and 0 <= got["count"] <= 4 and got["fraction"] == got["count"] / 4
         md = result["min_distance"][name]
         assert len(md["values_um"]) == 4 and md["mean_um"] > 0 and md["median_um"] > 0
-        assert md["mean_um"] == pytest.approx(sum(md["values_um"]) / 4, rel=1e-5)
+        assert md["mean_um"] == pytest.approx(sum(md["values_um"]) / 4, abs=0.05 + 1e-9)  # both rounded to 0.1 µm
     h = result["ratios"]["half_time_rl_over_pid"]
     assert h["value"] is None and "fewer than 5 episodes" in h["reason"]  # 4 episodes a side: no ratio
     assert len(result["rise"]["targets_mm"]) == 4 and len(result["min_distance"]["targets_mm"]) == 4

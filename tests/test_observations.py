@@ -190,8 +190,8 @@ def test_resume_refuses_a_different_observation_layout(tmp_path):
     (tmp_path / "run").mkdir()
     run = train(load_recipe("quickstart", tiny), run=tmp_path / "run", progress=False)
     written = (run / "config.yaml").read_text()
-    with pytest.raises(UserError, match=r"--resume .*\('target_error', 3\).*env.obs.terms"):
-        train(load_recipe("quickstart", [*tiny, "env.obs.terms=[mr_pos,target_pos,target_error]",
+    with pytest.raises(UserError, match=r"--resume .*\('velocity', 3\).*env.obs.terms"):
+        train(load_recipe("quickstart", [*tiny, "env.obs.terms=[mr_pos,target_pos,target_error,velocity]",
                                          "ppo.total_frames=160"]), run=run, resume=True, progress=False)
     assert (run / "config.yaml").read_text() == written  # a refused resume loses nothing
 

@@ -3,25 +3,17 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from microbot.apps.follow import follow_recipe, outputs
+from microbot.commands.policy_run import open_policy_run
 from microbot.errors import UserError
 from microbot.jsonio import strict
-from microbot.live_address import from_cli
 from microbot.recipes import load_trajectory
-from microbot.runs import load_policy, output_dir, source_label
-from microbot.task import resolve_device
 
 
 def run(args) -> int:
     cfg = load_trajectory(args.trajectory, args.overrides)  # recipe, policy and device refused before the folder
-    resolve_device(args.device)
-    live = from_cli(args.live)
-    policy = load_policy(args.policy, args.device)
-    out = output_dir(f"follow-{cfg.name}", source_label(args.policy), Path(args.out) if args.out else None,
-                     writes=outputs(cfg.name), overwrite=args.overwrite)
-    print(f"out: {out}", flush=True)
+    live, policy, out = open_policy_run(f"follow-{cfg.name}", args, outputs(cfg.name))
     try:
         summary = follow_recipe(args.trajectory, policy, out, args.field_model, args.overrides, args.device,
                                 live=live)

@@ -9,13 +9,11 @@ from pathlib import Path
 from microbot.apps.navigate import SUMMARY_KEYS, navigate_recipe, outputs
 from microbot.apps.navigate_dynamic import SUMMARY_KEYS as DYNAMIC_KEYS
 from microbot.apps.navigate_dynamic import run_recipe
+from microbot.commands.policy_run import open_policy_run
 from microbot.errors import UserError
 from microbot.jsonio import strict
-from microbot.live_address import from_cli
 from microbot.planning.scene_mjcf import write_scenes
 from microbot.recipes import DynamicNavConfig, load_navigation
-from microbot.runs import load_policy, output_dir, source_label
-from microbot.task import resolve_device
 
 
 def run(args) -> int:
@@ -24,12 +22,7 @@ def run(args) -> int:
             print(p)
         return 0
     cfg = load_navigation(args.recipe, args.overrides)  # recipe, policy and device refused before the folder
-    resolve_device(args.device)
-    live = from_cli(args.live)
-    policy = load_policy(args.policy, args.device)
-    out = output_dir(f"navigate-{cfg.name}", source_label(args.policy), Path(args.out) if args.out else None,
-                     writes=outputs(cfg.name), overwrite=args.overwrite)
-    print(f"out: {out}", flush=True)
+    live, policy, out = open_policy_run(f"navigate-{cfg.name}", args, outputs(cfg.name))
     try:
         if isinstance(cfg, DynamicNavConfig):
             res = run_recipe(cfg, policy, out, False if args.no_replan else None, args.device, live)
