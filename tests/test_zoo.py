@@ -29,7 +29,7 @@ TINY = ["env.field_model=paper", "env.num_worlds=4", "ppo.rollout_steps=4", "ppo
         "log.mcap=false", "log.tensorboard=false", "env.device=cpu"]
 CARD_KEYS = {"format", "name", "policy", "training", "eval", "added", "stages"}
 TRAINING_KEYS = {"recipe", "overrides", "seed", "frames", "wall_s", "machine", "versions", "commit", "device",
-                 "device_name"}
+                 "device_name", "physics"}
 EVAL_KEYS = {"n", "seed", "steps", "target", "distance_m", "final_distance_um", "within_50um", "time_to_target",
              "untrained_final_distance_um_mean", "device"}
 
@@ -51,6 +51,7 @@ def test_an_entry_holds_tensors_only_and_a_complete_card(entry, run):
     assert set(card) >= CARD_KEYS and set(card["training"]) >= TRAINING_KEYS and set(card["eval"]) >= EVAL_KEYS
     t, e = card["training"], card["eval"]
     assert t["recipe"] == "quickstart" and t["overrides"] == TINY and t["seed"] == 0 and t["frames"] == 16
+    assert t["physics"] == "mujoco"  # env.backend auto on a CPU: the C engine, named on the card
     assert t["versions"]["torch"] == torch.__version__.split("+")[0] or t["versions"]["torch"] == torch.__version__
     assert card["policy"]["observation"] == ["mr_pos", "target_pos", "target_error"]
     assert card["policy"]["field_model"] == "paper" and card["policy"]["observation_width"] == 9

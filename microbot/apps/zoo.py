@@ -74,8 +74,17 @@ def _stage_card(run: Path, ck: dict, cfg: TrainConfig, file: str, path: Path) ->
     return {"name": cfg.name, "run": run.name, "file": file, "sha256": zoo.sha256(path),
             "bytes": path.stat().st_size, "frames": ck["state"].get("frames"), "wall_s": ck["state"].get("wall_s"),
             "device": summary.get("device"), "device_name": summary.get("device_name"),
+            "physics": _engine(cfg, summary.get("device")),
             "train_final_distance_um_last": summary.get("train_final_distance_um_last"),
             "provenance": summary.get("provenance"), "history": _history(summary), "config": ck["config"]}
+
+
+def _engine(cfg: TrainConfig, device: str | None) -> str | None:
+    """The physics engine that trained a stage (``env.backend`` resolved for its device): warp or mujoco."""
+    try:
+        return cfg.env.engine(torch.device(device).type) if device else None
+    except ValueError:
+        return None
 
 
 def _save_weights(state: dict, path: Path) -> None:
@@ -168,7 +177,8 @@ def _card(name: str, source: str | Path, stages: list[dict], cfg: TrainConfig, e
                      "seed": cfg.seed, "stages": [s["name"] for s in stages], "frames": frames,
                      "wall_s": round(wall, 1), "frames_per_s": round(frames / wall) if wall > 0 else None,
                      "device": stages[-1]["device"], "device_name": stages[-1]["device_name"],
-                     "machine": first.get("machine"), "versions": first.get("versions"),
+                     "physics": stages[-1]["physics"], "machine": first.get("machine"),
+                     "versions": first.get("versions"),
                      "commit": first.get("commit"), "started": first.get("started"), "argv": first.get("argv"),
                      "provenance_recorded": bool(first)},
         "eval": evaluation,
