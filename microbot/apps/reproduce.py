@@ -92,13 +92,10 @@ def _refuse_missing(scale: Scale, todo: list[str], runs: Path | None, zoo_dir: P
     if zoo_dir is not None:
         have = set(zoo.names(zoo_dir))
 
-        def lacking(item: str) -> list[tuple[str, int]]:
-            return [(kind, s) for kind, count in RUNS[item] for s in scale.seeds[:count]
-                    if not any(f"{n}-s{s}" in have for n in ZOO_ENTRIES[kind])]
-
-        # the report names what the zoo lacks, row by row (issue 23); refused only when no item has a policy
-        if todo and all(len(lacking(item)) == sum(len(scale.seeds[:c]) for _, c in RUNS[item]) for item in todo):
-            missing = [pair for item in todo for pair in lacking(item)]
+        wanted = [(kind, s) for item in todo for kind, count in RUNS[item] for s in scale.seeds[:count]]
+        missing = [(kind, s) for kind, s in wanted if not any(f"{n}-s{s}" in have for n in ZOO_ENTRIES[kind])]
+        # the report names what the zoo lacks, row by row (issue 23); refused only when the zoo has none of it
+        if wanted and len(missing) == len(wanted):
             kinds = dict.fromkeys(kind for kind, _ in missing)
             parts = "; ".join(f"`bash benchmarks/gpu_session.sh OUT {GPU_PARTS[k][0]}:<seed>` ({GPU_PARTS[k][1]})"
                               for k in kinds)

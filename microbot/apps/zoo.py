@@ -81,10 +81,7 @@ def _stage_card(run: Path, ck: dict, cfg: TrainConfig, file: str, path: Path) ->
 
 def _engine(cfg: TrainConfig, device: str | None) -> str | None:
     """The physics engine that trained a stage (``env.backend`` resolved for its device): warp or mujoco."""
-    try:
-        return cfg.env.engine(torch.device(device).type) if device else None
-    except ValueError:
-        return None
+    return cfg.env.engine(torch.device(device).type) if device else None
 
 
 def _save_weights(state: dict, path: Path) -> None:

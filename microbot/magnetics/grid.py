@@ -28,6 +28,12 @@ class FieldGrid(FieldModel):
         self.name = name
         self._poses = None
 
+    @staticmethod
+    def node_counts(low, high, spacing: float) -> torch.Tensor:
+        """Nodes per axis (3,) of a grid over the box [low, high] (m), at most ``spacing`` (m) apart, two at least."""
+        extent = torch.as_tensor(high, dtype=torch.float64) - torch.as_tensor(low, dtype=torch.float64)
+        return torch.clamp(torch.ceil(extent / spacing).long() + 1, min=2)
+
     @classmethod
     def from_model(cls, model: FieldModel, low, high, spacing: float = 1e-3, chunk: int = 20000) -> FieldGrid:
         """Sample ``model`` on a grid covering the box [low, high] (m) with nodes at most ``spacing`` (m) apart."""
@@ -37,7 +43,7 @@ class FieldGrid(FieldModel):
             raise ValueError(f"grid box must have high > low, got low={low.tolist()} high={high.tolist()}")
         if not spacing > 0:
             raise ValueError(f"grid spacing must be positive (m), got {spacing}")
-        n = torch.clamp(torch.ceil((high - low) / spacing).long() + 1, min=2)
+        n = cls.node_counts(low, high, spacing)
         step = (high - low) / (n - 1)
         axes = [low[k] + step[k] * torch.arange(n[k], dtype=torch.float64) for k in range(3)]
         pts = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import mujoco
+import numpy as np
 import torch
 import warp as wp
 
@@ -59,6 +60,13 @@ def init_warp() -> None:
 
 def warp_device(device: torch.device) -> str:
     return "cpu" if device.type == "cpu" else f"cuda:{device.index or 0}"
+
+
+def plane_box(mjm: mujoco.MjModel, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` (m): the box of the scene's planes (floor, walls, oil surface) widened by ``margin`` (m), which
+    the field grid covers."""
+    pos = mjm.geom_pos[mjm.geom_type == mujoco.mjtGeom.mjGEOM_PLANE]
+    return pos.min(0) - margin, pos.max(0) + margin
 
 
 class SimBase:
@@ -176,10 +184,7 @@ class SimBase:
     def _bake_grid(self, model: FieldModel) -> FieldGrid:
         if isinstance(model, FieldGrid):
             return model
-        geoms = [g for g in range(self.mjm.ngeom) if self.mjm.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE]
-        pos = self.mjm.geom_pos[geoms]
-        low = pos.min(0) - self.cfg.grid_margin
-        high = pos.max(0) + self.cfg.grid_margin
+        low, high = plane_box(self.mjm, self.cfg.grid_margin)
         return FieldGrid.from_model(model, low, high, spacing=self.cfg.grid_spacing)
 
     def _allocate(self) -> None:

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import mujoco
 import mujoco_warp as mjw
-import numpy as np
 import warp as wp
 
+from microbot.magnetics.grid import FieldGrid
+from microbot.sim.base import plane_box
 from microbot.sim.batched import NCONMAX, NJMAX
 
 
@@ -36,10 +37,8 @@ def world_bytes(scene_file: str | Path) -> tuple[int, int]:
 def grid_nodes(scene_file: str | Path, spacing: float, margin: float) -> int:
     """Nodes of the field grid ``BatchedSim`` bakes for the scene: its planes' box widened by ``margin`` (m), nodes at
     most ``spacing`` (m) apart, at least two per axis."""
-    mjm = mujoco.MjModel.from_xml_path(str(scene_file))
-    planes = mjm.geom_pos[mjm.geom_type == mujoco.mjtGeom.mjGEOM_PLANE]
-    low, high = planes.min(0) - margin, planes.max(0) + margin  # as BatchedSim._bake_grid, to the last bit
-    return math.prod(max(int(np.ceil(s / spacing)) + 1, 2) for s in high - low)
+    low, high = plane_box(mujoco.MjModel.from_xml_path(str(scene_file)), margin)
+    return math.prod(FieldGrid.node_counts(low, high, spacing).tolist())
 
 
 def _warp_bytes(obj, seen: set | None = None) -> int:
