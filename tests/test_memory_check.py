@@ -73,10 +73,11 @@ def trained(tmp_path_factory):
     return run
 
 
-def test_an_evaluation_too_big_is_refused(trained, capsys):
+def test_an_evaluation_too_big_is_refused(trained, capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("MICROBOT_LOGS", str(tmp_path / "logs"))
     err = _refusal(capsys, cli(["eval", str(trained), "eval.n=100000000"]))
     assert "eval.n=100000000 needs about" in err and "eval.n=" in err.split("of it): ", 1)[1], err
-    assert not (trained / "eval.json").exists()
+    assert not (trained / "eval.json").exists() and not (tmp_path / "logs").exists()  # no folder was made
 
 
 @pytest.mark.parametrize("terms", ["[mr_pos,target_pos]", "[mr_pos,target_pos,velocity,target_error]"])

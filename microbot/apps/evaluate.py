@@ -146,6 +146,14 @@ def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, step
             "reach_time_s_mean": results.seconds(float(reach.nanmean()))}
 
 
+def check_fits(cfg: TrainConfig, device: str | None = None) -> torch.device:
+    """This rank's evaluation device, once the evaluation's worlds fit in its memory (``microbot.task.memory``):
+    called before any folder is made, so a refused evaluation leaves nothing behind."""
+    dev = distributed.rank_device(resolve_device(device or cfg.env.device))
+    memory.check_evaluation(cfg, dev, max(distributed.share(cfg.eval.n)[1], 1), max(cfg.eval.steps, TTT_STEPS))
+    return dev
+
+
 @space.tells_failed_writes("free space, then evaluate again (microbot eval {0})")
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
              device: str | None = None, figures: bool = True, record: bool = False,
@@ -157,8 +165,7 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
     (``"[HOST:]PORT"``) serves the evaluation's log live while it runs."""
     ck = distributed.on_main(load_checkpoint, run_or_checkpoint)
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
-    dev = distributed.rank_device(resolve_device(device or cfg.env.device))
-    memory.check_evaluation(cfg, dev, max(distributed.share(cfg.eval.n)[1], 1), max(cfg.eval.steps, TTT_STEPS))
+    dev = check_fits(cfg, device)
     label = source_label(run_or_checkpoint)
     out = Path(run_or_checkpoint) if record else distributed.on_main(output_dir, "eval", label, out)
     actor = actor_from(cfg, ck["actor"], dev)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from microbot import atomic
 from microbot.apps import plots
 from microbot.apps.compare import compare
 from microbot.apps.evaluate import final_distances, heatmap, rollout
@@ -160,7 +161,7 @@ def rl_vs_pid(ctx: Context):
             mins[k].append(r["min_distance"][k]["mean_um"])
         if not figures:
             for name in ("compare_rise.png", "compare_min_distance.png"):
-                (ctx.figures / f"s{seed}-{name}").write_bytes((out / name).read_bytes())
+                atomic.write_bytes(ctx.figures / f"s{seed}-{name}", (out / name).read_bytes())
                 figures.append(f"s{seed}-{name}")
     n, cmd = f"{seeds(len(stats['rl']))} x {ctx.scale.compare_n}", ctx.command("rl_vs_pid")
     tuned = f"Kp {gains['kp']:g}, Ki {gains['ki']:g}, Kd {gains['kd']:g}"

@@ -102,7 +102,8 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
         now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
         return _train(cfg, device, run, start, progress, now, live)
     except (WriteError, LoggingError) as e:  # a full disk, a read-only or vanished folder: one line, what is kept
-        raise space.as_write_error(e).but(kept=space.kept(run), hint=space.resume_hint(run)) from None
+        frames = space.latest_frames(run)  # read back once: what is kept decides how to go on
+        raise space.as_write_error(e).but(kept=space.kept(run, frames), hint=space.resume_hint(run, frames)) from None
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
 

@@ -6,12 +6,11 @@ import json
 from pathlib import Path
 
 from microbot import config
-from microbot.apps.evaluate import OUTPUTS, evaluate
+from microbot.apps.evaluate import OUTPUTS, check_fits, evaluate
 from microbot.jsonio import strict
 from microbot.live_address import from_cli
 from microbot.recipes import TrainConfig
 from microbot.runs import checkpoint_config, distributed, load_checkpoint, migrate_config, output_dir, source_label
-from microbot.task import resolve_device
 
 
 def run(args) -> int:
@@ -25,7 +24,7 @@ def _run(args) -> int:
     cfg = checkpoint_config(ck, args.run)
     if args.overrides:
         cfg = config.load(TrainConfig, migrate_config(ck["config"]), args.overrides, where=str(args.run))
-    resolve_device(args.device or cfg.env.device)  # a device that is not here: refused before the folder is made
+    check_fits(cfg, args.device)  # a device that is not here, or worlds that do not fit: refused before the folder
     out = distributed.on_main(output_dir, "eval", source_label(args.run), Path(args.out) if args.out else None,
                               writes=OUTPUTS, overwrite=args.overwrite)
     if distributed.is_main():

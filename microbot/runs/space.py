@@ -19,26 +19,25 @@ from microbot.runs.checkpoints import load_checkpoint
 F = TypeVar("F", bound=Callable)
 
 
-def kept(run: Path) -> str:
-    """``kept <run>/checkpoints/latest.pt (12800 frames) and every finished file``, checked by reading the checkpoint
-    back; or that no checkpoint was complete yet."""
-    frames = _latest_frames(run)
+def kept(run: Path, frames: int | None) -> str:
+    """``kept <run>/checkpoints/latest.pt (12800 frames) and every finished file``, ``frames`` as
+    :func:`latest_frames` read them back; or that no checkpoint was complete yet."""
     if frames is None:
         return "no checkpoint was complete yet"
     return f"kept {Path(run) / 'checkpoints' / 'latest.pt'} ({frames} frames) and every finished file"
 
 
-def resume_hint(run: Path, chain: Path | None = None) -> str:
+def resume_hint(run: Path, frames: int | None = None, chain: Path | None = None) -> str:
     """How to go on once there is space: ``--resume`` of the run (of its ``chain`` folder: a chain resumes its
-    first unfinished stage), or, without a complete checkpoint, start again."""
+    first unfinished stage), or, without a complete checkpoint (``frames`` None), start again."""
     if chain is not None:
         return f"free space, then continue with --resume {chain}"
-    if _latest_frames(run) is not None:
+    if frames is not None:
         return f"free space, then continue with --resume {run}"
     return f"free space, then start again (--overwrite for --run-dir {run}: it holds no checkpoint to resume)"
 
 
-def _latest_frames(run: Path) -> int | None:
+def latest_frames(run: Path) -> int | None:
     """The frames of the run's ``checkpoints/latest.pt``; None if there is none or it cannot be read."""
     latest = Path(run) / "checkpoints" / "latest.pt"
     if not latest.is_file():

@@ -14,13 +14,14 @@ holding ``actor``, ``config`` and ``state``); ``$MICROBOT_ZOO`` replaces the pac
 """
 from __future__ import annotations
 
-import json
+import io
 from pathlib import Path
 
 import torch
 
-from microbot import config
+from microbot import atomic, config
 from microbot.errors import CheckpointError
+from microbot.jsonio import write_json
 from microbot.zoo_cards import (
     CARD,
     FORMAT,
@@ -90,10 +91,11 @@ def materialise(folder: Path, dest: Path) -> Path:
     for k, stage in enumerate(card["stages"]):
         run = dest / f"{k + 1}-{stage['name']}" if chain else dest
         (run / "checkpoints").mkdir(parents=True, exist_ok=True)
-        torch.save(read_checkpoint(Path(folder) / stage["file"]), run / "checkpoints" / "final.pt")
-        (run / "config.yaml").write_text(config.to_yaml(stage["config"]))
-        (run / "summary.json").write_text(json.dumps({"name": stage["name"], "zoo": card["name"],
-                                                      "frames": stage.get("frames"), "wall_s": stage.get("wall_s"),
-                                                      "history": stage.get("history", [])}, indent=1))
+        atomic.write_text(run / "config.yaml", config.to_yaml(stage["config"]))
+        write_json(run / "summary.json", {"name": stage["name"], "zoo": card["name"], "frames": stage.get("frames"),
+                                          "wall_s": stage.get("wall_s"), "history": stage.get("history", [])})
+        buffer = io.BytesIO()  # as checkpoints.save_atomic (which imports this module): serialised, then written whole
+        torch.save(read_checkpoint(Path(folder) / stage["file"]), buffer)
+        atomic.write_bytes(run / "checkpoints" / "final.pt", buffer.getvalue())
         last = run
     return last

@@ -44,6 +44,8 @@ def init_warp() -> None:
     """``wp.init()``; on a machine without an NVIDIA driver, without the line Warp prints there ("Warp CUDA
     warning: Could not find or load the NVIDIA CUDA driver"): Warp then runs on the CPU, as microbot asks it to.
     Warp writes that line from C to the process's stderr, so stderr is pointed at /dev/null while it starts."""
+    wp.config.quiet = True  # no banner, no per-module load lines
+    wp.config.log_level = max(wp.config.log_level, getattr(wp, "LOG_WARNING", wp.config.log_level))
     if has_cuda_driver():
         wp.init()
         return
@@ -84,9 +86,6 @@ class SimBase:
         if self.device.type == "cuda" and self.device.index is None:
             self.device = torch.device("cuda", torch.cuda.current_device())
         self.wp_device = warp_device(self.device)
-        wp.config.quiet = True
-        # no per-module load lines
-        wp.config.log_level = max(wp.config.log_level, getattr(wp, "LOG_WARNING", wp.config.log_level))
         init_warp()
         self.mjm = self._load_model()
         self.floor_z = self.floor_height(self.mjm)  # m

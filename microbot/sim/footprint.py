@@ -15,7 +15,7 @@ import mujoco_warp as mjw
 import warp as wp
 
 from microbot.magnetics.grid import FieldGrid
-from microbot.sim.base import plane_box
+from microbot.sim.base import init_warp, plane_box
 from microbot.sim.batched import NCONMAX, NJMAX
 
 
@@ -24,9 +24,7 @@ def world_bytes(scene_file: str | Path) -> tuple[int, int]:
     """``(fixed, per_world)`` bytes of MuJoCo-Warp's model and data of the scene (the sim's per-world model fields
     batched as ``BatchedSim`` batches them), from allocations of one and two worlds on the CPU."""
     mjm = mujoco.MjModel.from_xml_path(str(scene_file))
-    wp.config.quiet = True  # as BatchedSim: no banner, no per-module load lines
-    wp.config.log_level = max(wp.config.log_level, getattr(wp, "LOG_WARNING", wp.config.log_level))
-    wp.init()
+    init_warp()  # as the sim starts Warp: quiet, no driver warning on a machine without CUDA
     with wp.ScopedDevice("cpu"):
         one, two = (_warp_bytes(mjw.put_model(mjm, batch_sizes={"dof_damping": n, "geom_friction": n}))
                     + _warp_bytes(mjw.put_data(mjm, mujoco.MjData(mjm), nworld=n, nconmax=NCONMAX, njmax=NJMAX))
