@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
-from microbot.apps.train import train
+from microbot.apps.learners import train
 from microbot.errors import RunDirError, WriteError
 from microbot.recipes import ChainConfig, stage_configs
 from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir, space

@@ -29,8 +29,8 @@ from pathlib import Path
 import torch
 
 from microbot.apps.chain import train_chain
+from microbot.apps.learners import train
 from microbot.apps.repro_plan import Scale, final_folder
-from microbot.apps.train import train
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import has_run, zoo
 

@@ -80,14 +80,18 @@ class TrainingDiverged(UserError):
 
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
           overwrite: bool = False, origin: dict | None = None,
-          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None) -> Path:
-    """Train PPO as ``cfg`` says; returns the run folder. On CUDA, float32 matmuls use TF32 while it runs
+          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None,
+          learner: Callable[..., Path] | None = None) -> Path:
+    """Train PPO as ``cfg`` says (or ``learner``, ``_train``'s stand-in: ``microbot.apps.learners``); returns the run
+    folder. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards. ``origin`` (``recipe``, ``overrides``)
     goes into summary.json's provenance (``microbot.runs.provenance``). ``on_run_dir`` is told the run folder as
     soon as it is made (rank 0), before training starts. ``live`` (``"[HOST:]PORT"``) serves the sampled worlds'
     log live (rank 0), its counts in summary.json's ``live``."""
     if live is not None and not cfg.log.mcap:
         raise ConfigError("--live serves what the MCAP log writes: it needs log.mcap=true")
+    if (learner is None) != (cfg.algo == "ppo"):
+        raise ConfigError(f"algo: {cfg.algo} trains through microbot.apps.learners.train")
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
     memory.check_training(cfg, device)  # before anything is allocated or written
@@ -100,7 +104,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
             torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
         origin = origin or {"recipe": cfg.name, "overrides": None}
         now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
-        return _train(cfg, device, run, start, progress, now, live)
+        return (learner or _train)(cfg, device, run, start, progress, now, live)
     except (WriteError, LoggingError) as e:  # a full disk, a read-only or vanished folder: one line, what is kept
         frames = space.latest_frames(run)  # read back once: what is kept decides how to go on
         raise space.as_write_error(e).but(kept=space.kept(run, frames), hint=space.resume_hint(run, frames)) from None

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from microbot.apps.chain import train_chain
 from microbot.apps.evaluate import evaluate
-from microbot.apps.train import train
+from microbot.apps.learners import train
 from microbot.live_address import from_cli
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import distributed

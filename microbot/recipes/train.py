@@ -1,4 +1,5 @@
-"""Training recipes: the config tree of a run (``env``, ``stage``, ``ppo``, ``eval``, ``log``, ``randomize``).
+"""Training recipes: the config tree of a run (``algo``, ``env``, ``stage``, ``ppo``, ``offpolicy``, ``eval``, ``log``,
+``randomize``).
 
 ``load_recipe(name_or_path, overrides)`` reads a recipe (a name in the packaged ``recipes/`` or a path) with
 dotted ``key=value`` overrides and validates it (``microbot.config``): an unknown key, a wrong type or an
@@ -20,6 +21,7 @@ from omegaconf import MISSING
 
 from microbot import config
 from microbot import spec as S
+from microbot.control.offpolicy import ALGOS, OffPolicyConfig
 from microbot.control.ppo import PPOConfig
 from microbot.curriculum.observations import ObservationConfig
 from microbot.curriculum.randomize import RandomizeConfig
@@ -107,14 +109,18 @@ class TrainConfig:
     name: str = MISSING
     seed: int = 0
     init_from: str | None = None  # checkpoint (or run dir) whose weights start this run
+    algo: str = "ppo"  # ppo | sac | td3 | crossq | redq: the learner (every one trains the actor of ppo.hidden)
     env: EnvConfig = field(default_factory=EnvConfig)
     stage: StageConfig = field(default_factory=StageConfig)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)  # PPO, and the actor's network for every algo
+    offpolicy: OffPolicyConfig = field(default_factory=OffPolicyConfig)  # sac, td3, crossq, redq
     eval: EvalConfig = field(default_factory=EvalConfig)
     log: LogConfig = field(default_factory=LogConfig)
     randomize: RandomizeConfig = field(default_factory=RandomizeConfig)  # per-world ranges drawn at reset
 
     def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
         roi = self.env.roi
         half_diagonal = float(roi.half().norm())
         for key, target, distance in (("stage.target_distance", self.stage.target, self.stage.target_distance),

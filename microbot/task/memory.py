@@ -14,6 +14,8 @@ The estimate (bytes) is a sum of named parts:
   widest layer of the critic: its input, its linear and its ReLU output), and one minibatch through the actor and
   critic with their saved activations. On the CPU the two come one after the other (the larger counts); on a GPU the
   update's CUDA graph keeps the minibatch's memory, so both count;
+- ``replay buffer`` (an off-policy ``algo``): ``offpolicy.buffer_size`` transitions (:func:`transition_bytes`), the
+  storage being allocated whole when the first batch goes in;
 - ``runtime``: what does not grow with the worlds (networks, Adam, loaded kernels, allocator slack):
   ``RUNTIME_BYTES`` for the device type.
 
@@ -90,6 +92,12 @@ def frame_bytes(obs_width: int) -> int:
     return 2 * side + spec_bytes(S.reward_spec(one, "cpu")) + POLICY_BYTES + COLLECTOR_BYTES
 
 
+def transition_bytes(obs_width: int) -> int:
+    """Bytes of one transition of an off-policy replay buffer: the observation at the step and in ``next``, the
+    action, the reward and the three end flags (n-step returns add the original reward and the step count)."""
+    return 2 * obs_width * F32 + S.NUM_COILS * F32 + 2 * F32 + 3 + 8
+
+
 def _widest_step(layers: list[int]) -> int:
     """Floats a frame holds at once in a forward pass without gradients (the largest over the layers of its input,
     its linear output and its ReLU output), ``layers`` being the widths from the input to the output."""
@@ -100,11 +108,11 @@ def estimate(cfg: TrainConfig, device_type: str, num_worlds: int | None = None, 
              learner: bool = True, minibatch: int | None = None) -> Estimate:
     """The memory (bytes) a run of ``cfg`` needs on a ``device_type`` (``cpu`` or ``cuda``) device with
     ``num_worlds`` worlds (default ``env.num_worlds``) and ``steps`` frames a world per batch (default
-    ``ppo.rollout_steps``); ``learner=False`` for an evaluation (rollouts only); ``minibatch`` frames (default
-    ``ppo.minibatch_size``)."""
-    env, ppo = cfg.env, cfg.ppo
+    ``ppo.rollout_steps``, off-policy ``offpolicy.steps_per_batch``); ``learner=False`` for an evaluation (rollouts
+    only); ``minibatch`` frames (default ``ppo.minibatch_size``, off-policy ``offpolicy.batch_size``)."""
+    env, ppo, off = cfg.env, cfg.ppo, cfg.algo != "ppo"
     worlds = env.num_worlds if num_worlds is None else num_worlds
-    steps = ppo.rollout_steps if steps is None else steps
+    steps = (cfg.offpolicy.steps_per_batch if off else ppo.rollout_steps) if steps is None else steps
     frame = frame_bytes(env.obs.width)
     sim_fixed, sim_world = footprint.world_bytes(env.scene_file)
     grid = footprint.grid_nodes(env.scene_file, env.grid_spacing, env.grid_margin) * 12 * S.NUM_COILS * F32
@@ -116,7 +124,10 @@ def estimate(cfg: TrainConfig, device_type: str, num_worlds: int | None = None, 
         "runtime": RUNTIME_BYTES[device_type],
     }
     if learner:
-        parts["learner"] = _learner(cfg, device_type, frames, min(minibatch or ppo.minibatch_size, frames), frame)
+        batch = cfg.offpolicy.batch_size if off else ppo.minibatch_size
+        parts["learner"] = _learner(cfg, device_type, frames, min(minibatch or batch, frames), frame)
+    if learner and off:
+        parts["replay buffer"] = cfg.offpolicy.buffer_size * transition_bytes(env.obs.width)
     return Estimate(worlds, parts)
 
 

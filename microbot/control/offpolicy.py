@@ -1,0 +1,211 @@
+"""Off-policy learners for the microbot spec with TorchRL's own pieces: ``SACLoss``, ``TD3Loss``, ``CrossQLoss``,
+``REDQLoss`` and ``SoftUpdate`` (the replay buffer and the collector are the training app's,
+``microbot.apps.train_offpolicy``).
+
+Every learner trains the project's one actor (:func:`microbot.control.ppo.make_actor`: an MLP of ``ppo.hidden`` giving
+the mean of a TanhNormal with a state-independent log-std), so what it ends in is loaded, deployed and evaluated as a
+PPO actor is (its deterministic action is tanh(net(observation))). SAC, CrossQ and REDQ train the whole TanhNormal
+(the log-std too, under the entropy target); TD3 trains the deterministic action tanh(net(observation)) and explores
+with Gaussian noise added to it (TorchRL's ``AdditiveGaussianModule``), so its log-std stays at ``ppo.log_std_init``.
+
+The critics are MLPs of ``offpolicy.critic_hidden`` over the observation and the action (8 currents in [-1, 1]);
+CrossQ's have TorchRL's ``BatchRenorm1d`` before every layer and no target networks (Bhatt et al., ICLR 2024).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.modules import AdditiveGaussianModule, BatchRenorm1d, ProbabilisticActor, ValueOperator
+from torchrl.objectives import CrossQLoss, LossModule, REDQLoss, SACLoss, SoftUpdate, TD3Loss
+from torchrl.objectives.utils import ValueEstimators
+
+from microbot import spec as S
+from microbot.control.deploy import deterministic_actor
+from microbot.control.ppo import _mlp
+
+ALGOS = ("ppo", "sac", "td3", "crossq", "redq")
+OFF_POLICY = ALGOS[1:]
+ENTROPY_LEARNERS = ("sac", "crossq", "redq")  # the ones with an entropy coefficient (alpha)
+TARGET_LEARNERS = ("sac", "td3", "redq")  # the ones with target critics, moved by SoftUpdate
+
+
+@dataclass
+class OffPolicyConfig:
+    """An off-policy learner (``algo: sac | td3 | crossq | redq``): its replay buffer, critics and update schedule.
+
+    Each batch is ``steps_per_batch`` control steps of every world; after ``init_random_frames`` frames of uniformly
+    random currents, every collected frame earns ``utd`` gradient steps (update-to-data ratio) on minibatches of
+    ``batch_size`` transitions drawn uniformly from the last ``buffer_size``."""
+
+    lr: float = 1e-3  # Adam, actor and critics
+    alpha_lr: float = 3e-4  # Adam, the entropy coefficient (sac, crossq, redq)
+    batch_size: int = 256  # transitions per gradient step
+    utd: float = 1.0  # gradient steps per collected frame
+    buffer_size: int = 1_000_000  # transitions kept
+    init_random_frames: int = 2000  # frames of uniformly random currents before learning starts
+    steps_per_batch: int = 1  # control steps of every world per collected batch
+    total_frames: int = 100_000
+    gamma: float = 0.95
+    n_step: int = 1  # n-step returns (TorchRL's MultiStepTransform on the buffer) when > 1
+    tau: float = 0.005  # soft target update per gradient step (sac, td3, redq)
+    critic_hidden: list[int] = field(default_factory=lambda: [256, 256])
+    num_critics: int = 2  # the critic ensemble (redq: 10 is the paper's)
+    redq_subsample: int = 2  # redq: critics the target's minimum is taken over
+    alpha_init: float = 0.1  # initial entropy coefficient (sac, crossq, redq)
+    target_entropy: float | None = None  # per step, nats; None: -8 (minus the action's dimension)
+    policy_delay: int = 1  # the actor steps once every this many critic steps (td3: 2, crossq: 3 in their papers)
+    exploration_noise: float = 0.1  # td3: std of the Gaussian noise added to the action when collecting
+    policy_noise: float = 0.2  # td3: std of the target policy's smoothing noise
+    noise_clip: float = 0.5  # td3: bound of that noise
+    batch_renorm_warmup: int = 10_000  # crossq: gradient steps before BatchRenorm uses its running statistics
+    loss_function: str = "l2"  # the critics' regression loss: l2 | smooth_l1
+    threads: int = 1  # torch's intra-op threads while training (0: leave torch's setting)
+    anneal_lr: bool = False  # lr falls linearly to 0 over total_frames
+
+    def __post_init__(self) -> None:
+        for name in ("lr", "alpha_lr", "batch_size", "utd", "buffer_size", "steps_per_batch", "total_frames", "n_step",
+                     "num_critics", "policy_delay", "alpha_init", "batch_renorm_warmup"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.init_random_frames < 0 or self.threads < 0:
+            raise ValueError("init_random_frames and threads must be >= 0")
+        if not 0 < self.gamma <= 1 or not 0 < self.tau <= 1:
+            raise ValueError(f"gamma and tau must be in (0, 1], got {self.gamma} and {self.tau}")
+        if not 1 <= self.redq_subsample <= self.num_critics:
+            raise ValueError(f"redq_subsample must be in [1, num_critics], got {self.redq_subsample}")
+        if min(self.exploration_noise, self.policy_noise, self.noise_clip) < 0:
+            raise ValueError("exploration_noise, policy_noise and noise_clip are magnitudes (>= 0)")
+        if self.loss_function not in ("l2", "smooth_l1"):
+            raise ValueError(f"loss_function must be l2 or smooth_l1, got {self.loss_function!r}")
+        if any(h < 1 for h in self.critic_hidden) or not self.critic_hidden:
+            raise ValueError(f"critic_hidden must be layer sizes >= 1, got {list(self.critic_hidden)}")
+        if self.buffer_size < self.batch_size:
+            raise ValueError(f"buffer_size ({self.buffer_size}) must hold at least one batch ({self.batch_size})")
+
+
+class QNet(nn.Module):
+    """Q(observation, action): ``net`` over their concatenation (observation first, then the 8 currents)."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([observation, action], -1))
+
+
+def _renorm_mlp(in_features: int, hidden: list[int], warmup: int, device) -> nn.Sequential:
+    """CrossQ's critic: BatchRenorm1d before every Linear layer (ReLU between the hidden ones)."""
+    layers, width = [], in_features
+    for h in hidden:
+        layers += [BatchRenorm1d(width, warmup_steps=warmup), nn.Linear(width, h), nn.ReLU()]
+        width = h
+    layers += [BatchRenorm1d(width, warmup_steps=warmup), nn.Linear(width, 1)]
+    return nn.Sequential(*layers).to(device)
+
+
+def make_qvalue(cfg: OffPolicyConfig, algo: str, device: torch.device | str, in_features: int) -> ValueOperator:
+    """One critic of ``algo`` (the loss copies it ``num_critics`` times); ``in_features``: the observation width."""
+    width = int(in_features) + S.NUM_COILS
+    net = (_renorm_mlp(width, list(cfg.critic_hidden), cfg.batch_renorm_warmup, device) if algo == "crossq"
+           else _mlp(1, list(cfg.critic_hidden), device, width))
+    return ValueOperator(QNet(net), in_keys=[S.OBS_KEY, S.ACTION_KEY])
+
+
+def _target_entropy(cfg: OffPolicyConfig) -> float | str:
+    return "auto" if cfg.target_entropy is None else float(cfg.target_entropy)
+
+
+def make_loss(algo: str, actor: ProbabilisticActor, qvalue: ValueOperator, cfg: OffPolicyConfig) -> LossModule:
+    """TorchRL's loss of ``algo`` over ``actor`` and ``cfg.num_critics`` copies of ``qvalue``, with a TD(0) target
+    (n-step returns come from the replay buffer, whose ``steps_to_next_obs`` the estimator reads)."""
+    common = {"num_qvalue_nets": cfg.num_critics, "loss_function": cfg.loss_function}
+    entropy = {"alpha_init": cfg.alpha_init, "target_entropy": _target_entropy(cfg)}
+    if algo == "sac":
+        loss = SACLoss(actor, qvalue, **common, **entropy, delay_qvalue=True)
+    elif algo == "redq":
+        loss = REDQLoss(actor, qvalue, **common, **entropy, sub_sample_len=cfg.redq_subsample, delay_qvalue=True)
+    elif algo == "crossq":
+        loss = CrossQLoss(actor, qvalue, **common, **entropy)
+    elif algo == "td3":
+        device = next(actor.parameters()).device
+        loss = TD3Loss(deterministic_actor(actor), qvalue, **common, action_spec=S.action_spec(torch.Size([]), device),
+                       policy_noise=cfg.policy_noise, noise_clip=cfg.noise_clip, delay_actor=True, delay_qvalue=True)
+    else:
+        raise ValueError(f"algo must be one of {', '.join(OFF_POLICY)} here, got {algo!r}")
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+    return loss
+
+
+def exploration_policy(algo: str, actor: ProbabilisticActor, cfg: OffPolicyConfig) -> TensorDictModule:
+    """What collects: the stochastic actor (sac, crossq, redq), or TD3's deterministic action plus Gaussian noise of
+    std ``exploration_noise``, clipped to the currents' bounds."""
+    if algo != "td3":
+        return actor
+    device = next(actor.parameters()).device
+    noise = AdditiveGaussianModule(spec=S.action_spec(torch.Size([]), device), sigma_init=float(cfg.exploration_noise),
+                                   sigma_end=float(cfg.exploration_noise), annealing_num_steps=1, device=device)
+    return TensorDictSequential(deterministic_actor(actor), noise)
+
+
+def target_updater(algo: str, loss: LossModule, cfg: OffPolicyConfig) -> SoftUpdate | None:
+    """Polyak averaging of the target networks (None for CrossQ, which has none)."""
+    return SoftUpdate(loss, tau=cfg.tau) if algo in TARGET_LEARNERS else None
+
+
+def parameter_groups(algo: str, loss: LossModule) -> dict[str, list[nn.Parameter]]:
+    """The loss's trainable tensors by role: ``actor``, ``critic`` and (sac, crossq, redq) ``alpha``."""
+    groups = {"actor": list(loss.actor_network_params.values(True, True)),
+              "critic": list(loss.qvalue_network_params.values(True, True))}
+    if algo in ENTROPY_LEARNERS and isinstance(loss.log_alpha, nn.Parameter):
+        groups["alpha"] = [loss.log_alpha]
+    return groups
+
+
+def make_optimizer(algo: str, loss: LossModule, cfg: OffPolicyConfig) -> torch.optim.Adam:
+    """One Adam with a parameter group per role (the alpha group at ``alpha_lr``); groups keep their order, so a
+    checkpoint's optimiser state loads back into a learner of the same ``algo``."""
+    groups = parameter_groups(algo, loss)
+    return torch.optim.Adam([{"params": ps, "lr": cfg.alpha_lr if name == "alpha" else cfg.lr, "name": name}
+                             for name, ps in groups.items()])
+
+
+def set_lr(optim: torch.optim.Optimizer, cfg: OffPolicyConfig, fraction: float) -> None:
+    """Every group at ``fraction`` of its configured rate (``anneal_lr``: 1 - frames / total_frames)."""
+    for group in optim.param_groups:
+        group["lr"] = (cfg.alpha_lr if group.get("name") == "alpha" else cfg.lr) * fraction
+
+
+def make_update(algo: str, loss: LossModule, optim: torch.optim.Optimizer, cfg: OffPolicyConfig):
+    """``update(sample, step) -> dict``: one gradient step on a sampled minibatch. The critics step every time; the
+    actor (and, for TD3, the targets) every ``policy_delay``-th step; the entropy coefficient with the actor."""
+    updater = target_updater(algo, loss, cfg)
+
+    def update(sample, step: int) -> dict:
+        actor_step = step % cfg.policy_delay == 0
+        optim.zero_grad(set_to_none=True)
+        if algo == "td3":
+            out = _td3_losses(loss, sample, actor_step)
+        else:
+            out = loss(sample)
+        total = out["loss_qvalue"]
+        if actor_step:
+            total = total + out["loss_actor"] + (out["loss_alpha"] if "loss_alpha" in out.keys() else 0.0)  # noqa: SIM118 - a TensorDict
+        total.backward()  # the targets are computed without gradients: a critic step leaves the actor's grads None
+        optim.step()  # and Adam leaves a tensor without a gradient as it is
+        if updater is not None and (actor_step or algo != "td3"):
+            updater.step()
+        return {k: out[k].item() for k in ("loss_qvalue", "loss_actor", "alpha", "entropy") if k in out.keys()}  # noqa: SIM118 - a TensorDict
+
+    return update
+
+
+def _td3_losses(loss: TD3Loss, sample, actor_step: bool) -> dict:
+    """TD3's critic loss, and its actor loss on the steps that train the actor."""
+    out = {"loss_qvalue": loss.value_loss(sample)[0]}
+    if actor_step:
+        out["loss_actor"] = loss.actor_loss(sample)[0]
+    return out

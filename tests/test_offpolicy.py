@@ -1,0 +1,191 @@
+"""The off-policy learners (``algo: sac | td3 | crossq | redq``): a tiny run of each on the CPU trains the project's one
+actor, which every loader takes (``load_policy``, ``microbot eval``, the zoo); a run checkpoints, stops on SIGTERM
+with its replay buffer and resumes with every frame counted once; n-step transitions are summed and ended right; a
+bad ``algo`` is one line naming the key."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from microbot.apps.evaluate import evaluate
+from microbot.apps.learners import train
+from microbot.apps.train import train as train_ppo
+from microbot.apps.train_offpolicy import REPLAY_FILE, Learner
+from microbot.commands import main as cli
+from microbot.control.ppo import make_actor
+from microbot.errors import ConfigError
+from microbot.recipes import load_recipe
+from microbot.runs import load_checkpoint, load_policy
+from microbot.task import memory
+
+TINY = ["env.field_model=paper_centre", "env.num_worlds=4", "eval.n=4", "eval.heatmap=false", "eval.steps=3",
+        "log.tensorboard=false", "log.checkpoint_every=1", "log.mcap_every=1", "offpolicy.steps_per_batch=4",
+        "offpolicy.total_frames=48", "offpolicy.init_random_frames=16", "offpolicy.batch_size=8",
+        "offpolicy.buffer_size=512", "offpolicy.critic_hidden=[16,16]", "ppo.hidden=[16,16]"]
+
+
+def tiny(algo: str, *more: str):
+    return load_recipe("quickstart", [*TINY, f"algo={algo}", *more])
+
+
+@pytest.fixture(scope="module")
+def sac_run(tmp_path_factory):
+    return train(tiny("sac"), run=tmp_path_factory.mktemp("sac"), progress=False)
+
+
+def test_a_sac_run_writes_what_a_ppo_run_writes(sac_run):
+    for rel in ("config.yaml", "summary.json", "checkpoints/final.pt", "checkpoints/latest.pt", "rollouts/train.mcap"):
+        assert (sac_run / rel).is_file(), rel
+    s = json.loads((sac_run / "summary.json").read_text())
+    assert s["frames"] == 48 and len(s["history"]) == 3 and not s["interrupted"]
+    # learning starts once the 16 random frames are in (they count too): one gradient step per frame (utd 1)
+    assert [h["grad_steps"] for h in s["history"]] == [16, 32, 48]
+    assert all(h["loss_qvalue"] == h["loss_qvalue"] for h in s["history"])
+    assert not (sac_run / "checkpoints" / REPLAY_FILE).exists()  # only a stop by a signal writes the buffer
+
+
+def test_the_sac_actor_is_the_ppo_actor_and_every_loader_takes_it(sac_run, tmp_path):
+    ck = load_checkpoint(sac_run)
+    cfg = load_recipe(sac_run / "config.yaml")
+    fresh = make_actor(cfg.ppo, "cpu", cfg.env.obs.width)
+    assert set(ck["actor"]) == set(fresh.state_dict())  # the same module and layout
+    assert any(not torch.equal(ck["actor"][k], v) for k, v in fresh.state_dict().items())  # trained
+    policy = load_policy(sac_run)
+    obs = torch.rand(5, cfg.env.obs.width) * 2 - 1
+    fresh.load_state_dict(ck["actor"])
+    mean = fresh.module[0](TensorDict({"observation": obs}, [5]))["loc"].tanh()
+    assert torch.allclose(policy.make(_PlainEnv())(TensorDict({"observation": obs}, [5]))["action"], mean)
+    r = evaluate(sac_run, out=tmp_path / "eval", figures=False)  # what `microbot eval RUN` runs
+    assert r["n"] == 4 and r["final_distance_um_mean"] > 0
+
+
+class _PlainEnv:
+    """An env stand-in with no observation built yet (``load_policy``'s ``make`` then trusts the policy's width)."""
+
+    observation_spec: dict = {}
+
+
+def test_the_zoo_takes_an_off_policy_run(sac_run, tmp_path):
+    from microbot.apps.zoo import add
+
+    entry = add(sac_run, "sac-tiny", into=tmp_path, n=2, device="cpu", log=lambda _: None)
+    card = json.loads((entry / "card.json").read_text())
+    assert card["eval"]["n"] == 2 and card["training"]["frames"] == 48
+    assert load_policy(entry).config.algo == "sac"
+
+
+@pytest.mark.parametrize("algo", ["td3", "crossq", "redq"])
+def test_every_learner_trains_the_same_actor(algo, tmp_path):
+    run = train(tiny(algo, "log.mcap=false", "offpolicy.policy_delay=2", "offpolicy.num_critics=3"),
+                run=tmp_path / algo, progress=False)
+    ck = load_checkpoint(run)
+    cfg = load_recipe(run / "config.yaml")
+    torch.manual_seed(cfg.seed)
+    fresh = make_actor(cfg.ppo, "cpu", cfg.env.obs.width).state_dict()
+    net = [k for k in fresh if "log_std" not in k]
+    assert any(not torch.equal(ck["actor"][k], fresh[k]) for k in net)
+    log_std = next(k for k in fresh if "log_std" in k)
+    if algo == "td3":  # TD3 explores with added noise: the actor's own std is not trained
+        assert torch.equal(ck["actor"][log_std], fresh[log_std])
+    s = json.loads((run / "summary.json").read_text())
+    assert s["history"][-1]["grad_steps"] == 48 and s["frames"] == 48
+    load_policy(run)
+
+
+def test_sigterm_keeps_the_buffer_and_resume_counts_every_frame_once(tmp_path):
+    run = tmp_path / "r"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "microbot", "train", "quickstart", *TINY, "algo=sac",
+                          "offpolicy.total_frames=1000000", "--run-dir", str(run), "--quiet", "--no-eval"], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not _has_learned(run):
+            assert p.poll() is None and time.monotonic() < deadline, p.stderr.read() if p.poll() is not None else ""
+            time.sleep(0.2)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=300)
+    finally:
+        p.kill()
+    assert p.returncode == 128 + signal.SIGTERM, err
+    assert "stopped by SIGTERM" in err and "--resume" in err and "Traceback" not in err
+    ck = load_checkpoint(run / "checkpoints" / "latest.pt")
+    frames, grads = ck["state"]["frames"], ck["state"]["grad_steps"]
+    saved = torch.load(run / "checkpoints" / REPLAY_FILE, weights_only=True)
+    assert saved["frames"] == frames and saved["buffer"]["_storage"]["_len"] == min(frames, 512)
+    cfg = tiny("sac", f"offpolicy.total_frames={frames + 32}")
+    train(cfg, run=run, resume=True, progress=False)
+    s = json.loads((run / "summary.json").read_text())
+    assert s["frames"] == frames + 32 and not s["interrupted"] and (run / "checkpoints" / "final.pt").is_file()
+    assert s["history"][-1]["grad_steps"] == grads + 32  # no second round of random frames, no lost step
+    assert [h["frames"] for h in s["history"]] == [4 * 4 * (k + 1) for k in range(len(s["history"]))]
+    assert not (run / "checkpoints" / REPLAY_FILE).exists()  # read back on resume, then removed
+
+
+def _has_learned(run) -> bool:
+    path = run / "checkpoints" / "latest.pt"
+    try:
+        return path.is_file() and load_checkpoint(path)["state"]["grad_steps"] > 0
+    except Exception:  # being replaced
+        return False
+
+
+def test_resume_with_another_algorithm_is_refused(sac_run, capsys):
+    with pytest.raises(ConfigError, match="algo: --resume .* trained with sac"):
+        train(tiny("ppo"), run=sac_run, resume=True, progress=False)
+
+
+def test_n_step_transitions_sum_rewards_and_stop_at_an_roi_exit():
+    gamma = 0.5
+    learner = Learner(tiny("sac", "offpolicy.n_step=3", f"offpolicy.gamma={gamma}"), torch.device("cpu"))
+    T = 6
+    terminated = torch.zeros(1, T, 1, dtype=torch.bool)
+    terminated[0, 3] = True  # the MR leaves the ROI at step 3
+    batch = TensorDict({
+        "observation": torch.arange(T, dtype=torch.float32).reshape(1, T, 1).expand(1, T, 9).clone(),
+        "action": torch.zeros(1, T, 8),
+        ("next", "observation"): torch.arange(1, T + 1, dtype=torch.float32).reshape(1, T, 1).expand(1, T, 9).clone(),
+        ("next", "reward"): torch.arange(1, T + 1, dtype=torch.float32).reshape(1, T, 1),
+        ("next", "done"): terminated.clone(), ("next", "terminated"): terminated.clone(),
+        ("next", "truncated"): torch.zeros(1, T, 1, dtype=torch.bool)}, [1, T])
+    n = learner.add(batch)  # the transform keeps the last 3 steps until it sees what follows them
+    data = learner.buffer[:n]
+    row = {int(s): data[i] for i, s in enumerate(data["observation"][:, 0])}
+    assert sorted(row) == [0, 1, 2]
+    assert float(row[0]["next", "reward"]) == 1 + gamma * 2 + gamma**2 * 3 and int(row[0]["steps_to_next_obs"]) == 3
+    assert not bool(row[0]["next", "terminated"]) and float(row[0]["next", "observation"][0]) == 3
+    # the windows from steps 1 and 2 end at the exit (step 3): they are not bootstrapped
+    assert float(row[1]["next", "reward"]) == 2 + gamma * 3 + gamma**2 * 4
+    assert bool(row[1]["next", "terminated"]) and float(row[1]["next", "observation"][0]) == 4
+    assert float(row[2]["next", "reward"]) == 3 + gamma * 4 and int(row[2]["steps_to_next_obs"]) == 2
+    assert bool(row[2]["next", "terminated"])
+
+
+def test_a_bad_algo_is_one_line_naming_the_key(capsys):
+    with pytest.raises(ConfigError, match=r"algo must be one of ppo, sac, td3, crossq, redq, got 'dqn'"):
+        load_recipe("quickstart", ["algo=dqn"])
+    assert cli(["train", "quickstart", "algo=dqn", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "algo must be one of" in err and "\n" not in err and "Traceback" not in err
+    with pytest.raises(ConfigError, match="offpolicy.utd must be positive"):
+        load_recipe("quickstart", ["offpolicy.utd=0"])
+
+
+def test_ppo_s_own_loop_refuses_an_off_policy_recipe(tmp_path):
+    with pytest.raises(ConfigError, match="algo: sac trains through microbot.apps.learners.train"):
+        train_ppo(tiny("sac"), run=tmp_path / "r", progress=False)
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_memory_estimate_counts_the_replay_buffer():
+    small, big = (memory.estimate(tiny("sac", f"offpolicy.buffer_size={n}"), "cpu") for n in (1000, 1_001_000))
+    assert big.parts["replay buffer"] - small.parts["replay buffer"] == 1_000_000 * memory.transition_bytes(9)
+    assert "replay buffer" not in memory.estimate(tiny("ppo"), "cpu").parts
