@@ -1,4 +1,5 @@
-"""Navigation: planner + smoothing + waypoint follower + PID in the two-cylinder scene, logged to MCAP."""
+"""Navigation: planner + smoothing + waypoint follower + PID in the two-cylinder scene, logged to MCAP; the route on
+the map from a top-camera image."""
 from __future__ import annotations
 
 import json
@@ -100,3 +101,38 @@ def test_checkpoint_policy_drives_on_its_own_field_model(tmp_path):
     r = navigate(load_scene_spec(cfg.scene), cfg, policy=run)
     assert r["field_model"] == "paper_centre"  # not the recipe's: the policy was trained on the run's
     assert r["steps"] <= 2 * r["waypoints"] and r["follower"]["finished"]["fraction"] == 1.0
+
+
+# --- the 2D map from a top-camera image (paper Fig. 6d-f; microbot.apps.repro_rig) -------------------------------
+def _image_map_crop():
+    from microbot.apps.repro_rig import painted_top_view, roi_crop
+    from microbot.vision.calibration import RigCalibration
+
+    calibration = RigCalibration.ideal()
+    return roi_crop(painted_top_view(calibration), calibration)
+
+
+def test_the_image_map_route_keeps_the_followers_allowance_from_the_dilated_map():
+    """The route is planned with a tracking allowance beyond the map it is checked against (as the navigation
+    recipes plan with more margin than they check), so it never threads the 0.5-mm gap between the two dilated
+    discs, where the quickstart policy's ~0.25 mm of error entered 221 occupied cells."""
+    from microbot.apps.repro_rig import image_map_route
+
+    grid, wps = image_map_route(_image_map_crop(), margin_m=1.0e-3, tracking_m=0.5e-3)
+    frame = grid.frame
+    centres, half = frame.cell_to_m(np.argwhere(grid.occupancy)), 0.5 * np.asarray(frame.cell_m)
+    dense = resample_path(wps, 0.05e-3)[:, :2]
+    # distance from every point of the route to the nearest occupied cell (a square), m
+    gap = np.linalg.norm(np.maximum(np.abs(dense[:, None] - centres[None]) - half, 0.0), axis=-1).min()
+    assert gap >= 0.45e-3  # the 0.5-mm allowance, to within the image's pixels (planned on the map itself: 0)
+
+
+def test_a_policy_with_a_quarter_millimetre_error_enters_no_occupied_cell_of_the_image_map(tmp_path):
+    from microbot.apps.repro_base import Context
+    from microbot.apps.repro_plan import SCALES
+    from microbot.apps.repro_rig import image_map_navigation
+
+    ctx = Context(scale=SCALES["cpu"], out=tmp_path, runs=tmp_path / "runs", log=lambda _: None)
+    ctx.figures.mkdir(parents=True)
+    r = image_map_navigation(ctx, "zoo:quickstart-s0")  # 225 um mean final error on 4-mm targets
+    assert r["success"] == 1.0 and r["entered"] == 0 and r["clearance_mm"] > 1.0

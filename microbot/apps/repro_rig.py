@@ -76,19 +76,33 @@ def roi_crop(img: np.ndarray, calibration: RigCalibration) -> np.ndarray:
     return img[int(round(v0)):int(round(v1)), int(round(u0)):int(round(u1))]
 
 
-def image_map_navigation(ctx: Context, policy: str, margin_m: float = 1.0e-3) -> dict:
-    """A* on the 80 x 80 map of the painted image (obstacles dilated by ``margin_m``), line-of-sight smoothing,
-    then the policy follows the path at z = 0 in the open workspace (the obstacles are virtual, as in the paper)."""
-    calibration = RigCalibration.ideal()
-    grid = occupancy_from_image(roi_crop(painted_top_view(calibration), calibration), shape=(80, 80), margin_m=margin_m)
-    frame = grid.frame
+def image_map_route(crop: np.ndarray, margin_m: float, tracking_m: float, spacing_m: float = 1.5e-3):
+    """The 80 x 80 map of the painted image with the obstacles dilated by ``margin_m`` (what the MR must not enter),
+    and the route through it (waypoints (K, 3) m at z = 0, every ``spacing_m``): A* and line-of-sight smoothing on the
+    map dilated by ``margin_m + tracking_m``, so that the route keeps ``tracking_m`` (the follower's error) from the
+    first map, as the navigation recipes plan with a larger margin than they check. Planned on the first map itself,
+    the route threads the half-millimetre gap its two dilated discs leave, where any error enters occupied cells."""
+    grid = occupancy_from_image(crop, shape=(80, 80), margin_m=margin_m)
+    plan = occupancy_from_image(crop, shape=(80, 80), margin_m=margin_m + tracking_m)
+    frame = plan.frame
     start, goal = frame.m_to_cell(np.array(START_MM) * 1e-3), frame.m_to_cell(np.array(GOAL_MM) * 1e-3)
-    cells = astar(grid, start, goal)
+    cells = astar(plan, start, goal)
     if not cells:
-        raise ValueError("image map: no path from start to goal at the painted map's margin")
-    pts = frame.cell_to_m(shortcut(cells, grid.occupancy))
+        raise ValueError("image map: no path from start to goal at the painted map's margin and tracking allowance")
+    pts = frame.cell_to_m(shortcut(cells, plan.occupancy))
     pts[0], pts[-1] = np.array(START_MM) * 1e-3, np.array(GOAL_MM) * 1e-3
-    wps = np.column_stack([_resample(pts, 1.5e-3), np.zeros(len(_resample(pts, 1.5e-3)))])
+    xy = _resample(pts, spacing_m)
+    return grid, np.column_stack([xy, np.zeros(len(xy))])
+
+
+def image_map_navigation(ctx: Context, policy: str, margin_m: float = 1.0e-3, tracking_m: float = 0.5e-3) -> dict:
+    """A* on the 80 x 80 map of the painted image (obstacles dilated by ``margin_m``; the route keeps ``tracking_m``
+    more, :func:`image_map_route`), line-of-sight smoothing, then the policy follows the path at z = 0 in the open
+    workspace (the obstacles are virtual, as in the paper). ``entered``: the steps that end in an occupied cell of
+    the ``margin_m`` map."""
+    calibration = RigCalibration.ideal()
+    grid, wps = image_map_route(roi_crop(painted_top_view(calibration), calibration), margin_m, tracking_m)
+    frame = grid.frame
     source = load_policy(policy, ctx.device)
     base = sim_for(source.config, field_model="paper", num_worlds=1, device=ctx.device)
     steps = 100 if not ctx.scale.tiny else 1
