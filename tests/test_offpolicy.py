@@ -189,3 +189,24 @@ def test_the_memory_estimate_counts_the_replay_buffer():
     small, big = (memory.estimate(tiny("sac", f"offpolicy.buffer_size={n}"), "cpu") for n in (1000, 1_001_000))
     assert big.parts["replay buffer"] - small.parts["replay buffer"] == 1_000_000 * memory.transition_bytes(9)
     assert "replay buffer" not in memory.estimate(tiny("ppo"), "cpu").parts
+
+
+def test_threads_hold_while_training_and_are_restored(tmp_path, monkeypatch):
+    import microbot.apps.train_offpolicy as app
+
+    seen, real = [], app.Learner.learn
+
+    def learn(self, steps, first):
+        seen.append(torch.get_num_threads())
+        return real(self, steps, first)
+
+    monkeypatch.setattr(app.Learner, "learn", learn)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        train(tiny("sac", "threads=1", "log.mcap=false"), run=tmp_path / "r", progress=False)
+        assert seen and set(seen) == {1} and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ConfigError, match="threads must be >= 0"):
+        tiny("sac", "threads=-1")

@@ -5,7 +5,10 @@ here."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
+
+import torch
 
 from microbot.apps import train_offpolicy
 from microbot.apps.train import train as train_ppo
@@ -17,14 +20,26 @@ from microbot.runs import distributed
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
           overwrite: bool = False, origin: dict | None = None,
           on_run_dir: Callable[[Path], None] | None = None, live: str | None = None) -> Path:
-    """Train ``cfg`` with its ``algo``; the arguments are ``microbot.apps.train.train``'s. A resumed run continues
-    with the algorithm that made it; an off-policy learner runs in one process (torchrun: PPO only)."""
+    """Train ``cfg`` with its ``algo`` and ``threads``; the arguments are ``microbot.apps.train.train``'s. A resumed
+    run continues with the algorithm that made it; an off-policy learner runs in one process (torchrun: PPO only)."""
     kwargs = {"run": run, "resume": resume, "progress": progress, "overwrite": overwrite, "origin": origin,
               "on_run_dir": on_run_dir, "live": live}
     if resume and run is not None:
         train_offpolicy.check_resumable(cfg, Path(run))
-    if cfg.algo == "ppo":
-        return train_ppo(cfg, **kwargs)
-    if distributed.world_size() > 1:
+    if cfg.algo != "ppo" and distributed.world_size() > 1:
         raise ConfigError(f"algo: {cfg.algo} trains in one process; under torchrun only ppo runs")
-    return train_ppo(cfg, **kwargs, learner=train_offpolicy.learn)
+    learner = None if cfg.algo == "ppo" else train_offpolicy.learn
+    with torch_threads(cfg.threads):
+        return train_ppo(cfg, **kwargs, learner=learner)
+
+
+@contextmanager
+def torch_threads(n: int):
+    """torch's intra-op threads set to ``n`` (0: left as they are) while training, restored after."""
+    before = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

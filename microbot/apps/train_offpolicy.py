@@ -169,10 +169,7 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
     closers = [mcap.close if mcap is not None else None, tb.close if tb is not None else None,
                lambda: _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                       live=mcap.live_stats if mcap is not None else None)]
-    threads = torch.get_num_threads()
     try:
-        if cfg.offpolicy.threads:
-            torch.set_num_threads(cfg.offpolicy.threads)
         with _stop_on_signals() as flag:
             _loop(cfg, env, learner, state, checkpoint, tb, mcap, progress, device, flag)
             stopped = flag["signum"]
@@ -185,8 +182,6 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
     except BaseException:
         _close_all(closers, quiet=True)
         raise
-    finally:
-        torch.set_num_threads(threads)
     _close_all(closers, quiet=False)
     if stopped:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "

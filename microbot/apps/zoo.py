@@ -171,6 +171,7 @@ def _card(name: str, source: str | Path, stages: list[dict], cfg: TrainConfig, e
                    "field_model": cfg.env.field_model, "mr": _plain(cfg.env.mr), "i_max_a": cfg.env.i_max,
                    "control_period_s": cfg.env.control_period, "hidden": list(cfg.ppo.hidden)},
         "training": {"recipe": first.get("recipe", stages[-1]["name"]), "overrides": first.get("overrides"),
+                     "algo": cfg.algo,
                      "seed": cfg.seed, "stages": [s["name"] for s in stages], "frames": frames,
                      "wall_s": round(wall, 1), "frames_per_s": round(frames / wall) if wall > 0 else None,
                      "device": stages[-1]["device"], "device_name": stages[-1]["device_name"],

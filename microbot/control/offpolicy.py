@@ -42,6 +42,7 @@ class OffPolicyConfig:
 
     lr: float = 1e-3  # Adam, actor and critics
     alpha_lr: float = 3e-4  # Adam, the entropy coefficient (sac, crossq, redq)
+    adam_beta1: float = 0.9  # Adam's first-moment decay (CrossQ's paper: 0.5)
     batch_size: int = 256  # transitions per gradient step
     utd: float = 1.0  # gradient steps per collected frame
     buffer_size: int = 1_000_000  # transitions kept
@@ -62,7 +63,6 @@ class OffPolicyConfig:
     noise_clip: float = 0.5  # td3: bound of that noise
     batch_renorm_warmup: int = 10_000  # crossq: gradient steps before BatchRenorm uses its running statistics
     loss_function: str = "l2"  # the critics' regression loss: l2 | smooth_l1
-    threads: int = 1  # torch's intra-op threads while training (0: leave torch's setting)
     anneal_lr: bool = False  # lr falls linearly to 0 over total_frames
 
     def __post_init__(self) -> None:
@@ -70,8 +70,10 @@ class OffPolicyConfig:
                      "num_critics", "policy_delay", "alpha_init", "batch_renorm_warmup"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if self.init_random_frames < 0 or self.threads < 0:
-            raise ValueError("init_random_frames and threads must be >= 0")
+        if self.init_random_frames < 0:
+            raise ValueError(f"init_random_frames must be >= 0, got {self.init_random_frames}")
+        if not 0 <= self.adam_beta1 < 1:
+            raise ValueError(f"adam_beta1 must be in [0, 1), got {self.adam_beta1}")
         if not 0 < self.gamma <= 1 or not 0 < self.tau <= 1:
             raise ValueError(f"gamma and tau must be in (0, 1], got {self.gamma} and {self.tau}")
         if not 1 <= self.redq_subsample <= self.num_critics:
@@ -170,7 +172,7 @@ def make_optimizer(algo: str, loss: LossModule, cfg: OffPolicyConfig) -> torch.o
     checkpoint's optimiser state loads back into a learner of the same ``algo``."""
     groups = parameter_groups(algo, loss)
     return torch.optim.Adam([{"params": ps, "lr": cfg.alpha_lr if name == "alpha" else cfg.lr, "name": name}
-                             for name, ps in groups.items()])
+                             for name, ps in groups.items()], betas=(cfg.adam_beta1, 0.999))
 
 
 def set_lr(optim: torch.optim.Optimizer, cfg: OffPolicyConfig, fraction: float) -> None:

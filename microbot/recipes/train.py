@@ -110,6 +110,7 @@ class TrainConfig:
     seed: int = 0
     init_from: str | None = None  # checkpoint (or run dir) whose weights start this run
     algo: str = "ppo"  # ppo | sac | td3 | crossq | redq: the learner (every one trains the actor of ppo.hidden)
+    threads: int = 0  # torch's intra-op threads while training (0: torch's own setting; 1 suits small nets on a CPU)
     env: EnvConfig = field(default_factory=EnvConfig)
     stage: StageConfig = field(default_factory=StageConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)  # PPO, and the actor's network for every algo
@@ -121,6 +122,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0 (0: torch's own setting), got {self.threads}")
         roi = self.env.roi
         half_diagonal = float(roi.half().norm())
         for key, target, distance in (("stage.target_distance", self.stage.target, self.stage.target_distance),
