@@ -210,3 +210,17 @@ def test_threads_hold_while_training_and_are_restored(tmp_path, monkeypatch):
         torch.set_num_threads(before)
     with pytest.raises(ConfigError, match="threads must be >= 0"):
         tiny("sac", "threads=-1")
+
+
+def test_a_state_dependent_std_trains_beside_the_saved_actor(tmp_path):
+    run = train(tiny("crossq", "offpolicy.state_std=true", "log.mcap=false"), run=tmp_path / "r", progress=False)
+    ck = load_checkpoint(run)
+    cfg = load_recipe(run / "config.yaml")
+    fresh = make_actor(cfg.ppo, "cpu", cfg.env.obs.width).state_dict()
+    assert set(ck["actor"]) == set(fresh)  # the saved actor: PPO's layout, no std network
+    assert any("std_net" in k for k in ck["learner"])  # the std network is the learner's
+    log_std = next(k for k in fresh if "log_std" in k)
+    assert not torch.equal(ck["actor"][log_std], fresh[log_std])  # it holds the learned std's mean
+    load_policy(run)
+    with pytest.raises(ConfigError, match="offpolicy.state_std is for the entropy learners"):
+        tiny("td3", "offpolicy.state_std=true")

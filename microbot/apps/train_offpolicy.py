@@ -45,6 +45,8 @@ from microbot.control.offpolicy import (
     make_qvalue,
     make_update,
     set_lr,
+    summarise_std,
+    training_actor,
 )
 from microbot.control.ppo import make_actor
 from microbot.errors import ConfigError
@@ -66,13 +68,14 @@ class Learner:
     def __init__(self, cfg: TrainConfig, device: torch.device):
         op, width = cfg.offpolicy, cfg.env.obs.width
         self.cfg, self.op = cfg, op
-        self.actor = make_actor(cfg.ppo, device, width)
-        self.loss = make_loss(cfg.algo, self.actor, make_qvalue(op, cfg.algo, device, width), op)
+        self.actor = make_actor(cfg.ppo, device, width)  # what is saved and deployed
+        self.trained = training_actor(self.actor, op, cfg.ppo.hidden, cfg.ppo.log_std_init)  # its mean is actor's
+        self.loss = make_loss(cfg.algo, self.trained, make_qvalue(op, cfg.algo, device, width), op)
         self.optim = make_optimizer(cfg.algo, self.loss, op)
         self.update = make_update(cfg.algo, self.loss, self.optim, op)
         self.buffer = ReplayBuffer(storage=LazyTensorStorage(op.buffer_size, device=device), batch_size=op.batch_size)
         self.n_step = MultiStepTransform(op.n_step, op.gamma) if op.n_step > 1 else None
-        self.policy = exploration_policy(cfg.algo, self.actor, op)
+        self.policy = exploration_policy(cfg.algo, self.trained, op)
 
     def state_dict(self) -> dict:
         return {"actor": self.actor.state_dict(), "learner": self.loss.state_dict(), "optim": self.optim.state_dict()}
@@ -89,8 +92,11 @@ class Learner:
         was = checkpoint_config(ck, where)
         src, dst = was.env.obs.layout(), self.cfg.env.obs.layout()
         load_widened(self.actor, ck["actor"], src, dst)
-        same = (was.algo, src, list(was.offpolicy.critic_hidden), was.offpolicy.num_critics) == (
-            self.cfg.algo, dst, list(self.op.critic_hidden), self.op.num_critics)
+        def learner(c: TrainConfig, layout) -> tuple:
+            o = c.offpolicy
+            return c.algo, layout, list(o.critic_hidden), o.num_critics, o.state_std, list(c.ppo.hidden)
+
+        same = learner(was, src) == learner(self.cfg, dst)
         if same and "learner" in ck:
             self.loss.load_state_dict(ck["learner"])  # its actor is the checkpoint's actor, loaded above
 
@@ -115,9 +121,13 @@ class Learner:
         """``steps`` gradient steps (numbered from ``first``, for the actor's delay): the mean of each metric (NaN
         where none was computed) and whether every loss computed was finite."""
         sums: dict[str, list[float]] = {}
+        sample = None
         for k in range(steps):
-            for key, v in self.update(self.buffer.sample(), first + k).items():
+            sample = self.buffer.sample()
+            for key, v in self.update(sample, first + k).items():
                 sums.setdefault(key, []).append(v)
+        if sample is not None:
+            summarise_std(self.actor, self.trained, sample[S.OBS_KEY])
         finite = all(math.isfinite(v) for key in ("loss_qvalue", "loss_actor") for v in sums.get(key, []))
         means = {k: sum(sums[k]) / len(sums[k]) if k in sums else float("nan") for k in METRICS}
         means["action_std"] = self.actor.module[0].module.log_std.detach().exp().mean().item()

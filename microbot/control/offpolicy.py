@@ -5,7 +5,8 @@
 Every learner trains the project's one actor (:func:`microbot.control.ppo.make_actor`: an MLP of ``ppo.hidden`` giving
 the mean of a TanhNormal with a state-independent log-std), so what it ends in is loaded, deployed and evaluated as a
 PPO actor is (its deterministic action is tanh(net(observation))). SAC, CrossQ and REDQ train the whole TanhNormal
-(the log-std too, under the entropy target); TD3 trains the deterministic action tanh(net(observation)) and explores
+(the log-std too, under the entropy target; with ``state_std`` a std that depends on the observation, from a second
+network used only while training); TD3 trains the deterministic action tanh(net(observation)) and explores
 with Gaussian noise added to it (TorchRL's ``AdditiveGaussianModule``), so its log-std stays at ``ppo.log_std_init``.
 
 The critics are MLPs of ``offpolicy.critic_hidden`` over the observation and the action (8 currents in [-1, 1]);
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.modules import AdditiveGaussianModule, BatchRenorm1d, ProbabilisticActor, ValueOperator
+from torchrl.modules import AdditiveGaussianModule, BatchRenorm1d, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import CrossQLoss, LossModule, REDQLoss, SACLoss, SoftUpdate, TD3Loss
 from torchrl.objectives.utils import ValueEstimators
 
@@ -63,6 +64,7 @@ class OffPolicyConfig:
     noise_clip: float = 0.5  # td3: bound of that noise
     batch_renorm_warmup: int = 10_000  # crossq: gradient steps before BatchRenorm uses its running statistics
     loss_function: str = "l2"  # the critics' regression loss: l2 | smooth_l1
+    state_std: bool = False  # sac, crossq, redq: a state-dependent std while training (see training_actor)
     anneal_lr: bool = False  # lr falls linearly to 0 over total_frames
 
     def __post_init__(self) -> None:
@@ -107,6 +109,51 @@ def _renorm_mlp(in_features: int, hidden: list[int], warmup: int, device) -> nn.
         width = h
     layers += [BatchRenorm1d(width, warmup_steps=warmup), nn.Linear(width, 1)]
     return nn.Sequential(*layers).to(device)
+
+
+class StateStdHead(nn.Module):
+    """The TanhNormal's mean from ``net`` (the saved actor's own network) and its std from ``std_net``, a second
+    network of the observation: exp of its output, clamped to [e^-10, e^2]."""
+
+    def __init__(self, net: nn.Module, std_net: nn.Module):
+        super().__init__()
+        self.net, self.std_net = net, std_net
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.net(observation), self.std_net(observation).clamp(-10.0, 2.0).exp()
+
+
+def training_actor(actor: ProbabilisticActor, cfg: OffPolicyConfig, hidden: list[int],
+                   log_std_init: float) -> ProbabilisticActor:
+    """What an entropy learner trains and collects with: ``actor`` itself, or (``state_std``) a TanhNormal whose
+    mean is ``actor``'s network (the same tensors) and whose std comes from a network of ``hidden`` layers, started
+    at exp(``log_std_init``) everywhere. Only the mean is deployed, so the saved actor keeps its layout; its
+    state-independent log-std then holds the mean of the learned one (:func:`summarise_std`)."""
+    if not cfg.state_std:
+        return actor
+    head = actor.module[0].module
+    device = head.log_std.device
+    in_features = next(m for m in head.net.modules() if isinstance(m, nn.Linear)).in_features
+    std_net = _mlp(S.NUM_COILS, list(hidden), device, in_features)
+    last = [m for m in std_net.modules() if isinstance(m, nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(0.01)
+        last.bias.fill_(float(log_std_init))
+    module = TensorDictModule(StateStdHead(head.net, std_net), in_keys=[S.OBS_KEY], out_keys=["loc", "scale"])
+    return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=[S.ACTION_KEY], distribution_class=TanhNormal,
+                              distribution_kwargs={"low": torch.tensor(-1.0, device=device),
+                                                   "high": torch.tensor(1.0, device=device)},
+                              return_log_prob=True, spec=S.action_spec(torch.Size([]), device))
+
+
+def summarise_std(actor: ProbabilisticActor, trained: ProbabilisticActor, observation: torch.Tensor) -> None:
+    """Set ``actor``'s state-independent log-std to the log of ``trained``'s mean std over ``observation`` (a
+    ``state_std`` learner's; a no-op when ``trained`` is ``actor``)."""
+    if trained is actor:
+        return
+    with torch.no_grad():
+        _, scale = trained.module[0].module(observation)
+        actor.module[0].module.log_std.copy_(scale.mean(0).log())
 
 
 def make_qvalue(cfg: OffPolicyConfig, algo: str, device: torch.device | str, in_features: int) -> ValueOperator:

@@ -122,6 +122,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
+        if self.offpolicy.state_std and self.algo not in ("sac", "crossq", "redq"):
+            raise ValueError(f"offpolicy.state_std is for the entropy learners (sac, crossq, redq), not {self.algo}")
         if self.threads < 0:
             raise ValueError(f"threads must be >= 0 (0: torch's own setting), got {self.threads}")
         roi = self.env.roi
