@@ -1,12 +1,19 @@
-# Quickstart: PPO on the simulated EAS, 512 k frames, visibly learning. On MuJoCo's C engine (env.backend auto on a
-# CPU), 2 quiet CPU cores: seed 0 in 269 s, 225 +- 134 um on 100 held-out 4-mm targets vs ~5 200 um untrained
-# (three seeds: BENCHMARKS.md, "CPU quickstart"; the zoo's quickstart-s0/1/2 are these runs).
-# Task: reach a target 4 mm away within 20 control steps (1 s), like the paper's step 4.
-# Differences from the paper's settings, for speed on a CPU (all recipe values, none baked in code):
-#   progress reward d_{t-1} - d_t (potential-based shaping of -d_t), lr 1e-3, gamma 0.95, initial action
-#   std e^-1, 128 worlds; the policy also sees the observed target error (env.obs.terms: target_error).
+# Quickstart: PPO on the simulated EAS, tuned for a CPU (MuJoCo's C engine: env.backend auto on a CPU). Task: reach a
+# target 4 mm away within 20 control steps (1 s), like the paper's step 4; evaluation on 100 held-out 4-mm targets.
+# 1.28 M frames (500 PPO iterations of 128 worlds x 20 steps). Measured on 2 shared, loaded CPU cores (BENCHMARKS.md,
+# "CPU learners"): after 300 s of CPU time (1.45-1.54 M frames) 40.8 / 32.0 / 35.5 um for seeds 0 / 1 / 2, against
+# ~5 200 um untrained; after 150 s 80 / 61 / 84 um. What makes it fast on a CPU (all recipe values, none baked in code):
+#   - small networks (64 x 64 actor and critic): a gradient step costs a tenth of the paper's 128-256-256-128 nets';
+#   - threads: 1 (torch's intra-op threads): two OpenMP threads on two cores that also step the simulator thrash;
+#     one thread learned 4.4x the frames per CPU second here;
+#   - the log-progress reward r_t = ln((d_{t-1} + eps) / (d_t + eps)) (potential-based shaping: halving the error is
+#     worth the same near the target as far from it) instead of the linear progress d_{t-1} - d_t: 41 vs 199 um;
+#   - lr 1e-3, gamma 0.95, initial action std e^-1, a constant learning rate (annealing it to 0 ended at 65 um).
+# The policy also sees the observed target error (env.obs.terms: target_error). Off-policy learners (algo: sac, td3,
+# crossq, redq) learned less in the same CPU time (benchmarks/cpu_learners.py).
 name: quickstart
 seed: 0
+threads: 1
 env:
   num_worlds: 128
   device: cpu
@@ -17,18 +24,20 @@ stage:
   max_steps: 20
   target: fixed_distance
   target_distance: 0.004
-  reward: progress
-  reward_scale: 1000.0
+  reward: log_progress
+  reward_scale: 1.0
+  reward_epsilon: 2.0e-5
   terminate_on_exit: true
   exit_penalty: 10.0
 ppo:
   lr: 1.0e-3
   gamma: 0.95
   log_std_init: -1.0
+  hidden: [64, 64]
   rollout_steps: 20
   minibatch_size: 640
   epochs: 10
-  total_frames: 512000
+  total_frames: 1280000
 eval:
   n: 100
   target: fixed_distance

@@ -1,0 +1,42 @@
+# The paper's step 4 to tens of micrometres on a CPU: the quickstart's PPO (small networks, one torch thread, the
+# log-progress reward; see quickstart.yaml) for 8.96 M frames (3 500 iterations of 128 worlds x 20 steps, under 30 min
+# of 2 CPU cores), with the camera noise of an 800-px camera on (sigma 10 um plus its 25 um pixel), evaluated on 1 000
+# held-out 4-mm targets like stage4_fixed_distance. It is also chain_cpu's step-4-alone ablation at equal frames.
+#   microbot train precise_cpu
+name: precise_cpu
+seed: 0
+threads: 1
+env:
+  num_worlds: 128
+  device: cpu
+  field_model: paper
+  obs_noise_std: 1.0e-5
+  obs_quantum: 2.5e-5
+  obs:
+    terms: [mr_pos, target_pos, target_error]
+stage:
+  max_steps: 20
+  target: fixed_distance
+  target_distance: 0.004
+  reward: log_progress
+  reward_scale: 1.0
+  reward_epsilon: 2.0e-5
+  terminate_on_exit: true
+  exit_penalty: 10.0
+ppo:
+  lr: 1.0e-3
+  gamma: 0.95
+  log_std_init: -1.0
+  hidden: [64, 64]
+  rollout_steps: 20
+  minibatch_size: 640
+  epochs: 10
+  total_frames: 8960000
+eval:
+  n: 1000
+  target: fixed_distance
+  distance: 0.004
+  steps: 20
+  heatmap_steps: 40
+log:
+  mcap_every: 50
