@@ -115,7 +115,7 @@ def _stalled_viewer(url: str, stop: list) -> int:
 def rig_part(steps: int, episode: int, repeats: int, out_dir: Path, max_frame_age_s: float = 0.25) -> dict:
     import torch
 
-    from microbot.apps.rig import VirtualRigProcess
+    from microbot.apps.rig_link import VirtualRigProcess
     from microbot.envs.real_eas import RealEASConfig, RigSafeStop
     from microbot.logging import RolloutLogger
     from microbot.runs import make_pid

@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from microbot.apps.rig import VirtualRigProcess
+    from microbot.apps.rig_link import VirtualRigProcess
     from microbot.envs.real_eas import RealEASConfig
     from microbot.runs import make_pid
     from microbot.task import open_rig

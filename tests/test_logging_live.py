@@ -262,7 +262,7 @@ def connect_with_retries(url: str, proc, timeout: float = 300.0) -> FoxgloveClie
 def test_the_virtual_rig_streams_its_true_state_and_both_cameras(tmp_path):
     """``microbot rig virtual --live``: the MR's pose, the currents and both camera views, placed in the display
     frame by the newest message of each transform topic; no target (the rig has none)."""
-    from microbot.apps.rig import VirtualRigProcess
+    from microbot.apps.rig_link import VirtualRigProcess
 
     port = free_port()
     with VirtualRigProcess(["--live", f"127.0.0.1:{port}"]) as rig:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from microbot.apps.rig import VirtualRigProcess
+from microbot.apps.rig_link import VirtualRigProcess
 from microbot.commands import main as cli_main
 from microbot.envs.real_eas import RealEASConfig, RecoveryFailed, RigSafeStop
 from microbot.runs import make_pid

@@ -13,7 +13,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from microbot.apps import plots
 from microbot.apps.follow import follow
 from microbot.apps.repro_base import Context
-from microbot.apps.rig import VirtualRigProcess
+from microbot.apps.rig_link import VirtualRigProcess
 from microbot.control import reset_policy_state
 from microbot.curriculum import FixedDistanceTarget, FixedTargets, StageConfig, make_stage
 from microbot.envs import RealEASConfig

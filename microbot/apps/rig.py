@@ -1,68 +1,86 @@
 """The virtual rig and camera calibration: ``microbot rig virtual`` and ``microbot rig calibrate``.
 
 The virtual rig is the coil-driver firmware emulator on a pseudo-terminal and two MJPEG cameras on loopback, both
-driven by one world of microbot's own simulation (``BatchedSim`` on CPU, the physics path of SimEAS).
+driven by one world of microbot's own simulation (MuJoCo's C engine on the CPU, the physics path of SimEAS) whose
+plant differs from the training sim the way a real rig does (``microbot.apps.rig_plant``: MR moment and drag, coil
+gains, lag and geometry, command and camera delays, camera noise; default the documented realistic mismatch).
 ``microbot rig virtual`` prints one JSON line first::
 
-    {"port": "/dev/pts/N", "cameras": ["http://127.0.0.1:P/top.mjpg", "http://127.0.0.1:P/side.mjpg"]}
+    {"port": "/dev/pts/N", "cameras": ["http://127.0.0.1:P/top.mjpg", "http://127.0.0.1:P/side.mjpg"],
+     "clock": "real", "plant": {...}}
 
 (with ``--live [HOST:]PORT`` also ``"live": "ws://HOST:PORT"``: the true MR pose, the coil currents, |B| and both
-camera views served to Foxglove/Lichtblick, ``microbot.logging.live_world``)
-then steps the simulation in real time with the currents the emulated firmware drives (read every physics
-step from the emulator process's shared memory), renders both cameras at ``fps`` and serves them, until SIGINT or
-SIGTERM. With ``--commands stdin`` (the default) lines on stdin drive it (one JSON reply line each), for tests and
-demos, and EOF on stdin stops it; ``--commands none`` reads nothing (a background job, a service):
+camera views served to Foxglove/Lichtblick, ``microbot.logging.live_world``; with ``--control HOST:PORT`` also
+``"control": "HOST:PORT"``, where the commands below are taken over TCP too)
+then steps the simulation with the currents the emulated firmware drives (read every physics step from the
+emulator process's shared memory, through the plant's coil lag), renders both cameras at ``fps`` and serves them,
+until SIGINT or SIGTERM. ``--clock real`` (the default) runs in real time, as hardware does; ``--clock virtual``
+stands still until ``advance`` moves it on (lock-step, for tests and benchmarks: a host's loop then runs as fast as
+the machine allows, and a loaded machine gives the same schedule). With ``--commands stdin`` (the default) lines on
+stdin drive it (one JSON reply line each) and EOF on stdin stops it; ``--commands none`` reads nothing (a
+background job, a service):
 
-``state``                          true pose, currents, sim time, overruns
+``state``                          true pose, plant and driver currents, sim time, overruns
+``advance SECONDS``                virtual clock: step the world on, publish the frames a host can have by then;
+                                   replies with the truth (time, pose, each view's frame capture time and the true
+                                   position then)
 ``place x y z [ax ay az]``         put the MR there (m), at rest (an operator's hand, a bump)
 ``camera top|side on|off``         plug / unplug a camera (its stream closes and refuses to reopen)
 ``mr hide|show``                   hide the MR from both cameras (an occlusion: a hand, a bubble, murky fluid)
 ``quit``                           stop (also on EOF)
 
 ``rig calibrate`` fits each camera's pixel -> metre map from the ROI's corner marks and saves it (JSON or YAML).
+The clients that start or attach to a virtual rig are in ``microbot.apps.rig_link``.
 """
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import os
 import queue
-import selectors
 import signal
-import subprocess
+import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-import microbot
+from microbot.apps.rig_plant import PLANT_FLAGS, CoilLag, PlantConfig, load_plant, plant_field_model
 from microbot.errors import UserError
-from microbot.hw._process import quit_process
 from microbot.hw.emulator import EmulatorProcess
 from microbot.live_address import LiveAddress, from_cli
 from microbot.logging.live_world import LiveWorld
-from microbot.magnetics import load_field_model
-from microbot.sim import BatchedSim, SimConfig
+from microbot.sim import SimConfig, make_batched_sim
 from microbot.spec import ROI
 from microbot.vision.calibration import RigCalibration, calibrate_view
 from microbot.vision.mjpeg import FrameSlot, MJPEGServer
-from microbot.vision.render import rig_renderers
+from microbot.vision.render import RenderConfig, rig_renderers
 from microbot.vision.sources import CameraError, open_camera
 
 VIEWS = ("top", "side")
+CLOCKS = ("real", "virtual")
+HISTORY_S = 0.5  # s of true poses kept for delayed camera frames (camera_delay_s <= 0.2 s plus a frame)
 
 
 @dataclass
 class VirtualRigConfig:
-    """Settings (SI). ``start``: the MR's initial pose (position m, axis) - lying on the floor by default."""
+    """Settings (SI). ``start``: the MR's initial pose (position m, axis) - lying on the floor by default.
+    ``plant``: how the rig's world differs from the training sim (``microbot.apps.rig_plant``; default the
+    realistic mismatch). ``clock``: ``real`` (the world runs in real time, as hardware does) or ``virtual``
+    (lock-step: the world stands still until the host's ``advance`` command moves it on; for tests and
+    benchmarks, at whatever speed the machine allows)."""
 
-    field_model: str = "paper"
-    # s; the rig reads the firmware's currents every physics step. 0.02 s (SimConfig's stability limit) rather
-    # than SimEAS's 0.01 s: one CPU world costs ~5-10 ms a step, and 100 steps/s plus two cameras do not fit a core
-    physics_dt: float = 0.02
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    clock: str = "real"
+    # s; the rig reads the firmware's currents every physics step. Real time: 0.02 s (SimConfig's stability
+    # limit), since one CPU world, 100 steps/s and two cameras must fit a core; virtual clock: SimEAS's 0.01 s
+    physics_dt: float | None = None
     fps: float = 25.0  # camera frame rate, Hz
     image_size: int = 800
     fov: float = 0.025  # m seen over image_size px (the container's full 25 mm: the MR stays visible outside the ROI)
@@ -73,6 +91,10 @@ class VirtualRigConfig:
     live: LiveAddress | None = None  # serve the true state and both camera views live (``microbot rig virtual --live``)
 
     def __post_init__(self) -> None:
+        if self.clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+        if self.physics_dt is None:
+            self.physics_dt = 0.01 if self.clock == "virtual" else 0.02
         if not 0 < self.fps <= 200 or not 0 < self.physics_dt <= 0.02:
             raise ValueError(f"fps must be in (0, 200] Hz and physics_dt in (0, 0.02] s, "
                              f"got {self.fps}, {self.physics_dt}")
@@ -94,28 +116,42 @@ class VirtualRig:
         self.live: LiveWorld | None = None
         self.commands: queue.Queue = queue.Queue()
         self._lock = threading.Lock()
+        self._history: deque = deque(maxlen=max(4, int(HISTORY_S / self.cfg.physics_dt) + 2))
+        self._published: dict[str, dict] = {}  # view -> capture time (s), true position (m) and speed (m/s) then
+        self._frame_index = -1  # virtual clock: the latest frame index (t = k / fps) published
+
+    @property
+    def t(self) -> float:
+        """s of simulated time since start."""
+        return self.steps * self.cfg.physics_dt
 
     def start(self) -> VirtualRig:
-        c = self.cfg
+        c, plant = self.cfg, self.cfg.plant
         torch.set_num_threads(1)  # one small world: threads only add overhead on 2 cores
-        field_model = load_field_model(c.field_model)
-        self.emulator = EmulatorProcess(tau_s=c.emulator_tau_s)
-        self.sim = BatchedSim(1, field_model, SimConfig(physics_dt=c.physics_dt, control_period=c.physics_dt))
+        field_model = plant_field_model(plant)
+        self.emulator = EmulatorProcess(tau_s=c.emulator_tau_s if c.clock == "real" else 1e-4)
+        self.sim = make_batched_sim(1, field_model, SimConfig(physics_dt=c.physics_dt, control_period=c.physics_dt))
+        self.sim.moment.mul_(plant.moment_scale)
+        self.sim.drag_scale.fill_(plant.drag_scale)
+        self.sim.gain.copy_(torch.as_tensor(plant.gains(), dtype=torch.float32)[None])
+        self.sim.apply_params()
+        self.lag = CoilLag(plant, c.physics_dt)
         self.calibration = RigCalibration.ideal(c.image_size, c.fov)
-        self.renderers = rig_renderers(self.calibration, seed=c.seed)
+        look = RenderConfig(noise_std=plant.noise_std, blur_sigma_px=plant.blur_sigma_px)
+        self.renderers = rig_renderers(self.calibration, look, seed=c.seed)
         self.slots = {v: FrameSlot() for v in VIEWS}
         for _ in range(3):  # load kernels and warm caches now: the first steps are slow, the cameras must not stall
             self.sim.step()
-        self.place(c.start[:3], c.start[3:])
         if c.live is not None:
             self.live = LiveWorld(c.live, ROI(), self.sim.floor_z, field_model.coil_poses())
-        self._publish_frames()
+        self.place(c.start[:3], c.start[3:])  # and the first frames
         self.server = MJPEGServer(self.slots).start()
         return self
 
     @property
     def info(self) -> dict:
-        out = {"port": self.emulator.port, "cameras": [self.server.url(v) for v in VIEWS]}
+        out = {"port": self.emulator.port, "cameras": [self.server.url(v) for v in VIEWS], "clock": self.cfg.clock,
+               "plant": self.cfg.plant.summary()}
         return out | ({"live": self.live.url} if self.live is not None else {})
 
     def place(self, position, axis=(1.0, 0.0, 0.0)) -> None:
@@ -124,30 +160,89 @@ class VirtualRig:
         if not (torch.isfinite(p).all() and torch.isfinite(a).all()) or float(a.norm()) == 0:
             raise ValueError(f"place: position and axis must be finite (axis non-zero), got {position}, {axis}")
         self.sim.reset(torch.tensor([True]), p, a)
+        self._history.clear()
+        self._remember()
+        if self.cfg.clock == "virtual":  # the cameras see it now (a hand placing it: the exact frame time is moot)
+            self._publish_frames(self.t)
+        elif self.server is None:  # starting: the cameras need a first frame
+            self._publish_frames()
 
     def state(self) -> dict:
-        return {"t": self.steps * self.cfg.physics_dt, "position": self.sim.position[0].tolist(),
-                "axis": self.sim.axis[0].tolist(), "currents": self.sim.currents[0].tolist(),
-                "overruns": self.overruns, "steps": self.steps, "frames": self.frames,
-                "cameras": {v: s.enabled for v, s in self.slots.items()}}
+        """The truth: time (s), pose (m), the plant's coil currents (A) and the driver's output now (A)."""
+        return {"t": self.t, "position": self.sim.position[0].tolist(), "axis": self.sim.axis[0].tolist(),
+                "velocity": self.sim.velocity[0].tolist(), "currents": self.sim.currents[0].tolist(),
+                "driver_currents": self.emulator.currents().tolist(), "overruns": self.overruns,
+                "steps": self.steps, "frames": self.frames, "cameras": {v: s.enabled for v, s in self.slots.items()},
+                "clock": self.cfg.clock}
 
-    def _publish_frames(self) -> None:
+    # --- the world ------------------------------------------------------------------------------------------
+    def _physics_step(self) -> None:
+        """One physics step with the driver's currents through the plant's coil lag."""
+        amps = self.lag.step(self.emulator.currents())
+        self.sim.currents.copy_(torch.as_tensor(amps, dtype=torch.float32)[None])
+        self.sim.step()
+        self.steps += 1
+        self._remember()
+
+    def _remember(self) -> None:
+        self._history.append((self.t, self.sim.position[0].double().numpy().copy(),
+                              self.sim.axis[0].double().numpy().copy(), float(self.sim.velocity[0].norm())))
+
+    def _pose_at(self, t: float) -> tuple[float, np.ndarray, np.ndarray, float]:
+        """The latest remembered pose at or before ``t`` (s): (its time, position m, axis, speed m/s)."""
+        for entry in reversed(self._history):
+            if entry[0] <= t + 1e-9:
+                return entry
+        return self._history[0]
+
+    def _publish_frames(self, t_frame: float | None = None) -> None:
+        """Render and publish both views of the pose ``camera_delay_s`` ago (real clock; stamped with its
+        capture time), or of the pose at ``t_frame`` (virtual clock; stamped ``t_frame``)."""
         import cv2  # optional: only the rig's cameras need OpenCV
 
-        pos, axis = self.sim.position[0].double().numpy(), self.sim.axis[0].double().numpy()
-        t = time.time()
+        if t_frame is None:
+            t_pose, pos, axis, speed = self._pose_at(self.t - self.cfg.plant.camera_delay_s)
+            stamp = time.time() - (self.t - t_pose)
+        else:
+            t_pose, pos, axis, speed = self._pose_at(t_frame)
+            stamp = t_frame
         for v in VIEWS:
             if not self.slots[v].enabled:
                 continue
             img = self.renderers[v].render(pos if self.mr_visible else np.full(3, 1e3), axis)  # hidden: far away
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
             if ok:
-                self.slots[v].publish(jpg.tobytes(), t)
+                self.slots[v].publish(jpg.tobytes(), stamp)
+                self._published[v] = {"t": stamp, "position": pos.tolist(), "speed": speed}
                 if self.live is not None:
                     self.live.image(v, jpg.tobytes())
         if self.live is not None:
-            self.live.step(pos, axis, self.sim.currents[0].tolist(), self.sim.field[0].double().numpy())
+            self.live.step(self.sim.position[0].double().numpy(), self.sim.axis[0].double().numpy(),
+                           self.sim.currents[0].tolist(), self.sim.field[0].double().numpy())
         self.frames += 1
+
+    def advance(self, seconds: float) -> dict:
+        """Virtual clock: move the world on by ``seconds`` (rounded to physics steps), publish the latest frame a
+        host can have by then (captured ``camera_delay_s`` earlier, on the camera's 1 / fps grid) and return the
+        truth: time, pose, velocity, and per view the published frame's capture time and the true position then."""
+        if self.cfg.clock != "virtual":
+            raise ValueError("advance: this rig runs in real time (start it with --clock virtual)")
+        if not (math.isfinite(seconds) and 0 <= seconds <= 10):
+            raise ValueError(f"advance: seconds must be in [0, 10], got {seconds}")
+        for _ in range(int(round(seconds / self.cfg.physics_dt))):
+            self._physics_step()
+        k = math.floor((self.t - self.cfg.plant.camera_delay_s) * self.cfg.fps + 1e-6)
+        if k > self._frame_index and k >= 0:
+            self._frame_index = k
+            self._publish_frames(k / self.cfg.fps)
+        return self.truth()
+
+    def truth(self) -> dict:
+        """Time (s), true pose and velocity (m, m/s), and per enabled view its latest frame's capture time (s) and
+        the true position then (m)."""
+        frames = {v: f for v, f in self._published.items() if self.slots[v].enabled}
+        return {"t": self.t, "position": self.sim.position[0].tolist(), "axis": self.sim.axis[0].tolist(),
+                "velocity": self.sim.velocity[0].tolist(), "frames": frames}
 
     def _command(self, line: str) -> dict:
         parts = line.split()
@@ -156,44 +251,57 @@ class VirtualRig:
                 return {"ok": False, "error": "empty command"}
             if parts[0] == "state":
                 return {"ok": True, **self.state()}
+            if parts[0] == "advance" and len(parts) == 2:
+                return {"ok": True, **self.advance(float(parts[1]))}
             if parts[0] == "place" and len(parts) in (4, 7):
                 vals = [float(x) for x in parts[1:]]
                 self.place(vals[:3], vals[3:] if len(vals) == 6 else (1.0, 0.0, 0.0))
-                return {"ok": True}
+                return {"ok": True, **(self.truth() if self.cfg.clock == "virtual" else {})}
             if parts[0] == "mr" and len(parts) == 2 and parts[1] in ("show", "hide"):
                 self.mr_visible = parts[1] == "show"
                 return {"ok": True}
             if parts[0] == "camera" and len(parts) == 3 and parts[1] in self.slots and parts[2] in ("on", "off"):
                 self.slots[parts[1]].set_enabled(parts[2] == "on")
-                return {"ok": True}
+                self._published.pop(parts[1], None)
+                return {"ok": True, **(self.truth() if self.cfg.clock == "virtual" else {})}
         except ValueError as e:
             return {"ok": False, "error": str(e)}
         return {"ok": False, "error": f"unknown command {line.strip()!r}"}
 
-    def run(self, stop: threading.Event, reply=None) -> None:
-        """Step in real time until ``stop`` is set; commands from ``self.commands`` answered through ``reply``."""
+    def _answer_commands(self, stop: threading.Event, wait: float = 0.0) -> None:
+        """Answer the queued ``(line, reply)`` commands (waiting up to ``wait`` s for the first) through each one's
+        ``reply(dict)``; ``None`` (quit, or EOF of stdin) stops the rig."""
+        while True:
+            try:
+                item = self.commands.get(timeout=wait) if wait > 0 else self.commands.get_nowait()
+            except queue.Empty:
+                return
+            wait = 0.0
+            if item is None:  # quit / EOF, after the commands before it
+                stop.set()
+                return
+            line, reply = item
+            out = self._command(line)
+            if reply is not None:
+                reply(out)
+
+    def run(self, stop: threading.Event) -> None:
+        """Until ``stop`` is set: step in real time (real clock) or only on ``advance`` (virtual clock), answering
+        the commands from ``self.commands``."""
+        if self.cfg.clock == "virtual":
+            while not stop.is_set():
+                self._answer_commands(stop, wait=0.1)
+            return
         c = self.cfg
         dt, frame_dt = c.physics_dt, 1.0 / c.fps
         t_next = time.monotonic()
         next_frame = t_next + frame_dt
         while not stop.is_set():
-            while True:
-                try:
-                    line = self.commands.get_nowait()
-                except queue.Empty:
-                    break
-                if line is None:  # quit / EOF, after the commands before it
-                    stop.set()
-                    break
-                out = self._command(line)
-                if reply is not None:
-                    reply(out)
+            self._answer_commands(stop)
             now = time.monotonic()
             if now < t_next:
                 time.sleep(t_next - now)
-            self.sim.currents.copy_(torch.as_tensor(self.emulator.currents(), dtype=torch.float32)[None])
-            self.sim.step()
-            self.steps += 1
+            self._physics_step()
             t_next += dt
             now = time.monotonic()
             if now >= next_frame:
@@ -216,9 +324,10 @@ class VirtualRig:
             self.emulator = None
 
 
-def serve(config: VirtualRigConfig, out=sys.stdout, commands=sys.stdin) -> int:
+def serve(config: VirtualRigConfig, out=sys.stdout, commands=sys.stdin, control: str | None = None) -> int:
     """CLI body: start, print the JSON line, run until SIGINT/SIGTERM, ``quit`` or EOF of ``commands`` (None:
-    read no commands), answering commands with JSON lines."""
+    read no commands), answering commands with JSON lines. ``control`` (``HOST:PORT``, port 0: any free one) also
+    takes the same commands over TCP, one client at a time (its address is in the JSON line as ``control``)."""
     saved = os.dup(1)  # libraries that print to fd 1 while starting must not come before the JSON line
     os.dup2(2, 1)
     try:
@@ -240,21 +349,85 @@ def serve(config: VirtualRigConfig, out=sys.stdout, commands=sys.stdin) -> int:
             for line in commands:
                 if line.split()[:1] == ["quit"]:
                     break
-                rig.commands.put(line)
+                rig.commands.put((line, reply))
         finally:
             rig.commands.put(None)
 
+    server = ControlServer(rig.commands, control).start() if control is not None else None
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        reply(rig.info)
+        reply(rig.info | ({"control": server.address} if server is not None else {}))
         if commands is not None:
             threading.Thread(target=reader, name="rig-commands", daemon=True).start()
-        rig.run(stop, reply)
+        rig.run(stop)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        if server is not None:
+            server.close()
         rig.close()
     return 0
+
+
+class ControlServer:
+    """The rig's commands over TCP (JSON lines, as on stdin), for a host that did not start the rig: a trainer
+    attached with ``--rig-control HOST:PORT`` advances a virtual clock through it. One client at a time; a client
+    that goes away (a killed trainer) leaves the rig running for the next."""
+
+    def __init__(self, commands: queue.Queue, address: str):
+        host, _, port = address.rpartition(":")
+        self._sock = socket.create_server((host or "127.0.0.1", int(port)))
+        self._sock.settimeout(0.2)
+        self._commands = commands
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="rig-control", daemon=True)
+
+    @property
+    def address(self) -> str:
+        host, port = self._sock.getsockname()[:2]
+        return f"{host}:{port}"
+
+    def start(self) -> ControlServer:
+        self._thread.start()
+        return self
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._sock.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with conn, conn.makefile("rw", encoding="utf-8", newline="\n") as f:
+                self._session(f)
+
+    def _session(self, f) -> None:
+        done = threading.Event()
+        box: list = []
+
+        def reply(obj) -> None:
+            box.append(obj)
+            done.set()
+
+        try:
+            for line in f:
+                done.clear()
+                box.clear()
+                self._commands.put((line, reply))
+                while not done.wait(0.2):
+                    if self._stop.is_set():
+                        return
+                f.write(json.dumps(box[0]) + "\n")
+                f.flush()
+        except OSError:  # the client went away
+            return
+
+    def close(self) -> None:
+        self._stop.set()
+        with contextlib.suppress(OSError):
+            self._sock.close()
+        self._thread.join(timeout=2)
 
 
 def calibrate(cameras: list[str], out: Path, roi_mm=(20.0, 20.0, 10.0), max_residual_px: float = 1.0) -> dict:
@@ -278,63 +451,22 @@ def calibrate(cameras: list[str], out: Path, roi_mm=(20.0, 20.0, 10.0), max_resi
                                  for v, c in views.items()}}
 
 
-class VirtualRigProcess:
-    """``microbot rig virtual`` as a child process: ``port``, ``cameras``, ``command(line)``, ``state()``.
-
-    For tests and benchmarks: a real process with its own GIL, reached exactly like hardware."""
-
-    def __init__(self, args: list[str] | None = None, start_timeout_s: float = 180.0):
-        env = dict(os.environ)
-        root = str(Path(microbot.__file__).resolve().parent.parent)  # the folder microbot is imported from
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        self._proc = subprocess.Popen([sys.executable, "-m", "microbot", "rig", "virtual", *(args or [])],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1, env=env)
-        self._sel = selectors.DefaultSelector()
-        self._sel.register(self._proc.stdout, selectors.EVENT_READ)
-        self._lock = threading.Lock()
-        try:
-            info = self._readline(start_timeout_s)
-        except Exception:
-            self.close()
-            raise
-        self.port, self.cameras = info["port"], list(info["cameras"])
-        self.live = info.get("live")  # ws://HOST:PORT with --live
-
-    def _readline(self, timeout: float) -> dict:
-        if not self._sel.select(timeout):
-            raise TimeoutError(f"virtual rig said nothing within {timeout} s")
-        line = self._proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"virtual rig exited (code {self._proc.poll()})")
-        return json.loads(line)
-
-    def command(self, line: str, timeout: float = 10.0) -> dict:
-        with self._lock:
-            self._proc.stdin.write(line.strip() + "\n")
-            self._proc.stdin.flush()
-            out = self._readline(timeout)
-        if not out.get("ok"):
-            raise RuntimeError(f"virtual rig refused {line!r}: {out.get('error')}")
-        return out
-
-    def state(self) -> dict:
-        return self.command("state")
-
-    def alive(self) -> bool:
-        return self._proc.poll() is None
-
-    def close(self) -> int | None:
-        return quit_process(self._proc, timeout=10)
-
-    def __enter__(self) -> VirtualRigProcess:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+def plant_from_args(a) -> PlantConfig:
+    """The plant of ``--plant`` (a name or YAML file; default the realistic mismatch), then its single flags (mm and
+    degrees at the edge)."""
+    values = {k: getattr(a, k, None) for k in PLANT_FLAGS if k != "coil_shift_m"}  # argparse's names: the keys
+    shift_mm = getattr(a, "coil_shift_mm", None)
+    try:
+        return load_plant(getattr(a, "plant", None), field_model=getattr(a, "field_model", None),
+                          coil_shift_m=None if shift_mm is None else shift_mm * 1e-3, **values)
+    except (ValueError, TypeError) as e:
+        raise UserError(str(e)) from None
 
 
 def config_from_args(a) -> VirtualRigConfig:
-    """The ``microbot rig virtual`` arguments (mm at the edge) as a VirtualRigConfig (m)."""
-    return VirtualRigConfig(field_model=a.field_model, fps=a.fps, physics_dt=a.physics_dt, fov=a.fov_mm * 1e-3,
-                            start=(*(x * 1e-3 for x in a.start_mm), 1.0, 0.0, 0.0), seed=a.seed,
-                            live=from_cli(getattr(a, "live", None)))
+    """The ``microbot rig virtual`` arguments (mm at the edge) as a VirtualRigConfig (m): the plant from ``--plant``
+    (a name or YAML file; default the realistic mismatch), then its flags."""
+    plant = plant_from_args(a)
+    return VirtualRigConfig(plant=plant, clock=getattr(a, "clock", "real"), fps=a.fps, physics_dt=a.physics_dt,
+                            fov=a.fov_mm * 1e-3, start=(*(x * 1e-3 for x in a.start_mm), 1.0, 0.0, 0.0),
+                            seed=a.seed, live=from_cli(getattr(a, "live", None)))

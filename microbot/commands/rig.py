@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from microbot.apps.rig import VirtualRigConfig, calibrate, config_from_args, serve
+from microbot.commands.options.rig_flags import add_plant_arguments
 
 
 def add_arguments(parser) -> None:
@@ -13,9 +14,16 @@ def add_arguments(parser) -> None:
     v = sub.add_parser("virtual", help="emulated coil driver on a pty + two MJPEG cameras, driven by one sim world; "
                                        "prints {\"port\", \"cameras\"} as JSON first")
     d = VirtualRigConfig()
-    v.add_argument("--field-model", default=d.field_model, help="field model name or YAML (default: %(default)s)")
+    add_plant_arguments(v)
+    v.add_argument("--clock", choices=("real", "virtual"), default="real",
+                   help="real (default): the world runs in real time, as hardware does; virtual: lock-step, the world "
+                        "moves only on the host's 'advance' command (tests and benchmarks; figures say which)")
+    v.add_argument("--control", metavar="HOST:PORT", help="also take the rig's commands over TCP there (port 0: any "
+                                                           "free one; printed as \"control\"): a trainer attaches with "
+                                                           "--rig-control")
     v.add_argument("--fps", type=float, default=d.fps, help="camera frame rate, Hz (default: %(default)s)")
-    v.add_argument("--physics-dt", type=float, default=d.physics_dt, help="physics step, s (default: %(default)s)")
+    v.add_argument("--physics-dt", type=float, default=None,
+                   help="physics step, s (default: 0.02 with --clock real, 0.01 with --clock virtual)")
     v.add_argument("--fov-mm", type=float, default=d.fov * 1e3, help="field of view of both cameras, mm")
     v.add_argument("--start-mm", type=float, nargs=3, default=[x * 1e3 for x in d.start[:3]],
                    help="initial MR position, mm (lying along x)")
@@ -37,6 +45,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     if args.rig_command == "virtual":
-        return serve(config_from_args(args), commands=sys.stdin if args.commands == "stdin" else None)
+        return serve(config_from_args(args), commands=sys.stdin if args.commands == "stdin" else None,
+                     control=args.control)
     print(json.dumps(calibrate(args.cameras, Path(args.out), args.roi_mm, args.max_residual_px)))
     return 0

@@ -21,6 +21,7 @@ safe stop: currents 0 A (or the firmware's STOP) and ``RigSafeStop`` is raised. 
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -33,7 +34,8 @@ from torchrl.data import Unbounded
 from torchrl.envs import EnvBase
 
 from microbot import spec as S
-from microbot.envs.loop_stats import LoopStats
+from microbot.envs.clock import RealClock, VirtualClock
+from microbot.envs.loop_stats import LoopStats, TrackStats
 from microbot.hw.driver import CoilDriver, CoilDriverError
 from microbot.magnetics import FieldModel, load_field_model
 from microbot.vision.calibration import RigCalibration, calibrate_view
@@ -43,6 +45,7 @@ from microbot.vision.tracking import TrackerConfig, locate
 # homing(mr_pos (1, 3) m, target (1, 3) m) -> action (1, 8) in [-1, 1] x i_max; a ``reset()`` method, if it has one,
 # is called before each homing run (e.g. ``microbot.control.PIDController``)
 Homing = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+VIEWS = ("top", "side")
 
 
 class RigSafeStop(RuntimeError):
@@ -51,6 +54,10 @@ class RigSafeStop(RuntimeError):
 
 class RecoveryFailed(RuntimeError):
     """Automatic recovery could not bring the MR back into the start region; an operator is needed."""
+
+
+class RigInterrupted(RigSafeStop):
+    """The host asked the rig to stop (``request_stop``: a signal while training): currents 0 A."""
 
 
 @dataclass
@@ -74,6 +81,8 @@ class RealEASConfig:
     lost_wait_s: float = 1.0
     max_frame_age_s: float = 0.25
     max_view_skew_s: float = 0.02  # s: wait up to this for both views' frames to be this close in time
+    # virtual clock only: real s to wait for the frames the rig says it published (a loaded machine's loopback)
+    frame_wait_s: float = 5.0
     driver_timeout_s: float = 0.25  # a set-point not ACKed this long is a driver failure (safe stop)
     # the driver stops its heartbeat this long after the last step's set-point: a stalled loop (or user code
     # pausing between rollouts) lets the firmware's 50 ms watchdog ramp every coil to 0 A; the next step resumes
@@ -94,6 +103,8 @@ class RealEAS(EnvBase):
     for ``microbot.vision.sources.open_camera`` (or FrameSource objects). calibration: a ``RigCalibration``, a
     path to one (``microbot rig calibrate``), or "auto" to fit it from the ROI's corner marks now.
     homing: the controller that brings a stray MR back (see ``Homing``); without one, recovery asks the operator.
+    clock: the loop's clock (``microbot.envs.clock``): real time (default), or a virtual rig's lock-step clock,
+    whose truth (``truth``) the env then also records against its track (``track``: tracker error).
     operator: ``f(reason)`` called when recovery fails (e.g. asks a human to place the MR), then recovery is
     tried once more. pixels: also put the frames under ``pixels_top``/``pixels_side`` (uint8, the
     RolloutLogger's default camera keys); this adds them to the observation spec.
@@ -104,7 +115,8 @@ class RealEAS(EnvBase):
     def __init__(self, port, cameras: Sequence, calibration="auto", *, config: RealEASConfig | None = None,
                  field_model: FieldModel | None = None, roi: S.ROI | None = None, tracker=None,
                  homing: Homing | None = None, operator: Callable[[str], None] | None = None,
-                 seed: int | None = None, pixels: bool = False, device: str | torch.device = "cpu"):
+                 seed: int | None = None, pixels: bool = False, device: str | torch.device = "cpu",
+                 clock: RealClock | VirtualClock | None = None):
         super().__init__(device=torch.device(device), batch_size=torch.Size([1]))
         if len(cameras) != 2:
             raise ValueError(f"RealEAS needs two cameras [top, side], got {len(cameras)}")
@@ -116,6 +128,14 @@ class RealEAS(EnvBase):
         self.operator = operator
         self.pixels = pixels
         self.stats = LoopStats()
+        self.clock = clock or RealClock()
+        self.track = TrackStats()  # tracked vs true positions (virtual clock only)
+        # the rig's own time, in control periods of the loop: all of them, and those spent homing
+        self.periods = 0
+        self.homing_periods = 0
+        self._homing = False
+        self.keep_open = False  # close() only switches the coils off (see close)
+        self._stop_request = ""  # set by request_stop (e.g. from a signal handler): the loop stops at once
         self.events: list[tuple[float, str]] = []  # (time.time(), what happened): halts, recoveries, stops
         self._cams = []
         self.driver = None
@@ -156,6 +176,11 @@ class RealEAS(EnvBase):
         raise ValueError(f"calibration must be a RigCalibration, a file path or 'auto', got {calibration!r}")
 
     @property
+    def floor_z(self) -> float:
+        """m: the container floor, the ROI's bottom face (as in the workspace scene)."""
+        return float(self.roi.low()[2])
+
+    @property
     def actuation_model(self) -> FieldModel:
         """The field model a model-based controller should allocate with."""
         return self.field_model
@@ -171,22 +196,44 @@ class RealEAS(EnvBase):
     # --- rig I/O --------------------------------------------------------------------------------------------
     def _grab(self) -> dict[str, np.ndarray]:
         """Latest frame of both cameras; a lost camera is a safe stop."""
-        views = ("top", "side")
-        frames = {}
+        frames = self._read_virtual() if self.clock.virtual else self._read_real()
+        self._frame_t = min(f.t_capture for f in frames.values())
+        self._frame_age = self.clock.stamp_now() - self._frame_t
+        if self.clock.virtual and self._frame_age > self.cfg.max_frame_age_s:
+            self._safe_stop(f"camera lost: the latest frame is {self._frame_age * 1e3:.0f} ms old "
+                            f"(> {self.cfg.max_frame_age_s * 1e3:.0f} ms)")
+        return {v: f.image for v, f in frames.items()}
+
+    def _read(self, view: str, cam, max_age: float | None):
+        try:
+            return cam.read(max_age)
+        except CameraError as e:
+            self._safe_stop(f"{view} camera lost: {e}")
+
+    def _read_real(self) -> dict:
+        """Both views' latest frames; unsynchronised cameras: wait briefly for the lagging view's next frame, else
+        fusion sees two times."""
         end = time.monotonic() + self.cfg.max_view_skew_s
         while True:
-            for view, cam in zip(views, self._cams):
-                try:
-                    frames[view] = cam.read(self.cfg.max_frame_age_s)
-                except CameraError as e:
-                    self._safe_stop(f"{view} camera lost: {e}")
-            t = [frames[v].t_capture for v in views]
-            # unsynchronised cameras: wait briefly for the lagging view's next frame, else fusion sees two times
+            frames = {v: self._read(v, cam, self.cfg.max_frame_age_s) for v, cam in zip(VIEWS, self._cams)}
+            t = [frames[v].t_capture for v in VIEWS]
             if abs(t[0] - t[1]) <= self.cfg.max_view_skew_s or time.monotonic() > end:
-                break
+                return frames
             time.sleep(0.002)
-        self._frame_age = time.time() - min(f.t_capture for f in frames.values())
-        return {v: f.image for v, f in frames.items()}
+
+    def _read_virtual(self) -> dict:
+        """Both views' frames as of the virtual clock: wait (real time) until each camera's stream has delivered the
+        frame the rig says it published; one that never comes is a lost camera."""
+        end = time.monotonic() + self.cfg.frame_wait_s
+        while True:
+            frames = {v: self._read(v, cam, None) for v, cam in zip(VIEWS, self._cams)}
+            late = [v for v in VIEWS if (self.clock.expected_frame(v) or -math.inf) > frames[v].t_capture + 1e-9]
+            if not late:
+                return frames
+            if time.monotonic() > end:
+                self._safe_stop(f"{late[0]} camera lost: the frame of t = {self.clock.expected_frame(late[0]):.3f} s "
+                                f"did not arrive within {self.cfg.frame_wait_s} s")
+            time.sleep(0.0005)
 
     def _locate(self):
         frames = self._grab()
@@ -222,16 +269,40 @@ class RealEAS(EnvBase):
     def _event(self, what: str) -> None:
         self.events.append((time.time(), what))
 
+    def request_stop(self, why: str) -> None:
+        """Ask the loop to stop at its next period (safe from a signal handler): currents 0 A, then
+        ``RigInterrupted`` from the step or homing in progress."""
+        self._stop_request = why
+
+    def pause(self) -> None:
+        """Coils off between episodes (e.g. while a learner updates): currents 0 A and the fixed-rate schedule
+        restarts at the next step, so the pause is not counted as a late period."""
+        self._currents_off()
+        self._next_tick = self._last_wake = None
+
+    def _check_stop(self) -> None:
+        if self._stop_request:
+            why = self._stop_request
+            self._event(f"stop requested: {why}")
+            self._currents = torch.zeros(1, S.NUM_COILS)
+            with contextlib.suppress(Exception):
+                self.driver.set_currents(np.zeros(S.NUM_COILS), timeout=0.2)
+            raise RigInterrupted(why)
+
     def _wait_tick(self) -> float:
-        """Sleep until the next deadline of the fixed-rate loop; returns the deadline (monotonic s)."""
+        """Sleep until the next deadline of the fixed-rate loop; returns the deadline (the clock's monotonic s)."""
+        self._check_stop()
         period = self.cfg.control_period
-        now = time.monotonic()
+        now = self.clock.monotonic()
         if self._next_tick is None:
             self._next_tick = now + period
         deadline = self._next_tick
         if now < deadline:
-            time.sleep(deadline - now)
-        woke = time.monotonic()
+            self.clock.sleep(deadline - now)
+        self._check_stop()
+        woke = self.clock.monotonic()
+        self.periods += 1
+        self.homing_periods += self._homing
         self.stats.late.append(woke - deadline)
         if self._last_wake is not None:
             self.stats.period.append(woke - self._last_wake)
@@ -241,6 +312,21 @@ class RealEAS(EnvBase):
             self.stats.overruns += 1
             self._next_tick = woke + period
         return deadline
+
+    # --- the truth (a virtual rig only) -----------------------------------------------------------------------
+    @property
+    def truth_position(self) -> np.ndarray | None:
+        """(3,) m: the MR's true position now, where a virtual rig reports it (None on a real rig)."""
+        return np.asarray(self.clock.truth.position) if self.clock.virtual else None
+
+    def _record_track(self, fix) -> None:
+        """Virtual clock: the track minus the true position at the frames' capture time (per axis), and the true
+        speed then (rest vs moving)."""
+        if not (self.clock.virtual and fix.ok):
+            return
+        frame = self.clock.truth.frames.get("top")
+        if frame is not None and abs(frame[0] - self._frame_t) < 1e-9:
+            self.track.add(np.asarray(fix.position) - np.asarray(frame[1]), frame[2])
 
     # --- TorchRL hooks --------------------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -256,8 +342,9 @@ class RealEAS(EnvBase):
         self._currents = applied
         deadline = self._wait_tick()
         fix = self._locate()
-        self.stats.latency.append(time.monotonic() - deadline)
+        self.stats.latency.append(self.clock.monotonic() - deadline)
         self.stats.frame_age.append(self._frame_age)
+        self._record_track(fix)
         if fix.ok:
             self._pos = torch.as_tensor(fix.position, dtype=torch.float32).reshape(1, 3)
             if not self._halted and not bool(self.roi.contains(self._pos)):
@@ -323,16 +410,20 @@ class RealEAS(EnvBase):
         """Bring the MR into the start region (homing with the PID); ask the operator only if that fails.
 
         Returns the time it took (s). Raises RecoveryFailed (currents 0 A) when it cannot."""
-        t0 = time.monotonic()
-        why = self._try_recover()
-        if why and self.operator is not None:
-            self._event(f"operator asked: {why}")
-            self.operator(why)
+        t0 = self.clock.monotonic()
+        self._homing = True
+        try:
             why = self._try_recover()
+            if why and self.operator is not None:
+                self._event(f"operator asked: {why}")
+                self.operator(why)
+                why = self._try_recover()
+        finally:
+            self._homing = False
         if why:
             self._event(f"recovery failed: {why}")
             raise RecoveryFailed(why)
-        return time.monotonic() - t0
+        return self.clock.monotonic() - t0
 
     def _try_recover(self) -> str:
         """'' on success, else why it failed. Currents are 0 A whenever this returns."""
@@ -350,9 +441,9 @@ class RealEAS(EnvBase):
         if hasattr(self.homing, "reset"):
             self.homing.reset()
         home = torch.tensor([self._home], dtype=torch.float32)
-        inside, end = 0, time.monotonic() + cfg.recovery_timeout_s
+        inside, end = 0, self.clock.monotonic() + cfg.recovery_timeout_s
         try:
-            while time.monotonic() < end:
+            while self.clock.monotonic() < end:
                 pos = torch.as_tensor(fix.position, dtype=torch.float32).reshape(1, 3)
                 with torch.no_grad():
                     action = self.homing(pos, home)
@@ -373,9 +464,9 @@ class RealEAS(EnvBase):
             self._currents_off()
 
     def _wait_visible(self):
-        end = time.monotonic() + self.cfg.lost_wait_s
+        end = self.clock.monotonic() + self.cfg.lost_wait_s
         fix = self._locate()
-        while not fix.ok and time.monotonic() < end:
+        while not fix.ok and self.clock.monotonic() < end:
             self._wait_tick()
             fix = self._locate()
         return fix
@@ -393,6 +484,13 @@ class RealEAS(EnvBase):
         self._cams = []
 
     def close(self, *, raise_if_closed: bool = True) -> None:
+        """Currents off and the rig closed, unless ``keep_open`` (a session that owns the rig, e.g. a training
+        run whose collector closes its env at the end: the coils are then only switched off)."""
+        if self.keep_open:
+            if self.driver is not None:
+                with contextlib.suppress(Exception):
+                    self._currents_off()
+            return
         self.close_rig()
         try:
             super().close(raise_if_closed=raise_if_closed)
