@@ -19,16 +19,17 @@ from microbot.task import memory, resolve_device
 
 def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
     """The run folder of each stage of ``chain`` inside ``chain_dir``."""
-    return [chain_dir / f"{k + 1}-{name}" for k, name in enumerate(chain.chain)]
+    return [chain_dir / f"{k + 1}-{Path(name).name}" for k, name in enumerate(chain.chain)]
 
 
 def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
                 overwrite: bool = False, origin: dict | None = None,
-                on_run_dir: Callable[[Path], None] | None = None, live: str | None = None) -> list[Path]:
+                on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None) -> list[Path]:
     """Train a chain's stages in order; returns the stage run folders. Under ``torchrun`` rank 0 reads the folders
     and decides what is left to train, and every rank trains it. ``origin`` (the chain's ``recipe`` and
     ``overrides``) goes into each stage's provenance; ``on_run_dir`` is told the chain folder once it is made;
-    ``live`` serves each stage's log live in turn."""
+    ``live`` serves each stage's log live in turn; ``rig`` (``microbot.apps.rig_train.RigSession``) is where the
+    stages with ``rig.enabled`` train (the others in the simulation)."""
     configs = stage_configs(chain)  # every stage checked before anything is written
     for cfg in configs:  # and whether it fits in memory
         memory.check_training(cfg, distributed.rank_device(resolve_device(cfg.env.device)))
@@ -41,7 +42,8 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
             fresh = (overwrite or resume) and not again  # resumed, a stage without a checkpoint starts again
             try:
                 train(cfg, run=stage_dir, resume=again, progress=progress, overwrite=fresh,
-                      origin=origin or {"recipe": chain.name, "overrides": None}, live=live)
+                      origin=origin or {"recipe": chain.name, "overrides": None}, live=live,
+                      rig=rig if cfg.rig.enabled else None)
             except WriteError as e:  # the chain folder is what --resume continues
                 raise e.but(hint=space.resume_hint(stage_dir, chain=root)) from None
         runs.append(stage_dir)

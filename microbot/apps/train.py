@@ -37,9 +37,11 @@ from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from microbot import atomic, config
+from microbot.apps.rig_train import RIG_COUNTERS, RIG_FAULTS, RigStopped
 from microbot.apps.scalars import Scalars
 from microbot.control.ppo import (
     annealed_lr,
+    fit_critic,
     learn,
     load_optimizer_state,
     make_actor,
@@ -53,6 +55,7 @@ from microbot.errors import ConfigError, UserError, WriteError
 from microbot.jsonio import read_json, write_json
 from microbot.logging import LoggingError, RolloutLogger
 from microbot.recipes import TrainConfig
+from microbot.recipes.train import check_rig_stage
 from microbot.runs import (
     checkpoint_config,
     distributed,
@@ -80,14 +83,16 @@ class TrainingDiverged(UserError):
 
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
           overwrite: bool = False, origin: dict | None = None,
-          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None) -> Path:
+          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None) -> Path:
     """Train PPO as ``cfg`` says; returns the run folder. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards. ``origin`` (``recipe``, ``overrides``)
     goes into summary.json's provenance (``microbot.runs.provenance``). ``on_run_dir`` is told the run folder as
     soon as it is made (rank 0), before training starts. ``live`` (``"[HOST:]PORT"``) serves the sampled worlds'
-    log live (rank 0), its counts in summary.json's ``live``."""
+    log live (rank 0), its counts in summary.json's ``live``. ``rig`` (a ``microbot.apps.rig_train.RigSession``)
+    trains on the rig instead of the sim (``cfg.rig.enabled``): see ``microbot.apps.rig_train``."""
     if live is not None and not cfg.log.mcap:
         raise ConfigError("--live serves what the MCAP log writes: it needs log.mcap=true")
+    _check_rig(cfg, rig)
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
     memory.check_training(cfg, device)  # before anything is allocated or written
@@ -100,7 +105,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
             torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
         origin = origin or {"recipe": cfg.name, "overrides": None}
         now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
-        return _train(cfg, device, run, start, progress, now, live)
+        return _train(cfg, device, run, start, progress, now, live, rig)
     except (WriteError, LoggingError) as e:  # a full disk, a read-only or vanished folder: one line, what is kept
         frames = space.latest_frames(run)  # read back once: what is kept decides how to go on
         raise space.as_write_error(e).but(kept=space.kept(run, frames), hint=space.resume_hint(run, frames)) from None
@@ -130,6 +135,23 @@ def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, de
     return start, run
 
 
+def _check_rig(cfg: TrainConfig, rig) -> None:
+    """A rig recipe trains on a rig (and only there), in one process, one world."""
+    if cfg.rig.enabled and rig is None:
+        raise ConfigError(f"recipe {cfg.name!r} trains on the rig (rig.enabled): pass --rig virtual, or --rig PORT "
+                          "--cameras TOP SIDE for a real one")
+    if rig is not None and not cfg.rig.enabled:
+        raise ConfigError(f"recipe {cfg.name!r} trains in the simulation: --rig needs a rig recipe (recipes/rig/, "
+                          "rig.enabled=true)")
+    if rig is not None and distributed.world_size() > 1:
+        raise ConfigError("training on the rig runs in one process: not under torchrun")
+    if cfg.rig.enabled:
+        try:
+            check_rig_stage(cfg)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+
+
 def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.device) -> dict:
     """The checkpoint to resume (``{"resume": ck}``) or to start from (``{"init": ck}``), checked against ``cfg``."""
     if resume:
@@ -151,8 +173,9 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
 
 
 @contextmanager
-def _stop_on_signals():
-    """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch.
+def _stop_on_signals(on_signal: Callable[[int], None] | None = None):
+    """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch (on the rig,
+    ``on_signal(signum)`` stops the rig's loop at once, see ``microbot.apps.rig_train``).
 
     The handler writes ``raised`` alone; the loop writes what the ranks agreed in ``signum``. One key for both lost a
     signal that came while the ranks were agreeing (the agreed 0 overwrote it)."""
@@ -164,6 +187,8 @@ def _stop_on_signals():
 
     def handler(signum, frame):
         flag["raised"] = signum
+        if on_signal is not None:
+            on_signal(signum)
 
     for s in previous:
         signal.signal(s, handler)
@@ -179,12 +204,15 @@ def _finite(*modules: torch.nn.Module) -> bool:
 
 
 def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict,
-           live: str | None = None) -> Path:
+           live: str | None = None, rig=None) -> Path:
     """The training proper; ``origin`` is the provenance collected at the start."""
     ranks, main = distributed.world_size(), distributed.is_main()
     seed = distributed.rank_seed(cfg.seed)  # the env's and the sampling's; rank 0 (or one process): cfg.seed
     torch.manual_seed(seed)
-    env = build_env(cfg, device, num_worlds=cfg.env.num_worlds // ranks, seed=seed)
+    if rig is None:
+        env = build_env(cfg, device, num_worlds=cfg.env.num_worlds // ranks, seed=seed)
+    else:  # the rig (one world) in the run's stage; a fresh critic is fitted in a simulation of the policy's world
+        env = rig.stage_env(cfg)
     if main:
         atomic.write_text(run / "config.yaml", config.to_yaml(cfg))
     n_obs = cfg.env.obs.width
@@ -203,6 +231,13 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         load_widened(actor, ck["actor"], src, dst)
         if "critic" in ck:  # a zoo policy holds its actor only: the critic then starts afresh
             load_widened(critic, ck["critic"], src, dst)
+        elif cfg.ppo.critic_warmup_frames and main:  # fitted to the actor first (a sim of its world on the rig)
+            sim = env if rig is None else build_env(cfg, device, num_worlds=cfg.rig.warmup_worlds, seed=seed)
+            state["critic_warmup"] = _warm_critic(cfg, sim, actor, critic, gae, device)
+    if rig is not None:  # the rig's time (periods, homing, episodes) carries over a resume; its info is this one's
+        state["rig"] = {**state.get("rig", {}), "info": rig.info}
+        if rig.before is not None:
+            state["rig"]["before"] = rig.before
     weights = [*actor.parameters(), *critic.parameters()]
     distributed.broadcast_(weights)  # every rank starts from rank 0's weights
     update = make_update(loss_fn, optim, cfg.ppo, device, average_grads=distributed.average_ if ranks > 1 else None)
@@ -217,15 +252,20 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
                          "state": state, "config": config.to_container(cfg)}, run / "checkpoints" / name)
 
     tb = _tensorboard(cfg, run) if main else None
-    mcap = _mcap_logger(cfg, run, env, resume="resume" in start, live=live) if main else None
+    mcap = _mcap_logger(cfg, run, env, resume="resume" in start, live=live, rig=rig is not None) if main else None
     stopped = 0
     closers = [mcap.close if mcap is not None else None, tb.close if tb is not None else None,
                (lambda: _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                        live=mcap.live_stats if mcap is not None else None)) if main else None]
     try:
-        with _stop_on_signals() as flag:
-            _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag)
-            stopped = flag["signum"]
+        with _stop_on_signals(rig.request_stop if rig is not None else None) as flag:
+            try:
+                _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig)
+            except RIG_FAULTS as e:  # coils at 0 A already; the weights are the last complete batch's
+                stopped = flag["raised"] or -1
+                fault = e
+            else:
+                stopped, fault = flag["signum"], None
         state["segments"] = mcap.segment_count if mcap is not None else state["segments"]
         checkpoint("latest.pt")
         if not stopped:
@@ -234,10 +274,31 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         _close_all(closers, quiet=True)  # the first failure is the one to tell: a full disk fails these again
         raise
     _close_all(closers, quiet=False)
-    if stopped:
+    if stopped > 0:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
                           f"continue with --resume {run}", stopped)
+    if stopped:
+        raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
+                         f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "
+                         f"complete batch; continue with --resume {run}")
     return run
+
+
+def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device) -> dict:
+    """Fit a fresh critic to ``actor`` (held fixed) on ``cfg.ppo.critic_warmup_frames`` frames of ``env``; returns
+    the frames and the final mean squared error of the value targets."""
+    frames_per_batch = env.batch_size.numel() * cfg.ppo.rollout_steps
+    optim = torch.optim.Adam(critic.parameters(), lr=cfg.ppo.lr)
+    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=cfg.ppo.critic_warmup_frames,
+                          device=device, storing_device=device, auto_register_policy_transforms=False)
+    frames, mse = 0, float("nan")
+    try:
+        for batch in collector:
+            mse = fit_critic(batch, gae, critic, optim, cfg.ppo)
+            frames += batch.numel()
+    finally:
+        collector.shutdown()
+    return {"frames": frames, "value_mse": mse}
 
 
 def _close_all(closers: list, quiet: bool) -> None:
@@ -254,8 +315,9 @@ def _close_all(closers: list, quiet: bool) -> None:
         raise first
 
 
-def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag) -> None:
-    """Collect-learn iterations until ``ppo.total_frames`` (or a signal sets ``flag``)."""
+def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig=None) -> None:
+    """Collect-learn iterations until ``ppo.total_frames`` (or a signal sets ``flag``). On the rig each batch starts
+    with a reset (homing) and the coils are off while the learner updates."""
     remaining = max(cfg.ppo.total_frames - state["frames"], 0)
     if remaining == 0:
         return
@@ -266,14 +328,19 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
     # each rank's share of the worlds and of every minibatch; ceil(ceil(R / N) / f) = ceil(R / (N f)) batches
     ppo = replace(cfg.ppo, minibatch_size=min(cfg.ppo.minibatch_size, cfg.env.num_worlds * cfg.ppo.rollout_steps)
                   // ranks) if ranks > 1 else cfg.ppo
-    collector = Collector(env, actor, frames_per_batch=cfg.env.num_worlds // ranks * cfg.ppo.rollout_steps,
+    worlds = cfg.env.num_worlds // ranks if rig is None else 1
+    if rig is not None:
+        rig.mark()  # the rig's time from here on is training's
+    collector = Collector(env, actor, frames_per_batch=worlds * cfg.ppo.rollout_steps,
                           total_frames=-(-remaining // ranks), device=device, storing_device=device,
-                          auto_register_policy_transforms=False)
+                          auto_register_policy_transforms=False, reset_at_each_iter=rig is not None)
     bar = tqdm(total=cfg.ppo.total_frames, initial=state["frames"], unit="frames", unit_scale=True,
                disable=not (progress and distributed.is_main()), dynamic_ncols=True)
     t_prev = time.perf_counter()
     try:
         for batch in collector:
+            if rig is not None:
+                rig.after_batch(state["rig"], batch)  # coils off before learning
             t_learn = time.perf_counter()
             lr = annealed_lr(cfg.ppo, state["frames"])
             set_lr(optim, lr)
@@ -287,6 +354,8 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
             state["batches"] += 1
             state["wall_s"] += now - t_prev  # carried over by a resume, so frames/s stays right
             row = _history_row(batch, state, lr, t_learn - t_prev, now - t_learn, metrics, all_sum)
+            if rig is not None:
+                row.update({f"rig_{k}": state["rig"][k] for k in RIG_COUNTERS if k in state["rig"]})
             state["history"].append(row)
             _log_scalars(tb, row, state["frames"])
             if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
@@ -296,7 +365,11 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
             if state["batches"] % cfg.log.checkpoint_every == 0:
                 checkpoint("latest.pt")
             bar.update(batch.numel() * ranks)
-            bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}", fps=f"{state['frames'] / state['wall_s']:.0f}")
+            if rig is not None:
+                bar.set_postfix(rig.postfix(state["rig"], [h["final_distance_um"] for h in state["history"]]))
+            else:
+                bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}",
+                                fps=f"{state['frames'] / state['wall_s']:.0f}")
             t_prev = time.perf_counter()
             flag["signum"] = distributed.agree_max(flag["raised"], "agreeing to stop on a signal")
             if flag["signum"]:  # every rank stops after the same batch
@@ -350,14 +423,15 @@ def _tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
     return Scalars(run / "tb", required=cfg.log.required)
 
 
-def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None):
+def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None, rig: bool = False):
     """The training log; a resumed run continues in the next free segment and keeps every earlier one; ``live``
-    serves it live too."""
+    serves it live too. On the rig every step is logged (mode ``rig``: the host clock's times)."""
     if not cfg.log.mcap:
         return None
     base = env.base_env
     try:
-        return RolloutLogger(run / "rollouts" / "train.mcap", mode="train", worlds=cfg.log.mcap_worlds,
+        return RolloutLogger(run / "rollouts" / "train.mcap", mode="rig" if rig else "train",
+                             worlds=None if rig else cfg.log.mcap_worlds,
                              control_period_s=cfg.env.control_period, roi=base.roi, floor_z=base.floor_z,
                              coil_poses=base.field_model.coil_poses(), i_max=cfg.env.i_max,
                              required=cfg.log.required, overwrite=not resume, resume=resume, live=live)
@@ -386,6 +460,9 @@ def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.devic
     }
     if live is not None:
         summary["live"] = live  # the live view: clients, messages sent and dropped
+    for key in ("rig", "critic_warmup"):  # the rig's time and where it ran; the fresh critic's fit
+        if key in state:
+            summary[key] = state[key]
     path = run / "summary.json"
     old = read_json(path)  # keep what evaluation added
     old = old if isinstance(old, dict) else {}

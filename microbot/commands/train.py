@@ -8,6 +8,7 @@ from pathlib import Path
 from microbot.apps.chain import train_chain
 from microbot.apps.evaluate import evaluate
 from microbot.apps.train import train
+from microbot.commands.options.rig_flags import rig_spec_kwargs
 from microbot.live_address import from_cli
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import distributed
@@ -29,7 +30,12 @@ def _run(args) -> int:
     kwargs = {"run": target, "resume": bool(args.resume), "progress": not args.quiet, "overwrite": args.overwrite,
               "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}, "on_run_dir": _announce,
               "live": live}
-    if isinstance(cfg, ChainConfig):
+    spec = rig_spec_kwargs(args)
+    if spec is not None:  # on the rig: evaluated there before and after (microbot.apps.rig_train)
+        from microbot.apps.rig_train import RigSpec, train_on_rig
+
+        last, evaluate_after = train_on_rig(cfg, RigSpec(**spec), **kwargs), True
+    elif isinstance(cfg, ChainConfig):
         last, evaluate_after = train_chain(cfg, **kwargs)[-1], True
     else:
         last, evaluate_after = train(cfg, **kwargs), cfg.eval.after_train

@@ -40,6 +40,10 @@ class PPOConfig:
     hidden: list[int] = field(default_factory=lambda: [128, 256, 256, 128])
     cudagraph: bool = True  # on CUDA, replay each minibatch update (loss, backward, clip, Adam) as one CUDA graph
     anneal_lr: bool = False  # lr falls linearly from ``lr`` to 0 over ``total_frames`` (CleanRL's anneal_lr)
+    # frames collected with the actor held fixed to fit a critic that starts afresh (``init_from`` a policy without
+    # one, e.g. a zoo entry), before PPO updates the actor: a random critic's advantages would first undo what the
+    # actor knows. On the rig they are collected in the policy's own simulated world, costing no rig time.
+    critic_warmup_frames: int = 0
     tf32: bool = True  # on CUDA, float32 matmuls in TF32 (10-bit mantissa) on the tensor cores
 
     def __post_init__(self) -> None:
@@ -50,6 +54,8 @@ class PPOConfig:
         for name in ("gamma", "lmbda"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.critic_warmup_frames < 0:
+            raise ValueError(f"critic_warmup_frames must be >= 0, got {self.critic_warmup_frames}")
         if any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden sizes must be >= 1, got {self.hidden}")
 
@@ -277,3 +283,30 @@ def learn(batch, gae: GAE, update, p: PPOConfig, all_sum: Callable[[torch.Tensor
         all_sum(ranks)
         means = list(ranks[:3] / ranks[3])
     return {"loss_objective": float(means[0]), "loss_critic": float(means[1]), "action_std": float(means[2])}
+
+
+def fit_critic(batch, gae: GAE, critic: ValueOperator, optim: torch.optim.Optimizer, p: PPOConfig) -> float:
+    """``p.epochs`` passes of the critic alone over ``batch`` (collected by a fixed actor): each pass recomputes the
+    GAE value targets with the current critic, then shuffled minibatches of ``p.minibatch_size`` frames take one
+    Adam step each on the squared error. ``optim`` holds the critic's parameters only. Returns the last pass's mean
+    squared error."""
+    params = list(critic.parameters())
+    mse = float("nan")
+    for _ in range(p.epochs):
+        with torch.no_grad():
+            gae(batch)
+        flat = batch.select("observation", "value_target").reshape(-1)
+        n = flat.shape[0]
+        mb = min(p.minibatch_size, n)
+        perm = torch.randperm(n, device=flat.device)
+        total = 0.0
+        for j in range(n // mb):
+            sample = flat[perm[j * mb:(j + 1) * mb]].clone()
+            optim.zero_grad(set_to_none=True)
+            err = (critic(sample)["state_value"] - sample["value_target"]).pow(2).mean()
+            err.backward()
+            torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
+            optim.step()
+            total += float(err.detach())
+        mse = total / max(n // mb, 1)
+    return mse

@@ -103,6 +103,32 @@ class LogConfig:
 
 
 @dataclass
+class RigTrainConfig:
+    """Training on the rig (``microbot train RECIPE --rig ...``; the recipes in ``recipes/rig/`` set ``enabled``).
+
+    enabled: this recipe (or chain stage) trains on the rig, one world in real time, not in the simulation; the
+    ``env`` section then describes the simulated world a fresh critic is first fitted in (``ppo.critic_warmup_frames``
+    with ``warmup_worlds`` worlds: no rig time). eval_before: evaluate the starting policy on the rig first
+    (``eval.n`` episodes), so the run holds its own before / after figures. start_half: m, half sizes of the start
+    region every episode's homing brings the MR into. recovery_timeout_s: s a homing may take before the operator is
+    asked (``--operator``)."""
+
+    enabled: bool = False
+    eval_before: bool = True
+    warmup_worlds: int = 64
+    start_half: list[float] = field(default_factory=lambda: [0.002, 0.002, 0.003])
+    recovery_timeout_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.warmup_worlds < 1:
+            raise ValueError(f"warmup_worlds must be >= 1, got {self.warmup_worlds}")
+        if len(self.start_half) != 3 or any(not h > 0 for h in self.start_half):
+            raise ValueError(f"start_half must be three positive half sizes (m), got {list(self.start_half)}")
+        if not self.recovery_timeout_s > 0:
+            raise ValueError(f"recovery_timeout_s must be positive (s), got {self.recovery_timeout_s}")
+
+
+@dataclass
 class TrainConfig:
     name: str = MISSING
     seed: int = 0
@@ -113,6 +139,7 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     log: LogConfig = field(default_factory=LogConfig)
     randomize: RandomizeConfig = field(default_factory=RandomizeConfig)  # per-world ranges drawn at reset
+    rig: RigTrainConfig = field(default_factory=RigTrainConfig)  # training on the rig instead of the sim
 
     def __post_init__(self) -> None:
         roi = self.env.roi
@@ -135,6 +162,16 @@ class TrainConfig:
             raise ValueError(f"randomize.field_gain_nominal has {len(g)} factors for {S.NUM_COILS} coils")
         if not self.env.wall_contacts:
             check_wall_contacts_off(self)
+
+
+def check_rig_stage(cfg: TrainConfig) -> None:
+    """A stage trained on the rig: whole episodes per batch, no randomisation (the rig is what it is). Checked when
+    it trains (``microbot.apps.train``), not for the configs evaluation derives from it."""
+    if cfg.randomize.active:
+        raise ValueError("rig.enabled: randomize does not apply on the rig (its physics is what it is); remove it")
+    if cfg.ppo.rollout_steps % cfg.stage.max_steps:
+        raise ValueError(f"rig.enabled: ppo.rollout_steps ({cfg.ppo.rollout_steps}) must be a multiple of "
+                         f"stage.max_steps ({cfg.stage.max_steps}): a rig batch holds whole episodes")
 
 
 def check_wall_contacts_off(cfg: TrainConfig) -> None:
