@@ -1,6 +1,6 @@
 """Errors a user can cause and fix (a bad recipe, a missing checkpoint, a wrong device): the ``microbot`` command
-prints these as one line and exits with their ``exit_status`` (2; a failed write 74); anything else is a bug and
-keeps its traceback."""
+prints these as one line and exits with their ``exit_status`` (2; a failed write 74; a log writer process that died
+75); anything else is a bug and keeps its traceback."""
 from __future__ import annotations
 
 
@@ -28,11 +28,22 @@ class WriteError(UserError):
     EX_IOERR), so a script can tell "free space and run again" from a wrong input (2)."""
 
     exit_status = 74
+    remedy = "free space, then "  # said before ``hint``: the usual cause of a failed write is a full disk
 
     def __init__(self, what: str, kept: str = "", hint: str = ""):
+        """``hint``: how to go on once the cause is gone, e.g. ``continue with --resume RUN``."""
         self.what, self.kept, self.hint = what, kept, hint
-        super().__init__("; ".join(part for part in (what, kept, hint) if part))
+        super().__init__("; ".join(part for part in (what, kept, self.remedy + hint if hint else "") if part))
 
     def but(self, kept: str | None = None, hint: str | None = None) -> WriteError:
         """The same failure with another ``kept`` or ``hint`` (a caller that knows more about how to go on)."""
-        return WriteError(self.what, self.kept if kept is None else kept, self.hint if hint is None else hint)
+        return type(self)(self.what, self.kept if kept is None else kept, self.hint if hint is None else hint)
+
+
+class WriterLost(WriteError):
+    """A process of the command's own that writes its log (the background MCAP writer) died or stopped answering:
+    killed, out of memory, not a full disk. Says how it ended, what is kept and how to go on, like a failed write;
+    exit status 75 (sysexits' EX_TEMPFAIL: run again)."""
+
+    exit_status = 75
+    remedy = ""

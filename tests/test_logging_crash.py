@@ -18,7 +18,7 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
 
-from microbot.logging import LoggingError, RolloutLogger
+from microbot.logging import LiveViewError, LoggingError, RolloutLogger, WriterDied
 from microbot.logging.contract_env import synthetic_rollout
 from microbot.logging.replay import summarize
 
@@ -40,7 +40,7 @@ while True:
 
 FSIZE = r"""
 import resource, signal, sys
-from microbot.logging import LoggingError, RolloutLogger
+from microbot.logging import LiveViewError, LoggingError, RolloutLogger, WriterDied
 from microbot.logging.contract_env import ContractEnv
 env = ContractEnv(num_worlds=4, max_steps=15, seed=0)
 td = env.reset()
@@ -142,7 +142,51 @@ def test_optional_logging_lets_training_go_on():
         lg.close()
     assert isinstance(lg.failed, LoggingError)
     assert [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)] == [
-        f"rollout logging turned off: {lg.failed}; training goes on without it (required=False)"]
+        f"rollout logging turned off: {lg.failed}; the run goes on without it (required=False)"]
+
+
+def test_optional_logging_with_a_live_view_goes_on_without_both(tmp_path):
+    """``required=False`` holds with a live view too: a log that cannot be opened warns and the run goes on, the
+    live view (which serves what the log writes) off with it; a live view that cannot start is an error."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        lg = RolloutLogger("/dev/full", overwrite=True, required=False, live="127.0.0.1:0")
+        lg.log(synthetic_rollout(2, 3))
+        lg.close()
+    assert isinstance(lg.failed, LoggingError) and lg.live_stats is None
+    assert [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)] == [
+        f"rollout logging turned off: {lg.failed}; the live view, which serves what the log writes, is off too; "
+        "the run goes on without it (required=False)"]
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        with pytest.raises(LiveViewError, match="cannot start the live view server"):
+            RolloutLogger(tmp_path / "x.mcap", required=False, live=f"127.0.0.1:{s.getsockname()[1]}")
+
+
+def test_a_dead_writer_process_is_reported_as_what_it_is(tmp_path):
+    """The background writer killed (the OOM killer, a stray kill): a ``WriterDied`` naming the signal, which a
+    command reports as a lost writer (exit 75, no advice to free space), not as a full disk (74)."""
+    from microbot.errors import WriteError
+    from microbot.runs.space import as_write_error
+
+    lg = RolloutLogger(tmp_path / "bg.mcap", background=True, process_every=1)
+    td = synthetic_rollout(4, 20)
+    lg.log(td[:, 0])
+    lg.flush()
+    lg._sink.proc.send_signal(signal.SIGKILL)
+    lg._sink.proc.wait()
+    with pytest.raises(WriterDied, match=r"the MCAP writer process died \(killed by signal 9 \(SIGKILL\)\)") as e:
+        for t in range(1, 20):
+            lg.log(td[:, t])
+        lg.close()
+    err = as_write_error(e.value).but(kept="kept X", hint="continue with --resume RUN")
+    assert isinstance(err, WriteError) and err.exit_status == 75
+    assert str(err) == f"{e.value}; kept X; continue with --resume RUN"
+    disk = as_write_error(LoggingError("writing MCAP log x failed: No space left on device (disk full)"))
+    assert disk.exit_status == 74 and "free space, then continue" in str(disk.but(hint="continue with --resume R"))
 
 
 @pytest.mark.parametrize("required", [True, False])

@@ -11,6 +11,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -22,9 +23,9 @@ from microbot.live_address import LiveAddress, from_cli, parse_address
 from microbot.logging import LoggingError, RolloutLogger
 from microbot.logging.check import check_file, check_seek
 from microbot.logging.contract_env import ContractEnv
-from microbot.logging.live import LiveServer
-from microbot.logging.schemas import TOPIC_SCENE_STATIC, TOPIC_TF, TOPIC_TF_STATIC
-from tests.live.client import SUBPROTOCOLS, FoxgloveClient
+from microbot.logging.live import STATIC_EVERY_S, LiveServer
+from microbot.logging.schemas import TOPIC_LOG, TOPIC_SCENE_STATIC, TOPIC_TF, TOPIC_TF_STATIC
+from tests.live.client import SUBPROTOCOLS, FoxgloveClient, Panel
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,6 +55,28 @@ def free_port() -> int:
 
 def all_sent(client: FoxgloveClient, lg) -> bool:
     return sum(len(v) for v in client.messages.values()) >= lg.live_stats["sent"]
+
+
+def frame_index(client: FoxgloveClient, messages: dict) -> dict:
+    """What a viewer holds for ``check_seek``: per transform message its (child, parent) pairs, per scene update the
+    frames its entities draw in; ``messages``: topic -> [(log time, payload, ...)]."""
+    index = defaultdict(list)
+    for topic in (TOPIC_TF, TOPIC_TF_STATIC):
+        for t, data, *_ in messages.get(topic, []):
+            pairs = tuple((tf.child_frame_id, tf.parent_frame_id) for tf in client.decode(topic, data).transforms)
+            index[topic].append((t, "tf", pairs))
+    for t, data, *_ in messages.get(TOPIC_SCENE_STATIC, []):
+        index[TOPIC_SCENE_STATIC].append((t, "uses", tuple(e.frame_id for e in client.decode(TOPIC_SCENE_STATIC,
+                                                                                               data).entities)))
+    return index
+
+
+def paced(env, td, lg, steps: int, period_s: float = 0.03):
+    """``steps`` steps, ``period_s`` of wall time apart (as a paced run sends them)."""
+    for _ in range(steps):
+        td = step_env(env, td, lg, 1)
+        time.sleep(period_s)
+    return td
 
 
 # --------------------------------------------------------------------------------------------- the address
@@ -117,9 +140,9 @@ def test_a_live_client_gets_what_the_run_writes_to_its_mcap(tmp_path):
     assert client.server_info["name"] == "microbot"
     written = file_messages(path)
     got = client.messages
-    # the static topics: sent again to the client that subscribed after they were written
+    # the static topics: sent again to the client that subscribed after they were written (and again each second)
     for topic in (TOPIC_SCENE_STATIC, TOPIC_TF_STATIC):
-        assert got[topic] == written[topic]
+        assert got[topic] and set(got[topic]) == set(written[topic])
     # every step after the reset (logged before the client subscribed): plot rows, transforms, episode events and
     # log lines, byte for byte as in the file
     reset_t = written[TOPIC_TF_STATIC][0][0]
@@ -150,16 +173,99 @@ def test_a_viewer_that_connects_late_gets_the_scene_and_can_place_every_frame(tm
         lg.close()
         client.close()
     written = file_messages(path)
-    assert client.messages[TOPIC_SCENE_STATIC] == written[TOPIC_SCENE_STATIC]
+    assert set(client.messages[TOPIC_SCENE_STATIC]) == set(written[TOPIC_SCENE_STATIC])
     assert lg.live_stats["resent"] >= 2
     # what the viewer holds: its newest message of each topic must place every frame in the display frame
-    index = defaultdict(list)
-    for topic in (TOPIC_TF, TOPIC_TF_STATIC):
-        for t, msg in client.decoded(topic):
-            index[topic].append((t, "tf", tuple((tf.child_frame_id, tf.parent_frame_id) for tf in msg.transforms)))
-    for t, msg in client.decoded(TOPIC_SCENE_STATIC):
-        index[TOPIC_SCENE_STATIC].append((t, "uses", tuple(e.frame_id for e in msg.entities)))
-    check_seek(index, max(t for t, _ in client.received(TOPIC_TF)), "live view")
+    check_seek(frame_index(client, client.messages), max(t for t, _ in client.received(TOPIC_TF)), "live view")
+
+
+def test_a_viewer_in_lichtblick_order_places_every_world_and_shows_sim_time(tmp_path):
+    """The README's order in Lichtblick: connect (its default 3D panel subscribes to the transforms and the scene),
+    then import the layout. The layout's new 3D panel needs topics the viewer subscribed already, so it subscribes
+    to nothing new and gets only what arrives from then on; its log panel and plots subscribe anew. Within one
+    static re-send period the new 3D panel places every world's frames; the log panel shows the episode starts
+    logged before it subscribed, once each; and each message is stamped, by the viewer's rule (the newest server
+    time when it arrives), with the sim time it was logged at, as in the recorded file."""
+    env = ContractEnv(num_worlds=3, max_steps=500, seed=5)
+    dt, start = 0.05, 1_700_000_000 * 10**9
+    lg = RolloutLogger(tmp_path / "live.mcap", mode="eval", live="127.0.0.1:0", control_period_s=dt,
+                       start_time_ns=start)
+    td = env.reset()
+    lg.log(td)  # the scene and the episode starts go out before any viewer is there
+    client = FoxgloveClient(lg.live_stats["address"], auto=False)
+    try:
+        scene = [TOPIC_TF, TOPIC_TF_STATIC, TOPIC_SCENE_STATIC]
+        client.wait(lambda: set(scene) <= set(client.topics), what="advertised channels")
+        client.panel(scene)  # the viewer's default 3D panel
+        client.wait(lambda: lg.live_stats["subscriptions"] == 3, what="subscriptions")
+        td = paced(env, td, lg, 5)
+        layout_3d = client.panel(scene)  # the imported layout's: no new subscription
+        log_panel, plots = client.panel([TOPIC_LOG]), client.panel(["/env0/plot", "/env2/plot"])
+        client.wait(lambda: lg.live_stats["subscriptions"] == 6, what="the layout's subscriptions")
+        paced(env, td, lg, int(1.5 * STATIC_EVERY_S / 0.03))
+        lg.flush()
+        client.wait(lambda: all_sent(client, lg), what="messages")
+    finally:
+        lg.close()
+        client.close()
+    assert client.has_time, "the server does not publish its clock (no 'time' capability)"
+    last = max(t for t, *_ in layout_3d.messages[TOPIC_TF])
+    check_seek(frame_index(client, layout_3d.messages), last, "the imported layout's 3D panel")
+    lines = [client.decode(TOPIC_LOG, d) for _, d, _ in log_panel.messages[TOPIC_LOG]]
+    starts = [m.message for m in lines if " episode 0 started" in m.message]
+    assert sorted(m.split()[0] for m in starts) == ["env0", "env1", "env2"], [m.message for m in lines]
+    for m, (t, _, _) in zip(lines, log_panel.messages[TOPIC_LOG]):  # the log panel shows each line's own time
+        assert m.timestamp.seconds * 10**9 + m.timestamp.nanos == t >= start
+    assert_sim_stamped(client, plots, start, dt)
+    assert_sim_stamped(client, layout_3d, start, dt)
+
+
+def assert_sim_stamped(client: FoxgloveClient, panel: Panel, start: int, dt: float) -> None:
+    """Every message of ``panel`` logged at sim time (start + k dt) and stamped by the viewer within a step of it
+    (the SDK sends time and data on two queues; static re-sends keep their own earlier log time)."""
+    for topic, got in panel.messages.items():
+        assert got, topic
+        for t, _, stamp in got:
+            k = (t - start) / (dt * 1e9)
+            assert abs(k - round(k)) < 1e-6, (topic, t)  # a sim time, not a wall-clock time
+            if topic in (TOPIC_TF_STATIC, TOPIC_SCENE_STATIC):
+                assert stamp is not None and stamp >= t, (topic, t, stamp)
+            else:
+                assert stamp is not None and abs(stamp - t) <= dt * 1e9, (topic, t, stamp)
+        if topic.endswith("/plot"):
+            for t, data, _ in got:
+                assert abs(start + client.decode(topic, data)["time_s"] * 1e9 - t) < 1e3
+
+
+def test_the_log_is_replayed_to_a_late_subscriber_but_never_twice_to_a_viewer():
+    """A viewer that subscribes to ``/log`` late gets the lines logged before; a second viewer that subscribes
+    while the first one does gets only new lines (the SDK cannot send to one client alone), so the first never
+    sees a line twice."""
+    from foxglove.messages import Log, LogLevel
+
+    live = LiveServer(LiveAddress("127.0.0.1", 0), [TOPIC_LOG])
+
+    def line(i: int) -> None:
+        live.publish(TOPIC_LOG, Log(message=f"line {i}", level=LogLevel.Info, name="microbot"), 1000 + i)
+
+    first = second = None
+    try:
+        for i in range(3):
+            line(i)
+        first = FoxgloveClient(live.url)
+        first.wait(lambda: len(first.received(TOPIC_LOG)) == 3, what="the replayed lines")
+        second = FoxgloveClient(live.url)
+        second.wait(lambda: live.stats()["subscriptions"] == 2, what="the second subscription")
+        line(3)
+        second.wait(lambda: second.received(TOPIC_LOG) and len(first.received(TOPIC_LOG)) == 4, what="line 3")
+    finally:
+        stats = live.close()
+        for c in (first, second):
+            if c is not None:
+                c.close()
+    assert [m.message for _, m in first.decoded(TOPIC_LOG)] == ["line 0", "line 1", "line 2", "line 3"]
+    assert [m.message for _, m in second.decoded(TOPIC_LOG)] == ["line 3"]
+    assert stats["replayed"] == 3
 
 
 def test_nobody_watching_queues_nothing_and_a_full_queue_drops_and_counts():
@@ -212,8 +318,9 @@ def test_a_client_that_stops_reading_never_blocks_the_producer():
 # --------------------------------------------------------------------------------------------- a command
 @pytest.mark.slow
 def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
-    """``microbot follow ... --live``: a viewer receives plot rows before the command ends; the file it leaves
-    shows the follower's episode start and its real end."""
+    """``microbot follow ... --live``: a viewer receives plot rows before the command ends, one control period
+    apart (paced at real time, not in one burst), stamped with the sim time; its log shows what the file holds
+    (the episode's start included, however late it connected) and the file the follower's real end."""
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "microbot", "follow", "traj_scurve", "n=4", "max_steps=30",
@@ -234,12 +341,18 @@ def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
             client.close()
     assert proc.returncode == 0, err[-2000:]
     assert f"live view: ws://127.0.0.1:{port}" in err
+    assert "live view: the run is paced at real time, 50 ms (one control period) a step" in err
+    rows, arrived = client.received("/env0/plot"), client.arrived("/env0/plot")
+    assert arrived[-1] - arrived[0] >= 0.8 * 0.05 * (len(rows) - 1), "the rows came in a burst"
+    for (t, _), stamp in zip(rows, client.stamps("/env0/plot")):
+        assert stamp is not None and abs(stamp - t) <= 0.05e9
     first, rest = out.split("\n", 1)
     assert first == f"out: {tmp_path}"  # every command prints its output folder first
     summary = json.loads(rest)
     assert summary["live"]["sent"] > 0 and summary["live"]["dropped"] == 0
     rep = check_file(tmp_path / "traj_scurve.mcap")  # strict schemas, every frame placed at every seek time
     texts = [m.message for _, m in rep.decoded["/log"]]
+    assert [m.message for _, m in client.decoded("/log")] == texts  # what the viewer's log shows
     assert texts[0].startswith("env0 episode 0 started to target")
     assert any("finished the trajectory (4 of 4 waypoints reached" in t for t in texts), texts
     assert not any("still running" in t for t in texts)

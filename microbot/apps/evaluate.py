@@ -154,7 +154,7 @@ def check_fits(cfg: TrainConfig, device: str | None = None) -> torch.device:
     return dev
 
 
-@space.tells_failed_writes("free space, then evaluate again (microbot eval {0})")
+@space.tells_failed_writes("evaluate again (microbot eval {0})")
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
              device: str | None = None, figures: bool = True, record: bool = False,
              live: str | None = None) -> dict:

@@ -6,7 +6,8 @@ rig's env, anything with the microbot spec) with that transform and the policy's
 until every world is done with the last waypoint, and returns per-waypoint steps, reach flags and errors
 (:class:`FollowResult`). :func:`run_trajectory` follows a trajectory recipe in sim with a policy loaded from a run,
 a checkpoint or ``pid`` (``microbot follow``), logging each step as it happens (MCAP, and a live view with
-``live``) and ending each world's episode with its outcome (``outcomes``). All lengths are metres, times seconds.
+``live``, paced at real time) and ending each world's episode with its outcome (``outcomes``). All lengths are
+metres, times seconds.
 """
 from __future__ import annotations
 
@@ -21,10 +22,10 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from microbot.apps import results
+from microbot.apps.run_log import check_live_log, open_run_log, step_logger
 from microbot.control import reset_policy_state
 from microbot.curriculum import ObservationConfig, WaypointTargets
 from microbot.jsonio import write_json
-from microbot.logging import RolloutLogger
 from microbot.recipes import TrajectoryConfig, load_trajectory
 from microbot.runs import PolicySource, load_policy, output_dir, source_label
 from microbot.task import sim_for, with_observation
@@ -180,20 +181,15 @@ def run_trajectory(traj: TrajectoryConfig | str, policy: str | Path | PolicySour
     drawn, and each world's episode ends with its outcome; ``live`` (``"[HOST:]PORT"``) also serves it live.
     """
     cfg = traj if isinstance(traj, TrajectoryConfig) else load_trajectory(traj)
-    if live is not None and mcap is None:
-        raise ValueError("a live view needs an MCAP log (mcap=...): it serves what the log writes")
+    check_live_log(live, mcap)
     source = policy if isinstance(policy, PolicySource) else load_policy(policy, device)
     base = sim_for(source.config, field_model=field_model, num_worlds=num_worlds, seed=seed, device=device)
     env_policy = source.make(base)
     wps = cfg.waypoints(base.roi)
-    log = None
-    if mcap is not None:
-        log = RolloutLogger(mcap, mode="eval", control_period_s=base.cfg.control_period, roi=base.roi,
-                            floor_z=base.floor_z, coil_poses=base.field_model.coil_poses(), planned_path=wps,
-                            overwrite=True, metadata={"trajectory": cfg.name, "policy": source.name}, live=live)
+    log = open_run_log(mcap, base, {"trajectory": cfg.name, "policy": source.name}, live, planned_path=wps)
     try:
         r = follow(base, env_policy, wps, reach_radius=cfg.reach_radius, max_steps=cfg.max_steps, start=wps[0],
-                   observation=source.observation, on_step=log.log if log is not None else None)
+                   observation=source.observation, on_step=step_logger(log, live, base.cfg.control_period))
         if log is not None:
             log.end_episodes(outcomes(r))
     finally:

@@ -15,8 +15,8 @@ import numpy as np
 
 from microbot.apps import results
 from microbot.apps.follow import follow
+from microbot.apps.run_log import check_live_log, open_run_log, step_logger
 from microbot.jsonio import write_json
-from microbot.logging import RolloutLogger
 from microbot.planning import SceneSpec, clearance, obstacle_dicts, plan_route
 from microbot.recipes import NavConfig
 from microbot.runs import PolicySource, load_policy, output_dir, source_label
@@ -47,23 +47,18 @@ def navigate(spec: SceneSpec, cfg: NavConfig, policy: str | Path | PolicySource 
     With ``mcap`` each step is logged as it happens (``live``, ``"[HOST:]PORT"``: served live too) and each
     world's episode ends with its outcome (goal reached or not).
     """
-    if live is not None and mcap is None:
-        raise ValueError("a live view needs an MCAP log (mcap=...): it serves what the log writes")
+    check_live_log(live, mcap)
     source = policy if isinstance(policy, PolicySource) else load_policy(policy, device)
     grid, cells, wps = plan_route(spec, tuple(cfg.grid), cfg.plan_margin_mm * 1e-3, cfg.spacing_mm * 1e-3, cfg.planner)
     base = sim_for(source.config, field_model=cfg.field_model, scene=spec.name, num_worlds=num_worlds, seed=cfg.seed,
                    device=device)
     field_model = base.cfg.field_model
     dt = base.cfg.control_period
-    log = None
-    if mcap is not None:
-        log = RolloutLogger(mcap, mode="eval", control_period_s=dt, roi=base.roi, floor_z=base.floor_z,
-                            coil_poses=base.field_model.coil_poses(), obstacles=obstacle_dicts(spec.scene),
-                            planned_path=wps, overwrite=True, metadata={"scene": spec.name, "policy": source.name},
-                            live=live)
+    log = open_run_log(mcap, base, {"scene": spec.name, "policy": source.name}, live,
+                       obstacles=obstacle_dicts(spec.scene), planned_path=wps)
     try:
         r = follow(base, source.make(base), wps, reach_radius=cfg.reach_radius_um * 1e-6, max_steps=cfg.max_steps,
-                   start=spec.start_m, observation=source.observation, on_step=log.log if log is not None else None)
+                   start=spec.start_m, observation=source.observation, on_step=step_logger(log, live, dt))
         result = _result(spec, cfg, source, grid, cells, wps, r, field_model, check_margin_m, dt)
         if log is not None:
             log.end_episodes(goal_outcomes(result, cfg.goal_radius_mm))

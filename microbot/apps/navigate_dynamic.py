@@ -29,6 +29,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from microbot.apps import results
 from microbot.apps.follow import start_at
+from microbot.apps.run_log import RealTime, check_live_log, open_run_log
 from microbot.control import reset_policy_state
 from microbot.curriculum import PlannedTargets
 from microbot.jsonio import write_json
@@ -81,8 +82,7 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy: str | Path | PolicySource = 
     step is logged as it happens (``live``, ``"[HOST:]PORT"``: also served live) and the episode ends with its
     outcome (goal reached or not).
     """
-    if live is not None and mcap is None:
-        raise ValueError("a live view needs an MCAP log (mcap=...): it serves what the log writes")
+    check_live_log(live, mcap)
     source = policy if isinstance(policy, PolicySource) else load_policy(policy, device)
     check, planning, geometry = (cfg.scene_with_margin(m) for m in (cfg.check_margin_m, cfg.plan_margin_m, 0.0))
     frame = cfg.frame
@@ -98,7 +98,9 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy: str | Path | PolicySource = 
     env = with_observation(base, source.observation, [PlannedTargets(planner)])
     actor = source.make(base)
     reset_policy_state(actor)
-    log = None if mcap is None else _open_log(mcap, cfg, base, geometry, live)
+    log = open_run_log(mcap, base, {"navigation": cfg.name, "replan": str(cfg.replan)}, live,
+                       obstacles=obstacle_dicts(geometry.scene_at(cfg.t0_s)))
+    pace = RealTime(dt) if log is not None and live is not None else None
     positions, clear, entered = [], [], []
     arrive = None
     try:
@@ -119,6 +121,8 @@ def navigate_dynamic(cfg: DynamicNavConfig, policy: str | Path | PolicySource = 
                 td = env.step(actor(td))
                 if log is not None:
                     _log_step(log, td, frame, path, goal, geometry, t + dt)
+                if pace is not None:
+                    pace.wait()
                 td = step_mdp(td)
         if log is not None:
             log.end_episodes({0: _outcome(arrive, positions[-1], goal, cfg.goal_radius_mm)})
@@ -159,13 +163,6 @@ def _require_free_endpoints(cfg: DynamicNavConfig, planning: DynamicScene, start
             raise ValueError(f"{cfg.name}: the {what} {(p[:2] * 1e3).tolist()} mm is occupied at the start "
                              f"(t0_s = {cfg.t0_s} s) at the planning margin {cfg.plan_margin_m * 1e3:.3f} mm "
                              "(check + track margin + half a cell diagonal); move it or lower the margins")
-
-
-def _open_log(mcap: str | Path, cfg: DynamicNavConfig, env, geometry: DynamicScene, live: str | None = None):
-    return RolloutLogger(mcap, mode="eval", control_period_s=float(env.cfg.control_period), roi=env.roi,
-                         floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(),
-                         obstacles=obstacle_dicts(geometry.scene_at(cfg.t0_s)), overwrite=True,
-                         metadata={"navigation": cfg.name, "replan": str(cfg.replan)}, live=live)
 
 
 def _result(cfg: DynamicNavConfig, field_model: str, targets, positions, tgts, clear, entered, arrive,

@@ -25,7 +25,7 @@ SMOKE_HEADER = ("Scale smoke checks that every item's pipeline runs end to end, 
                 "beside the paper's; `--scale full` (or `--scale cpu --runs DIR`) gives results.")
 
 
-@space.tells_failed_writes("free space, then run the same command again: it goes on from the items and runs that "
+@space.tells_failed_writes("run the same command again: it goes on from the items and runs that "
                            "are finished")
 def reproduce(scale: str = "smoke", out: Path | None = None, only: list[str] | None = None,
               runs: Path | None = None, device: str = "cpu", force: bool = False,

@@ -9,7 +9,7 @@ failed writes), ``channels`` (one channel type per topic), ``schemas`` (topics, 
 file as a viewer uses it, seeks included). Live view: ``live`` (the Foxglove SDK's WebSocket server behind a
 bounded queue, ``RolloutLogger(live=...)``), ``live_world`` (the virtual rig's true state, ``rig virtual --live``).
 """
-from .errors import LoggingError
+from .errors import LiveViewError, LoggingError, WriterDied
 from .rollout_logger import RolloutLogger
 
-__all__ = ["LoggingError", "RolloutLogger"]
+__all__ = ["LiveViewError", "LoggingError", "RolloutLogger", "WriterDied"]

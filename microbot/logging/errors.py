@@ -1,4 +1,4 @@
-"""``LoggingError`` and the one sentence it says about a failed file operation."""
+"""``LoggingError`` (and its kinds) and the one sentence it says about a failed file operation."""
 from __future__ import annotations
 
 import errno
@@ -7,6 +7,16 @@ from pathlib import Path
 
 class LoggingError(RuntimeError):
     """Rollout logging failed (unwritable path, full disk, bad input); the message names the file and cause."""
+
+
+class LiveViewError(LoggingError):
+    """The live view asked for (``--live``) cannot be served (the address is taken, the host unknown): an error
+    even where a failed log may only warn (``required=False``)."""
+
+
+class WriterDied(LoggingError):
+    """The background MCAP writer process died or stopped answering (killed, out of memory): not a disk problem;
+    the message says how it ended."""
 
 
 _HINTS = {errno.ENOSPC: " (disk full)", errno.EFBIG: " (file size limit)", errno.EDQUOT: " (quota)"}

@@ -10,8 +10,21 @@ same topics and schemas as the MCAP writer (``channels.open_channel``). Whoever 
 - the SDK keeps at most ``client_backlog`` messages per client and drops a slow client's oldest ones itself
   (it does not count those: see the README).
 
-A viewer that connects late still gets the scene: the newest message of each static topic (``STATIC_TOPICS``) is
-kept and sent again whenever a client subscribes to that topic, with its original log time.
+Time: the server has the SDK's ``time`` capability and publishes the run's clock (``broadcast_time``): before the
+first message of each newer log time (ns) the sender thread sends that time, so a viewer that stamps what it
+receives with the server's clock (Lichtblick and Foxglove do, for a live connection) plots and logs the run in its
+own time (the sim clock: the run's start + simulated time), as the MCAP file does. The SDK sends time and data on
+two queues, so a message can be stamped one log time off when a client is behind.
+
+Static data (``STATIC_TOPICS``: the scene, ``/tf_static``, obstacles, path): the newest message of each is kept and
+sent again whenever a client subscribes to its topic and every ``static_every_s`` seconds (wall clock) while one
+does, with its original log time: a viewer panel added after its topic was subscribed (a layout imported after
+connecting) gets it too, although the viewer does not subscribe again.
+
+Log replay: the last ``LOG_REPLAY`` lines of ``/log`` (episode starts, outcomes, warnings) are kept and sent again
+to a client that subscribes to ``/log`` while no other client does (the SDK cannot address one client of a
+channel: another viewer would see the lines twice), so a viewer that opens its log panel late still sees the run's
+start.
 
 Clients speak the Foxglove WebSocket protocol under its current name, ``foxglove.sdk.v1`` (the SDK refuses the
 older name ``foxglove.websocket.v1``): Foxglove, or Lichtblick from the release that added it.
@@ -21,25 +34,30 @@ from __future__ import annotations
 import contextlib
 import queue
 import threading
+import time
+from collections import deque
 
 import foxglove
+from foxglove.websocket import Capability
 
 from microbot.live_address import LiveAddress, parse_address
 
 from .channels import open_channel
-from .errors import LoggingError
-from .schemas import TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH, TOPIC_SCENE_STATIC, TOPIC_TF_STATIC
+from .errors import LiveViewError
+from .schemas import TOPIC_LOG, TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH, TOPIC_SCENE_STATIC, TOPIC_TF_STATIC
 
 __all__ = ["LiveAddress", "LiveServer", "STATIC_TOPICS", "parse_address"]
 
 STATIC_TOPICS = (TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH)
 QUEUE_SIZE = 8192  # messages waiting for the sender thread (a few seconds of a 4-world training log)
 CLIENT_BACKLOG = 4096  # messages the SDK keeps per client before it drops that client's oldest
+STATIC_EVERY_S = 1.0  # s (wall clock) between re-sends of the static topics while a client subscribes
+LOG_REPLAY = 256  # /log lines kept for a client that subscribes to the log later
 CLOSE_TIMEOUT_S = 5.0
 
 
 class _Listener:
-    """The SDK's ``ServerListener``: counts clients and re-sends the static topics to each new subscriber."""
+    """The SDK's ``ServerListener``: counts clients and tells the sender thread of each new subscription."""
 
     def __init__(self, live: LiveServer) -> None:
         self.live = live
@@ -56,13 +74,15 @@ class LiveServer:
 
     ``stats()``: ``address``, ``clients`` (connected and subscribed now), ``clients_max`` (most at once),
     ``subscriptions`` (client-topic pairs now), ``offered`` (messages published while a client subscribed to their
-    topic, static re-sends included), ``sent`` (of those, handed to the SDK), ``dropped`` (refused by the full
-    queue; ``offered == sent + dropped`` once closed), ``resent`` (static messages sent again to a new
-    subscriber), ``queue_size`` and ``client_backlog``.
+    topic, re-sends included), ``sent`` (of those, handed to the SDK), ``dropped`` (refused by the full queue;
+    ``offered == sent + dropped`` once closed), ``resent`` (static messages sent again: to a new subscriber or
+    every ``static_every_s``), ``replayed`` (log lines sent again to a late ``/log`` subscriber), ``queue_size``
+    and ``client_backlog``.
     """
 
     def __init__(self, address: LiveAddress, topics=(), *, queue_size: int = QUEUE_SIZE,
-                 client_backlog: int = CLIENT_BACKLOG, name: str = "microbot") -> None:
+                 client_backlog: int = CLIENT_BACKLOG, static_every_s: float = STATIC_EVERY_S,
+                 name: str = "microbot") -> None:
         """``topics``: the channels to open before the server starts. Open every topic known up front here: the
         SDK may refuse a subscription that arrives right after it advertised a channel created while a client was
         connected ("subscribe to unknown channel"), and a viewer subscribes as soon as it sees the advertisement."""
@@ -70,16 +90,20 @@ class LiveServer:
         self.ctx = foxglove.Context()
         self._channels: dict[str, foxglove.Channel] = {t: open_channel(t, self.ctx) for t in topics}
         self._static: dict[str, tuple[object, int]] = {}
+        self._log: deque[tuple[object, int, bool]] = deque(maxlen=LOG_REPLAY)  # (msg, log time, sent to a new client)
         self._lock = threading.Lock()
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_size))
         self._clients: dict[int, set[str]] = {}
-        self.offered = self.sent = self.dropped = self.resent = self.clients_max = 0
+        self.offered = self.sent = self.dropped = self.resent = self.replayed = self.clients_max = 0
         self.queue_size, self.client_backlog = int(queue_size), int(client_backlog)
+        self.static_every_s = float(static_every_s)
+        self._clock_ns = 0  # the newest time sent to the clients
         try:
             self.server = foxglove.start_server(name=name, host=address.host, port=address.port, context=self.ctx,
-                                                server_listener=_Listener(self), message_backlog_size=client_backlog)
+                                                capabilities=[Capability.Time], server_listener=_Listener(self),
+                                                message_backlog_size=client_backlog)
         except Exception as e:  # the SDK raises RuntimeError (address in use, bad host) or ValueError
-            raise LoggingError(f"cannot start the live view server on {address}: {e}") from e
+            raise LiveViewError(f"cannot start the live view server on {address}: {e}") from e
         self.port = self.server.port
         self._thread = threading.Thread(target=self._send_loop, name="microbot-live", daemon=True)
         self._thread.start()
@@ -98,18 +122,22 @@ class LiveServer:
         """Send ``msg`` (a Foxglove message or JSON bytes) on ``topic`` at ``log_time`` (ns) to the clients that
         subscribe to it; ``static``: also keep it for clients that subscribe later. Never blocks."""
         ch = self._channel(topic)
-        if static:
-            with self._lock:
+        with self._lock:
+            live = ch.has_sinks()
+            if static:
                 self._static[topic] = (msg, int(log_time))
-        if ch.has_sinks():
-            self._put(ch, msg, int(log_time))
+            elif topic == TOPIC_LOG:  # sent now to a client the listener has not told of yet: it has this line
+                unseen = live and not any(TOPIC_LOG in topics for topics in self._clients.values())
+                self._log.append((msg, int(log_time), unseen))
+        if live:
+            self._put(("data", ch, msg, int(log_time)))
 
     def stats(self) -> dict:
         with self._lock:
             clients, subs = len(self._clients), sum(map(len, self._clients.values()))
         return {"address": self.url, "clients": clients, "clients_max": self.clients_max, "subscriptions": subs,
                 "offered": self.offered, "sent": self.sent, "dropped": self.dropped, "resent": self.resent,
-                "queue_size": self.queue_size, "client_backlog": self.client_backlog}
+                "replayed": self.replayed, "queue_size": self.queue_size, "client_backlog": self.client_backlog}
 
     def close(self) -> dict:
         """Send what is queued (at most ``CLOSE_TIMEOUT_S``), stop the server; returns ``stats()``."""
@@ -130,33 +158,70 @@ class LiveServer:
                     ch = self._channels[topic] = open_channel(topic, self.ctx)
         return ch
 
-    def _put(self, ch, msg, log_time: int) -> None:
+    def _put(self, item: tuple, count: int = 1) -> None:
+        """Queue ``item`` for the sender thread; ``count``: the messages it stands for (offered, or dropped)."""
         with self._lock:
-            self.offered += 1
+            self.offered += count
         try:
-            self._queue.put_nowait((ch, msg, log_time))
+            self._queue.put_nowait(item)
         except queue.Full:
             with self._lock:
-                self.dropped += 1
+                self.dropped += count
 
     def _send_loop(self) -> None:
+        """The sender thread: queued messages in order, each newer log time sent first; the static topics again
+        every ``static_every_s`` while a client subscribes."""
+        due = time.monotonic() + self.static_every_s
         while True:
-            item = self._queue.get()
+            try:
+                item = self._queue.get(timeout=max(0.0, due - time.monotonic()))
+            except queue.Empty:
+                item = ("statics",)
             if item is None:
                 return
-            ch, msg, log_time = item
-            ch.log(msg, log_time=log_time)
+            if item[0] == "data":
+                self._send(*item[1:])
+            elif item[0] == "statics":
+                self._send_statics()
+                due = time.monotonic() + self.static_every_s
+            else:  # ("again", [(ch, msg, log_time), ...]): a new subscriber's static message or log lines
+                if self._clock_ns:
+                    self.server.broadcast_time(self._clock_ns)  # a clock for a client that has none yet
+                for ch, msg, log_time in item[1]:
+                    self._send(ch, msg, log_time)
+
+    def _send(self, ch, msg, log_time: int) -> None:
+        if log_time > self._clock_ns:
+            self._clock_ns = log_time
+            self.server.broadcast_time(log_time)
+        ch.log(msg, log_time=log_time)
+        with self._lock:
             self.sent += 1
+
+    def _send_statics(self) -> None:
+        with self._lock:
+            kept = [(self._channels[t], *m) for t, m in self._static.items() if t in self._channels]
+        for ch, msg, log_time in kept:
+            if ch.has_sinks():
+                with self._lock:
+                    self.offered += 1
+                    self.resent += 1
+                self._send(ch, msg, log_time)
 
     def _subscribed(self, client: int, topic: str) -> None:
         with self._lock:
+            alone = not any(topic in topics for c, topics in self._clients.items() if c != client)
             self._clients.setdefault(client, set()).add(topic)
             self.clients_max = max(self.clients_max, len(self._clients))
-            kept = self._static.get(topic)
             ch = self._channels.get(topic)
-        if kept is not None and ch is not None:
-            self.resent += 1
-            self._put(ch, *kept)
+            again = [self._static[topic]] if topic in self._static else []
+            if topic == TOPIC_LOG and alone:
+                again = [(msg, t) for msg, t, sent in self._log if not sent]
+                self.replayed += len(again)
+            elif again:
+                self.resent += 1
+        if ch is not None:
+            self._put(("again", [(ch, msg, t) for msg, t in again]), count=len(again))
 
     def _unsubscribed(self, client: int, topic: str) -> None:
         with self._lock:

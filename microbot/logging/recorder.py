@@ -33,7 +33,7 @@ from microbot.spec import ROI
 from . import rows as R
 from . import scene as S
 from .episodes import EpisodeTracker
-from .errors import LoggingError
+from .errors import LiveViewError
 from .images import encode_jpeg
 from .live import LiveAddress, LiveServer
 from .schemas import (
@@ -105,7 +105,7 @@ class Recorder:
             try:
                 check_free(cfg.live)
             except ValueError as e:
-                raise LoggingError(f"cannot start the live view server on {cfg.live}: {e}") from None
+                raise LiveViewError(f"cannot start the live view server on {cfg.live}: {e}") from None
         try:
             self.writer = McapWriter(cfg.path, overwrite=cfg.overwrite, resume=cfg.resume,
                                      chunk_size=cfg.chunk_size, max_segment_bytes=cfg.max_segment_bytes)

@@ -21,7 +21,9 @@ Files (``writer``): the first segment is ``path``; past ``max_segment_bytes`` th
 ``<stem>-seg001.mcap`` and so on, each complete on its own. An existing ``path`` is refused unless ``overwrite``
 (replace it) or ``resume`` (keep every existing segment and continue in the next free one).
 Failures: an unwritable path or a failed write (full disk) raises ``LoggingError``; with ``required=False`` it
-warns once and the logger turns itself off so training goes on. Bad input raises ``ValueError`` in both modes.
+warns once and the logger turns itself off so training goes on (a live view with it). A live view that cannot
+start (``LiveViewError``) raises in both modes: it was asked for by name. A background writer process that dies is
+a ``WriterDied``. Bad input raises ``ValueError`` in both modes.
 
 Cost: ``log()`` only slices the logged worlds on the device and starts one small copy to the host; messages are
 built every ``process_every`` steps, by the sink (``sink``): in this process, or with ``background=True``
@@ -51,7 +53,7 @@ from microbot.spec import I_MAX_DEFAULT, ROI
 from . import gather as G
 from . import scene as S
 from .clock import Clock
-from .errors import LoggingError
+from .errors import LiveViewError, LoggingError
 from .images import check_image
 from .recorder import RecorderConfig
 from .sink import Sink, open_sink
@@ -177,6 +179,7 @@ class RolloutLogger:
             chunk_size=int(chunk_size), flush_interval_s=flush_interval_s, image_every=int(image_every),
             jpeg_quality=int(jpeg_quality), metadata={str(k): str(v) for k, v in (metadata or {}).items()},
             live=live_at, cameras=self.cameras if mode == "rig" else ())
+        self._live = live_at is not None
         self.failed: LoggingError | None = None
         self.worlds: list[int] | None = None  # logged world indices, known after the first log()
         self._closed = self._disabled = False
@@ -190,9 +193,7 @@ class RolloutLogger:
         try:
             self._sink = open_sink(cfg, background)
         except LoggingError as e:
-            if live_at is not None:  # a live view was asked for by name: not starting it is an error, always
-                raise
-            self._fail(e)
+            self._fail(e)  # a live view that cannot start raises, whatever ``required`` says
         atexit.register(_close_at_exit, weakref.ref(self))  # a forgotten close() still ends the file properly
 
     # ----------------------------------------------------------------------------------------- public API
@@ -321,10 +322,11 @@ class RolloutLogger:
         self._staged.clear()
         if first and self._sink is not None:
             self._sink.abort()
-        if self.required:
+        if self.required or isinstance(e, LiveViewError):  # a live view asked for by name: an error, always
             raise e
         if first:
-            warnings.warn(f"rollout logging turned off: {e}; training goes on without it (required=False)",
+            live = "; the live view, which serves what the log writes, is off too" if self._live else ""
+            warnings.warn(f"rollout logging turned off: {e}{live}; the run goes on without it (required=False)",
                           RuntimeWarning, stacklevel=3)
 
     def _guarded(self, name: str, *args, t_ns: int | None = None) -> None:

@@ -6,15 +6,18 @@ multiprocessing's spawn it does not re-import the caller's ``__main__``). The pr
 ``Recorder``; the training process only gathers and copies the logged worlds. If the training process dies, even by
 SIGKILL, the writer reads end-of-file on its pipe and closes the file properly (summary included).
 
-Protocol (pickled tuples): ``("init", RecorderConfig)`` -> ``("ok", paths)`` or ``("error", text)``; then
+Protocol (pickled tuples): ``("init", RecorderConfig)`` -> ``("ok", paths)`` or ``("error", failure)``; then
 ``("call", name, args)`` for each ``Recorder`` call, ``("sync",)`` and ``("close", t_ns)``, each of the last two
-answered with ``("done", (paths, failure, live_stats))``.
-A failure is also sent as ``("failed", text)`` when it happens; after
-one the process only drains the pipe.
+answered with ``("done", (paths, failure, live_stats))``. A failure is ``(kind, text)``, ``kind`` the name of the
+``LoggingError`` class (``LiveViewError`` for the live view), so this side raises the same kind. A failure is also
+sent as ``("failed", failure)`` when it happens; after one the process only drains the pipe. A writer process that
+dies or stops answering is a ``WriterDied``, saying how it ended.
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
 import sys
 from multiprocessing import Pipe
@@ -23,11 +26,38 @@ from pathlib import Path
 
 import microbot
 
-from .errors import LoggingError
+from .errors import LiveViewError, LoggingError, WriterDied
 from .recorder import Recorder, RecorderConfig
 
 START_TIMEOUT_S = 300.0
 REPLY_TIMEOUT_S = 600.0
+_KINDS = {cls.__name__: cls for cls in (LoggingError, LiveViewError)}
+
+
+def _failure(e: Exception) -> tuple[str, str]:
+    """An exception of the writer process as ``(kind, text)`` for the pipe."""
+    if isinstance(e, LoggingError):
+        return type(e).__name__ if type(e).__name__ in _KINDS else "LoggingError", str(e)
+    return "LoggingError", f"{type(e).__name__}: {e}"
+
+
+def _error(failure: tuple[str, str]) -> LoggingError:
+    kind, text = failure
+    return _KINDS.get(kind, LoggingError)(text)
+
+
+def _ended(proc: subprocess.Popen) -> str:
+    """How the writer process ended, in words: ``exit code 1``, ``killed by signal 9 (SIGKILL)`` or still running."""
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(1.0)  # a pipe closed by a dying process: let it finish dying
+    code = proc.poll()
+    if code is None:
+        return "still running"
+    if code < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by signal {-code} ({signal.Signals(-code).name})"
+        return f"killed by signal {-code}"
+    return f"exit code {code}"
 
 
 class BackgroundSink:
@@ -41,12 +71,12 @@ class BackgroundSink:
         self.proc = subprocess.Popen([sys.executable, "-m", "microbot.logging.worker", str(fd)], pass_fds=(fd,),
                                      stdin=subprocess.DEVNULL, env=env)
         child.close()
-        self.failed: str | None = None
+        self.failed: tuple[str, str] | None = None
         self._send(("init", cfg))
         kind, value = self._recv(START_TIMEOUT_S)
         if kind == "error":
             self.proc.wait(10)
-            raise LoggingError(value)
+            raise _error(value)
         self.paths: list[Path] = [Path(p) for p in value]
         self.live_stats: dict | None = None
 
@@ -60,7 +90,7 @@ class BackgroundSink:
             if kind == "failed":
                 self.failed = value
         if self.failed is not None:
-            raise LoggingError(self.failed)
+            raise _error(self.failed)
 
     def flush(self) -> None:
         self._request(("sync",))
@@ -71,12 +101,16 @@ class BackgroundSink:
         try:
             if self.proc.poll() is None:
                 self._request(("close", t_ns))
+            elif self.proc.returncode != 0 and self.failed is None:
+                raise WriterDied(f"the MCAP writer process died ({_ended(self.proc)}) before it closed the log")
+        except WriterDied:
+            raise
         except LoggingError as e:
-            self.failed = self.failed or str(e)
+            self.failed = self.failed or _failure(e)
         finally:
             self._stop(REPLY_TIMEOUT_S)
         if self.failed:
-            raise LoggingError(self.failed)
+            raise _error(self.failed)
 
     def abort(self) -> None:
         self._stop(10.0)
@@ -92,15 +126,15 @@ class BackgroundSink:
         try:
             self.conn.send(msg)
         except (BrokenPipeError, OSError) as e:
-            raise LoggingError(f"the MCAP writer process died (exit code {self.proc.poll()}): {e}") from e
+            raise WriterDied(f"the MCAP writer process died ({_ended(self.proc)}): {e}") from e
 
     def _recv(self, timeout: float):
         if not self.conn.poll(timeout):
-            raise LoggingError("the MCAP writer process did not answer")
+            raise WriterDied(f"the MCAP writer process did not answer within {timeout:g} s ({_ended(self.proc)})")
         try:
             return self.conn.recv()
         except (EOFError, OSError) as e:
-            raise LoggingError(f"the MCAP writer process died (exit code {self.proc.poll()})") from e
+            raise WriterDied(f"the MCAP writer process died ({_ended(self.proc)})") from e
 
     def _request(self, msg) -> None:
         self._send(msg)
@@ -121,7 +155,7 @@ def serve(conn: Connection) -> None:
     try:
         rec = Recorder(cfg)
     except (LoggingError, ValueError) as e:
-        conn.send(("error", str(e)))
+        conn.send(("error", _failure(e)))
         return
     conn.send(("ok", [str(p) for p in rec.paths]))
     failed, last_t = None, cfg.start_ns
@@ -134,7 +168,7 @@ def serve(conn: Connection) -> None:
             try:
                 last_t = _apply(rec, msg, last_t)
             except Exception as e:
-                failed = str(e) if isinstance(e, LoggingError) else f"{type(e).__name__}: {e}"
+                failed = _failure(e)
                 rec.abort()
                 if conn is not None:
                     conn.send(("failed", failed))

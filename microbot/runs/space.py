@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import TypeVar
 
 from microbot.atomic import TMP_SUFFIX
-from microbot.errors import CheckpointError, WriteError
-from microbot.logging import LoggingError
+from microbot.errors import CheckpointError, WriteError, WriterLost
+from microbot.logging import LoggingError, WriterDied
 from microbot.runs.checkpoints import load_checkpoint
 
 F = TypeVar("F", bound=Callable)
@@ -28,13 +28,14 @@ def kept(run: Path, frames: int | None) -> str:
 
 
 def resume_hint(run: Path, frames: int | None = None, chain: Path | None = None) -> str:
-    """How to go on once there is space: ``--resume`` of the run (of its ``chain`` folder: a chain resumes its
-    first unfinished stage), or, without a complete checkpoint (``frames`` None), start again."""
+    """How to go on once the cause is gone (``WriteError.remedy`` says what to do first): ``--resume`` of the run
+    (of its ``chain`` folder: a chain resumes its first unfinished stage), or, without a complete checkpoint
+    (``frames`` None), start again."""
     if chain is not None:
-        return f"free space, then continue with --resume {chain}"
+        return f"continue with --resume {chain}"
     if frames is not None:
-        return f"free space, then continue with --resume {run}"
-    return f"free space, then start again (--overwrite for --run-dir {run}: it holds no checkpoint to resume)"
+        return f"continue with --resume {run}"
+    return f"start again (--overwrite for --run-dir {run}: it holds no checkpoint to resume)"
 
 
 def latest_frames(run: Path) -> int | None:
@@ -61,8 +62,10 @@ def remove_temporaries(run: Path) -> list[Path]:
 
 def as_write_error(e: WriteError | LoggingError) -> WriteError:
     """A failed write of a file (``WriteError``) or of the MCAP log (``LoggingError``, which names its file and
-    cause) as a ``WriteError``."""
-    return e if isinstance(e, WriteError) else WriteError(str(e))
+    cause) as a ``WriteError``; a log writer process that died as what it is, a ``WriterLost``."""
+    if isinstance(e, WriteError):
+        return e
+    return WriterLost(str(e)) if isinstance(e, WriterDied) else WriteError(str(e))
 
 
 def tells_failed_writes(hint: str, kept: str = "every file finished before is kept") -> Callable[[F], F]:
