@@ -10,8 +10,9 @@ after the file, so a bad override never blames the file.
 from __future__ import annotations
 
 import difflib
+import operator
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import fields, is_dataclass
+from dataclasses import MISSING, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -123,6 +124,47 @@ def key_kinds(cls_or_cfg: Any) -> dict[str, str]:
             continue
         kind = next((name for cls, name in _KINDS if isinstance(child, cls)), "any")
         out[str(key)] = kind + ("?" if child._is_optional() else "")
+    return out
+
+
+# a field's range, declared once with ``bounded``: checked by the class (``check_bounds`` in its __post_init__) and,
+# through ``microbot/config_keys.json``, by the command line before the heavy imports (``microbot.preflight``)
+BOUNDS = "bounds"
+_OPS = {"ge": (">=", operator.ge), "gt": (">", operator.gt), "le": ("<=", operator.le)}
+
+
+def bounded(default: Any, *, ge: float | None = None, gt: float | None = None, le: float | None = None) -> Any:
+    """A dataclass field with ``default`` whose value must be >= ``ge``, > ``gt`` and <= ``le`` (those given)."""
+    limits = {k: v for k, v in (("ge", ge), ("gt", gt), ("le", le)) if v is not None}
+    return field(default=default, metadata={BOUNDS: limits})
+
+
+def out_of_bounds(name: str, value: Any, limits: Mapping[str, float]) -> str | None:
+    """``"n must be >= 1, got -5"`` if ``value`` breaks ``limits`` (as ``bounded`` takes them), else None."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if number and all(op(value, limits[k]) for k, (_, op) in _OPS.items() if k in limits):
+        return None
+    wanted = " and ".join(f"{sym} {limits[k]:g}" for k, (sym, _) in _OPS.items() if k in limits)
+    return f"{name} must be {wanted}, got {value!r}"
+
+
+def check_bounds(obj: Any) -> None:
+    """``ValueError`` naming the first field of the dataclass ``obj`` outside its declared range (``bounded``)."""
+    for f in fields(obj):
+        limits = f.metadata.get(BOUNDS)
+        if limits and (problem := out_of_bounds(f.name, getattr(obj, f.name), limits)):
+            raise ValueError(problem)
+
+
+def key_bounds(cls: type) -> dict[str, dict[str, float]]:
+    """Every dotted key of a config class with a declared range -> its limits (nested sections included)."""
+    out: dict[str, dict[str, float]] = {}
+    for f in fields(cls):
+        if f.metadata.get(BOUNDS):
+            out[f.name] = dict(f.metadata[BOUNDS])
+        sub = f.default_factory() if f.default_factory is not MISSING else f.default
+        if is_dataclass(sub):
+            out.update({f"{f.name}.{k}": v for k, v in key_bounds(type(sub)).items()})
     return out
 
 

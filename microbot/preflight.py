@@ -1,14 +1,16 @@
 """The checks a command runs on its input before it imports torch and the simulator (about 0.3 s instead of ~10 s):
 recipes and trajectories that resolve, override keys that exist (with the closest keys when one does not), values
-of the right kind, and a run, checkpoint or zoo policy that is there. Each failure is the same one-line
-:class:`~microbot.errors.UserError` the full loaders would raise later; what only the config classes can judge (a
-value's range, a field model's rating) is still checked by them.
+of the right kind and within their declared range (``config.bounded``), ``env.i_max`` within its field model's
+rating, a device that is there, MCAP files that are MCAP, and a run, checkpoint or zoo policy that is there. Each
+failure is the same one-line :class:`~microbot.errors.UserError` the full loaders would raise later; what only the
+config classes can judge (checks that span several keys) is still checked by them.
 
-The keys come from ``microbot/config_keys.json``, the config tree's copy that ``microbot.recipes.keys`` writes from
-the classes (a test keeps the two equal).
+The keys and the declared ranges come from ``microbot/config_keys.json``, the config tree's copy that
+``microbot.recipes.keys`` writes from the classes (a test keeps the two equal).
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -18,7 +20,7 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from microbot import config, folders
+from microbot import config, field_files, folders
 from microbot.errors import CheckpointError, ConfigError, UserError
 from microbot.resources import data_dir, find_named
 
@@ -35,10 +37,19 @@ _NAMES = {"int": "a whole number", "float": "a number", "bool": "true or false",
 
 
 @cache
+def _stored() -> dict:
+    return json.loads(KEYS_FILE.read_text())
+
+
 def keys(kind: str) -> dict[str, str]:
     """Dotted key -> kind of value for a kind of recipe (``train``, ``chain``, ``navigation``,
     ``navigation_dynamic``, ``trajectory``)."""
-    return json.loads(KEYS_FILE.read_text())[kind]
+    return _stored()["kinds"][kind]
+
+
+def bounds(kind: str) -> dict[str, dict[str, float]]:
+    """Dotted key -> declared range (``config.bounded``: ``ge``, ``gt``, ``le``) for a kind of recipe."""
+    return _stored()["bounds"][kind]
 
 
 def recipe_file(kind: str, name_or_path: str | Path) -> Path:
@@ -50,29 +61,65 @@ def recipe_file(kind: str, name_or_path: str | Path) -> Path:
         raise ConfigError(str(e)) from None
 
 
-def check_overrides(kind: str, overrides: Sequence[str], where: str = config.COMMAND_LINE) -> None:
-    """Every ``key=value`` names a key of ``kind``'s config tree and gives a value of its kind."""
+def check_overrides(kind: str, overrides: Sequence[str], where: str = config.COMMAND_LINE) -> dict[str, Any]:
+    """Every ``key=value`` names a key of ``kind``'s config tree and gives a value of its kind (and range); returns
+    them flat (dotted key -> value)."""
     if not overrides:
-        return
+        return {}
     flat = _flatten(OmegaConf.to_container(config.dotlist(list(overrides), where)), kind)
     _check(flat, kind, where)
+    return flat
 
 
 def check_train_recipe(name_or_path: str | Path, overrides: Sequence[str] = ()) -> bool:
-    """A training recipe or chain: the file resolves, its keys (and each stage's) exist, and so do the overrides'.
+    """A training recipe or chain: the file resolves, its keys (and each stage's) exist, and so do the overrides';
+    values of the right kind and range, ``env.i_max`` within its field model's rating, ``env.device`` a device.
     Returns whether it is a chain."""
     path = recipe_file("train", name_or_path)
     data = _mapping(path)
     if "chain" not in data:
-        _check(_flatten(data, "train"), "train", str(path))
-        check_overrides("train", overrides)
+        flat = _flatten(data, "train")
+        _check(flat, "train", str(path))
+        check_env([(flat, str(path)), (check_overrides("train", overrides), config.COMMAND_LINE)])
         return False
     _check(_flatten(data, "chain"), "chain", str(path))
+    every = check_overrides("train", [*(data.get("overrides") or []), *overrides])
     for stage in data.get("chain") or []:
         stage_path = recipe_file("train", str(stage))
-        _check(_flatten(_mapping(stage_path), "train"), "train", f"{stage_path} (chain stage {stage!r})")
-    check_overrides("train", [*(data.get("overrides") or []), *overrides])
+        where = f"{stage_path} (chain stage {stage!r})"
+        flat = _flatten(_mapping(stage_path), "train")
+        _check(flat, "train", where)
+        check_env([(flat, where), (every, config.COMMAND_LINE)])
     return True
+
+
+def check_run_overrides(source: str | Path, overrides: Sequence[str]) -> None:
+    """Overrides of a run's config (``eval RUN key=value``), checked as ``check_env`` does on top of the run's own
+    ``config.yaml`` where the source is a run folder (its field model; a checkpoint or zoo entry: the defaults)."""
+    flat = check_overrides("train", overrides)
+    run = Path(source)
+    run = run.parent if run.name == folders.CHECKPOINTS else run
+    layers = [(flat, config.COMMAND_LINE)]
+    if (run / "config.yaml").is_file():
+        layers.insert(0, (_flatten(_mapping(run / "config.yaml"), "train"), str(run / "config.yaml")))
+    check_env(layers)
+
+
+def check_env(layers: Sequence[tuple[Mapping[str, Any], str]]) -> None:
+    """The env values that need more than their key's range, over layers of flat settings (the later wins; each
+    with where it came from): ``env.i_max`` (A) within the rating of ``env.field_model`` (where a layer names
+    ``env.i_max``), and ``env.device`` a device."""
+    merged: dict[str, tuple[Any, str]] = {}
+    for flat, where in layers:
+        merged |= {k: (v, where) for k, v in flat.items() if k in ("env.i_max", "env.field_model", "env.device")}
+    if "env.i_max" in merged:
+        (i_max, where), (model, model_where) = merged["env.i_max"], merged.get("env.field_model", ("paper", ""))
+        try:
+            field_files.check_i_max(float(i_max), model)
+        except ValueError as e:
+            raise ConfigError(f"{model_where if str(e).startswith('field_model') else where}: env.{e}") from None
+    if "env.device" in merged:
+        check_device(merged["env.device"][0])
 
 
 def check_kind_recipe(kind: str, name_or_path: str | Path, overrides: Sequence[str] = ()) -> None:
@@ -143,13 +190,65 @@ def _check(flat: Mapping[str, Any], kind: str, where: str) -> None:
             continue  # an element of a list, an allowed null, an interpolation: judged by the loader
         if value is None or not _CHECKS[want.rstrip("?")](value):
             raise ConfigError(f"{where}: key '{bare}': {value!r} is not {_NAMES.get(want.rstrip('?'), want)}")
+        limits = bounds(kind).get(bare)
+        if limits and (problem := config.out_of_bounds(bare, value, limits)):
+            raise ConfigError(f"{where}: {problem}")
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the 8 bytes every MCAP file starts with (and a complete one ends with)
+
+
+def is_mcap(path: str | Path) -> bool:
+    """Whether ``path`` is a file that starts with the MCAP magic (its first 8 bytes are read)."""
+    p = Path(path)
+    if not p.is_file():
+        return False
+    with open(p, "rb") as f:
+        return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+
+
+def check_mcaps(paths: Sequence[str | Path]) -> None:
+    """Every path is an MCAP file (a UserError naming the first that is missing or is something else)."""
+    for p in map(Path, paths):
+        if not p.is_file():
+            raise UserError(f"no MCAP file at {p}")
+        if not is_mcap(p):
+            raise UserError(f"{p}: not an MCAP file")
+
+
+def check_rollout_inputs(paths: Sequence[str | Path]) -> None:
+    """Logged runs to read (``sysid``): run folders with ``rollouts/*.mcap`` (or ``*.mcap``), MCAP files or saved
+    ``.pt`` rollouts (read as data later); a UserError names the first that is none of them."""
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted((p / "rollouts").glob("*.mcap")) or sorted(p.glob("*.mcap"))
+            if not found:
+                raise UserError(f"{p}: no rollouts/*.mcap in this run directory")
+            check_mcaps(found)
+        elif p.suffix == ".mcap":
+            check_mcaps([p])
+        elif not (p.suffix == ".pt" and p.is_file()):
+            raise UserError(f"{p}: no such file or folder" if not p.exists()
+                            else f"{p}: not a run directory, .mcap or .pt rollout")
 
 
 def check_device(name: str | None) -> None:
-    """``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (whether it is on this machine is checked when it is used)."""
-    if name is None or name in ("auto", "cpu", "cuda") or (name.startswith("cuda:") and name[5:].isdigit()):
-        return
-    raise UserError(f"device {name!r}: not a device (use auto, cpu, cuda or cuda:N)")
+    """``auto``, ``cpu``, ``cuda`` or ``cuda:N``; a CUDA device only where the NVIDIA driver is installed (whether
+    that device is there is checked when it is used)."""
+    if not (name is None or name in ("auto", "cpu", "cuda") or (name.startswith("cuda:") and name[5:].isdigit())):
+        raise UserError(f"device {name!r}: not a device (use auto, cpu, cuda or cuda:N)")
+    if name is not None and name.startswith("cuda") and not has_cuda_driver():
+        raise UserError(f"device {name!r}: no CUDA device on this machine (no NVIDIA driver; use cpu or auto)")
+
+
+@cache
+def has_cuda_driver() -> bool:
+    """Whether the NVIDIA driver's library loads (what torch needs for any CUDA device); nothing is initialised."""
+    try:
+        ctypes.CDLL("libcuda.so.1")
+    except OSError:
+        return False
+    return True
 
 
 def check_positive(**values: float | None) -> None:

@@ -21,17 +21,23 @@ from microbot.resources import data_dir
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _cli(args: list[str], cwd: Path) -> tuple[int, str, bool, float]:
-    """``microbot ARGS`` in a fresh interpreter: exit status, stderr, whether torch got imported, wall time (s)."""
-    code = ("import sys; from microbot.commands import main; rc = main(sys.argv[1:]); "
-            "print('torch' in sys.modules, file=sys.stderr); raise SystemExit(rc)")
+# what the light path never imports: torch and what needs it, the simulators, OpenCV, the MCAP readers, matplotlib
+HEAVY = ("torch", "torchrl", "tensordict", "mujoco", "warp", "cv2", "mcap", "matplotlib", "foxglove")
+
+
+def _cli(args: list[str], cwd: Path) -> tuple[int, str, list[str], float]:
+    """``microbot ARGS`` in a fresh interpreter: exit status, stderr, the ``HEAVY`` modules it imported, wall time
+    (s)."""
+    code = ("import sys; from microbot.commands import main\ntry:\n    rc = main(sys.argv[1:])\n"
+            "except SystemExit as e:\n    rc = e.code\n"
+            f"print(','.join(m for m in {HEAVY!r} if m in sys.modules), file=sys.stderr); raise SystemExit(rc)")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MICROBOT_LOGS": str(cwd / "logs")}
     t = time.perf_counter()
     p = subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, env=env, capture_output=True, text=True,
                        timeout=120)
     wall = time.perf_counter() - t
-    *lines, imported = p.stderr.strip().splitlines()
-    return p.returncode, "\n".join(lines), imported == "True", wall
+    *lines, imported = p.stderr.removesuffix("\n").split("\n")  # the last line: the modules (maybe none)
+    return p.returncode, "\n".join(lines), [m for m in imported.split(",") if m], wall
 
 
 @pytest.fixture()
@@ -58,14 +64,52 @@ def fake_run(tmp_path) -> Path:
     (["eval", "{run}", "--out", "{run}"], "is a run's own folder"),
     (["train", "quickstart", "--run-dir", "{run}"], "already holds a run"),
     (["reproduce", "--scale", "cpu"], "trains nothing here"),
+    # values out of their declared range, a field model's rating, a device without a driver, files that are not MCAP
+    (["eval", "{run}", "eval.n=-5"], "command line: eval.n must be >= 1, got -5"),
+    (["eval", "zoo:quickstart-s0", "env.i_max=20"], "env.i_max must be in (0, 8] A"),
+    (["train", "quickstart", "env.i_max=20"], "command line: env.i_max must be in (0, 8] A"),
+    (["train", "chain_fast", "log.checkpoint_every=0"], "log.checkpoint_every must be >= 1, got 0"),
+    (["train", "quickstart", "--resume", "{run}", "env.num_worlds=0"], "env.num_worlds must be >= 1"),
+    (["follow", "traj_spiral", "reach_radius_um=0"], "reach_radius_um must be > 0"),
+    (["replay", "{run}/checkpoints/final.pt"], "not an MCAP file"),
+    (["sysid", "{run}/checkpoints/final.mcap"], "not an MCAP file"),
+    (["sysid", "{run}"], "no rollouts/*.mcap in this run directory"),
+    (["sysid", "{run}/checkpoints"], "final.mcap: not an MCAP file"),
+    (["navigate", "--write-scenes", "--out", "/no/such/dir"], "--out /no/such/dir: no such folder"),
+    (["rig", "virtual", "--live", "host:port"], "the port must be a number"),
 ])
 def test_bad_input_is_refused_at_once_without_torch(args, needle, tmp_path, fake_run):
+    (fake_run / "checkpoints" / "final.mcap").write_bytes(b"not an mcap file")
     rc, err, imported, wall = _cli([a.format(run=fake_run) for a in args], tmp_path)
     assert rc == 2 and needle in err and "\n" not in err and "Traceback" not in err, err
-    assert not imported, f"{args[0]} imported torch before refusing"
+    assert not imported, f"{args[0]} imported {imported} before refusing"
     assert wall < 5.0, f"{wall:.1f} s"  # ~0.3 s measured on 2 busy cores; the imports it skips take 8-12 s
-    assert not (tmp_path / "logs").exists() and sorted(p.name for p in fake_run.rglob("*")) == ["checkpoints",
-                                                                                                 "final.pt"]
+    assert not (tmp_path / "logs").exists() and sorted(p.name for p in fake_run.rglob("*")) == [
+        "checkpoints", "final.mcap", "final.pt"]
+
+
+@pytest.mark.skipif(preflight.has_cuda_driver(), reason="needs a machine without the NVIDIA driver")
+@pytest.mark.parametrize("args", [["eval", "zoo:quickstart-s0", "--device", "cuda"],
+                                  ["train", "quickstart", "env.device=cuda:1"],
+                                  ["follow", "traj_spiral", "--device", "cuda"]])
+def test_a_cuda_device_without_a_driver_is_refused_at_once(args, tmp_path):
+    rc, err, imported, _ = _cli(args, tmp_path)
+    assert rc == 2 and "no CUDA device on this machine" in err and "\n" not in err, err
+    assert not imported, f"{args[0]} imported {imported} before refusing"
+
+
+SUB_COMMANDS = [["rig", "virtual"], ["rig", "calibrate"], ["hw", "sim"], ["hw", "build"], ["policies", "show"],
+                ["policies", "add"]]
+
+
+@pytest.mark.parametrize("args", [[name] for name in __import__("microbot.commands").commands.COMMANDS]
+                         + SUB_COMMANDS, ids=" ".join)
+def test_help_of_every_command_imports_nothing_heavy(args, tmp_path):
+    """``--help`` of every sub-command (and their own sub-commands) answers without a heavy import, so in about the
+    time of a bare interpreter (0.1 s against 5-40 s for the imports it skips on 2 busy cores)."""
+    rc, err, imported, _ = _cli([*args, "--help"], tmp_path)
+    assert rc == 0, err
+    assert not imported, f"{' '.join(args)} --help imported {imported}"
 
 
 def test_the_config_keys_file_equals_the_config_classes():

@@ -169,6 +169,26 @@ def test_a_finished_run_is_not_replaced_without_overwrite(tmp_path, capsys):
     assert not (run / "eval.json").exists()  # the old evaluation does not sit beside the new weights
 
 
+def _files(folder: Path) -> dict[Path, tuple[bytes, int]]:
+    return {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_finished_run_refuses_resume_and_changes_nothing(tmp_path, capsys):
+    """``--resume`` of a finished run: one line, exit 2, every file byte for byte and its mtime as it was (no new
+    log segment, no TensorBoard file, no rewritten checkpoint or evaluation). Overrides may follow ``--resume RUN``;
+    with more frames asked for, the run goes on."""
+    run = tmp_path / "r"
+    assert cli(["train", "quickstart", *TINY, "--run-dir", str(run), "--quiet"]) == 0
+    capsys.readouterr()
+    before = _files(run)
+    _one_line_error(capsys, cli(["train", "quickstart", "--resume", str(run), *TINY, "--quiet"]),
+                    f"--resume {run}: the run is finished (32 of ppo.total_frames=32 frames)")
+    assert _files(run) == before
+    assert cli(["train", "quickstart", "--resume", str(run), *TINY, "ppo.total_frames=64", "--no-eval",
+                "--quiet"]) == 0
+    assert json.loads((run / "summary.json").read_text())["frames"] == 64
+
+
 def test_resume_keeps_every_log_segment_and_the_wall_time(tmp_path):
     run = train(load_recipe("quickstart", TINY), run=tmp_path / "r", progress=False)
     first = sorted(p.name for p in (run / "rollouts").glob("train*.mcap"))

@@ -58,10 +58,13 @@ def _plan(chain: ChainConfig, configs: list, run: Path | None, resume: bool, ove
     if run is not None and not resume and not overwrite and any(has_run(d) for d in stage_dirs(Path(run), chain)):
         raise RunDirError(f"{run} already holds this chain's runs: continue with --resume, or --overwrite")
     root = prepare_run_dir(run, chain.name, overwrite=overwrite) if not resume else Path(run)
-    if on_run_dir is not None:
-        on_run_dir(root)
     todo = []
     for stage_dir in stage_dirs(root, chain):
         done = (stage_dir / "checkpoints" / "final.pt").is_file()
         todo.append(None if resume and done else resume and (stage_dir / "checkpoints" / "latest.pt").is_file())
+    if resume and all(t is None for t in todo):
+        raise RunDirError(f"--resume {root}: every stage of the chain is finished, and it is left as it is; "
+                          f"evaluate its last stage with microbot eval {stage_dirs(root, chain)[-1]}")
+    if on_run_dir is not None:
+        on_run_dir(root)
     return root, todo

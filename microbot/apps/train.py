@@ -49,7 +49,7 @@ from microbot.control.ppo import (
     make_update,
     set_lr,
 )
-from microbot.errors import ConfigError, UserError, WriteError
+from microbot.errors import ConfigError, RunDirError, UserError, WriteError
 from microbot.jsonio import read_json, write_json
 from microbot.logging import LoggingError, RolloutLogger
 from microbot.recipes import TrainConfig
@@ -140,6 +140,7 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
         if was != now:
             raise UserError(f"--resume {run}: the run's policy observation is {was}, this recipe's is {now} "
                             "(check env.obs.terms)")
+        _refuse_finished(run, int(ck["state"]["frames"]), cfg.ppo.total_frames)
         return {"resume": ck}
     if cfg.init_from:
         ck = load_checkpoint(cfg.init_from, map_location=device)
@@ -148,6 +149,15 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
                      src, cfg.env.obs.layout())  # a mismatch is an error now, not after the run folder exists
         return {"init": ck}
     return {}
+
+
+def _refuse_finished(run: Path, frames: int, total_frames: int) -> None:
+    """A finished run (its ``final.pt`` written, ``total_frames`` reached) has nothing to resume: a RunDirError,
+    before anything is written."""
+    if frames >= total_frames and (Path(run) / "checkpoints" / "final.pt").is_file():
+        raise RunDirError(f"--resume {run}: the run is finished ({frames} of ppo.total_frames={total_frames} "
+                          "frames) and is left as it is; raise ppo.total_frames to train it further, or evaluate "
+                          f"it with microbot eval {run}")
 
 
 @contextmanager

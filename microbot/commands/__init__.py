@@ -3,8 +3,9 @@
 Each sub-command is a module of this package with ``run(args) -> int``, and its arguments: ``add_arguments(parser)``
 and ``check(args)`` in ``microbot.commands.options.<name>`` (light: no torch, no simulator) or, for the commands
 without one, in the module itself. A module is imported only when its command runs, and only after its arguments
-parse and pass their checks, so ``--help`` and a bad argument answer in well under a second and a machine without
-the optional packages (OpenCV, pyserial, matplotlib) can still run the others. A user's error (a bad recipe, a
+parse (positionals such as ``key=value`` overrides anywhere among the options) and pass their checks, so ``--help``
+and a bad argument answer in well under a second and a machine without the optional packages (OpenCV, pyserial,
+matplotlib) can still run the others. A user's error (a bad recipe, a
 missing checkpoint, a device that is not there) is one line on stderr and exit status 2; a failed write (a full
 disk) 74; training stopped by a signal exits 128 + signal. A command that writes prints the folder it writes into
 as its first line, ``out: DIR`` (``microbot.folders``).
@@ -56,6 +57,15 @@ def _front(name: str):
     return importlib.import_module(light if importlib.util.find_spec(light) else f"microbot.commands.{name}")
 
 
+def _parse(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace:
+    """The arguments, positionals anywhere among the options (``train R --resume RUN ppo.lr=1e-3``); a command with
+    sub-commands of its own (``rig virtual ...``), which argparse cannot intermix, in order."""
+    try:
+        return parser.parse_intermixed_args(argv)
+    except TypeError:  # argparse: "parse_intermixed_args: positional arg with nargs=A..." (sub-commands)
+        return parser.parse_args(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -72,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     front = _front(name)
     parser = argparse.ArgumentParser(prog=f"microbot {name}", description=COMMANDS[name])
     front.add_arguments(parser)
-    args = parser.parse_args(argv[1:])
+    args = _parse(parser, argv[1:])
     try:
         check = getattr(front, "check", None)
         if check is not None:

@@ -1,4 +1,5 @@
-"""``microbot rig virtual`` runs the virtual rig; ``microbot rig calibrate`` fits and saves the camera calibration."""
+"""``microbot rig virtual`` runs the virtual rig; ``microbot rig calibrate`` fits and saves the camera calibration.
+Arguments in ``microbot.commands.options.rig``."""
 from __future__ import annotations
 
 import json
@@ -8,35 +9,20 @@ from pathlib import Path
 from microbot.apps.rig import VirtualRigConfig, calibrate, config_from_args, serve
 
 
-def add_arguments(parser) -> None:
-    sub = parser.add_subparsers(dest="rig_command", metavar="{virtual,calibrate}", required=True)
-    v = sub.add_parser("virtual", help="emulated coil driver on a pty + two MJPEG cameras, driven by one sim world; "
-                                       "prints {\"port\", \"cameras\"} as JSON first")
+def with_rig_defaults(args):
+    """``args`` with every virtual-rig setting not given filled in from ``VirtualRigConfig`` (mm at the edge)."""
     d = VirtualRigConfig()
-    v.add_argument("--field-model", default=d.field_model, help="field model name or YAML (default: %(default)s)")
-    v.add_argument("--fps", type=float, default=d.fps, help="camera frame rate, Hz (default: %(default)s)")
-    v.add_argument("--physics-dt", type=float, default=d.physics_dt, help="physics step, s (default: %(default)s)")
-    v.add_argument("--fov-mm", type=float, default=d.fov * 1e3, help="field of view of both cameras, mm")
-    v.add_argument("--start-mm", type=float, nargs=3, default=[x * 1e3 for x in d.start[:3]],
-                   help="initial MR position, mm (lying along x)")
-    v.add_argument("--seed", type=int, default=d.seed)
-    v.add_argument("--live", metavar="[HOST:]PORT", help="also serve the rig's true state and both camera views live "
-                                                         "to Foxglove/Lichtblick (ws://HOST:PORT; host 127.0.0.1 "
-                                                         "unless given)")
-    v.add_argument("--commands", choices=("stdin", "none"), default="stdin",
-                   help="stdin (default): read test commands from stdin, stop at its EOF; none: read nothing, run "
-                        "until SIGINT/SIGTERM (for a background job or a service)")
-    c = sub.add_parser("calibrate", help="fit each camera's pixel->metre map from the ROI's corner marks and save it")
-    c.add_argument("--cameras", nargs=2, required=True, metavar=("TOP", "SIDE"),
-                   help="camera URIs (see microbot.vision.sources)")
-    c.add_argument("--out", default="rig_calibration.json", help="output file (.json or .yaml; default: %(default)s)")
-    c.add_argument("--roi-mm", type=float, nargs=3, default=[20.0, 20.0, 10.0],
-                   help="ROI size, mm (marks at its corners)")
-    c.add_argument("--max-residual-px", type=float, default=1.0, help="refuse a fit worse than this (RMS px)")
+    given = {"field_model": d.field_model, "fps": d.fps, "physics_dt": d.physics_dt, "fov_mm": d.fov * 1e3,
+             "start_mm": [x * 1e3 for x in d.start[:3]], "seed": d.seed}
+    for key, default in given.items():
+        if getattr(args, key, None) is None:
+            setattr(args, key, default)
+    return args
 
 
 def run(args) -> int:
     if args.rig_command == "virtual":
-        return serve(config_from_args(args), commands=sys.stdin if args.commands == "stdin" else None)
+        return serve(config_from_args(with_rig_defaults(args)),
+                     commands=sys.stdin if args.commands == "stdin" else None)
     print(json.dumps(calibrate(args.cameras, Path(args.out), args.roi_mm, args.max_residual_px)))
     return 0

@@ -11,6 +11,7 @@ from pathlib import Path
 from microbot.apps.sysid import fit, load_samples, to_recipe_yaml
 from microbot.errors import UserError
 from microbot.jsonio import strict, write_json
+from microbot.logging.replay import NotMcapError
 from microbot.magnetics import load_field_model
 from microbot.runs import output_dir
 
@@ -23,7 +24,7 @@ def run(args) -> int:
         samples = load_samples(args.inputs, args.control_period)
         result = fit(samples, load_field_model(args.field_model), anchor=name, anchor_value=float(val) if val else None)
         text = to_recipe_yaml(result, spread=args.spread)
-    except (FileNotFoundError, ValueError, KeyError) as e:
+    except (FileNotFoundError, ValueError, KeyError, NotMcapError) as e:
         raise UserError(str(e).strip("'\"")) from None
     out = output_dir("sysid", Path(args.inputs[0]).stem, Path(args.out) if args.out else None, writes=OUTPUTS,
                      overwrite=args.overwrite)

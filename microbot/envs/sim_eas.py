@@ -14,7 +14,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from microbot import spec as S
-from microbot.magnetics import FieldModel, load_field_model, max_current
+from microbot.field_files import check_i_max
+from microbot.magnetics import FieldModel, load_field_model
 from microbot.sim import SimConfig, make_batched_sim
 
 STARTS = ("roi", "floor")
@@ -33,13 +34,7 @@ class SimEASConfig(SimConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        try:
-            rated = max_current(self.field_model)
-        except FileNotFoundError as e:
-            raise ValueError(f"field_model: {e}") from None
-        if not 0 < self.i_max <= rated:
-            raise ValueError(f"i_max must be in (0, {rated:g}] A (the rating of field model {self.field_model!r}'s "
-                             f"coil drivers), got {self.i_max}")
+        check_i_max(self.i_max, self.field_model)
         if self.start not in STARTS:
             raise ValueError(f"start must be one of {', '.join(STARTS)}, got {self.start!r}")
         if self.obs_noise_std < 0 or self.obs_quantum < 0 or self.max_latency < 0:

@@ -19,11 +19,12 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
+from microbot.preflight import is_mcap
+
 from .check import CheckError, check_file
 from .schemas import TOPIC_EPISODES, TOPIC_LOG
 
 WARNING = 3  # foxglove.Log level: WARNING = 3, ERROR = 4, FATAL = 5
-MCAP_MAGIC = b"\x89MCAP0\r\n"  # the 8 bytes every MCAP file starts with (and a complete one ends with)
 
 
 class NotMcapError(McapError):
@@ -35,9 +36,7 @@ def require_mcap(path: str | Path) -> None:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"no MCAP file at {p}")
-    with open(p, "rb") as f:
-        head = f.read(len(MCAP_MAGIC))
-    if head != MCAP_MAGIC:
+    if not is_mcap(p):
         raise NotMcapError(f"{p}: not an MCAP file")
 
 
@@ -268,15 +267,6 @@ def _currents_strip(plt, s: dict, world: int, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("files", nargs="+", help="MCAP file(s) of one run (segments in order)")
-    parser.add_argument("--plots", metavar="DIR", help="write distance.png and currents.png into DIR")
-    parser.add_argument("--world", type=int, default=None, help="world whose currents to plot (default: lowest)")
-    parser.add_argument("--check", action="store_true",
-                        help="also verify each file as Foxglove will use it (CRCs, indexes, schemas, frame chains; "
-                             "needs jsonschema and mcap-protobuf-support)")
 
 
 def run(args: argparse.Namespace) -> int:

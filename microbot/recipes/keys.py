@@ -1,5 +1,6 @@
 """The config tree's keys as data, for the checks the command line runs before it imports the config classes
-(``microbot.preflight``): per kind of recipe, every dotted key and its kind (``microbot.config.key_kinds``).
+(``microbot.preflight``): per kind of recipe, every dotted key and its kind (``microbot.config.key_kinds``), and the
+declared range of those that have one (``microbot.config.key_bounds``).
 
 The classes are the truth; ``microbot/config_keys.json`` is their copy that loads without torch or the simulator.
 ``python -m microbot.recipes.keys`` rewrites it, and ``tests/test_preflight.py`` keeps it equal to the classes.
@@ -19,9 +20,11 @@ CLASSES = {"train": TrainConfig, "chain": ChainConfig, "navigation": NavConfig, 
 FILE = Path(__file__).resolve().parents[1] / "config_keys.json"
 
 
-def tree() -> dict[str, dict[str, str]]:
-    """Kind of recipe -> dotted key -> kind of value, from the config classes."""
-    return {name: config.key_kinds(cls) for name, cls in CLASSES.items()}
+def tree() -> dict[str, dict]:
+    """``kinds``: kind of recipe -> dotted key -> kind of value; ``bounds``: kind of recipe -> dotted key -> its
+    declared range (``config.bounded``); from the config classes."""
+    return {"kinds": {name: config.key_kinds(cls) for name, cls in CLASSES.items()},
+            "bounds": {name: config.key_bounds(cls) for name, cls in CLASSES.items()}}
 
 
 def write(path: Path = FILE) -> Path:

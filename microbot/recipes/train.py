@@ -40,7 +40,7 @@ class EnvConfig(SimEASConfig):
     """The env of a run: the simulated EAS (``SimEASConfig``, ``SimConfig``: coils, camera, physics, MR, flow), how
     many worlds on which device, the ROI, and the policy's observation terms."""
 
-    num_worlds: int = 256
+    num_worlds: int = config.bounded(256, ge=1)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     roi_size: list[float] | None = None  # m, full size of the ROI box (default: the paper's 20 x 20 x 10 mm)
     roi_centre: list[float] | None = None  # m (default: the origin)
@@ -48,8 +48,7 @@ class EnvConfig(SimEASConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.num_worlds < 1:
-            raise ValueError(f"num_worlds must be >= 1, got {self.num_worlds}")
+        config.check_bounds(self)
         if not (self.device in DEVICES or (self.device.startswith("cuda:") and self.device[5:].isdigit())):
             raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
         for name in ("roi_size", "roi_centre"):
@@ -69,37 +68,33 @@ class EnvConfig(SimEASConfig):
 
 @dataclass
 class EvalConfig:
-    n: int = 100  # held-out episodes
+    n: int = config.bounded(100, ge=1)  # held-out episodes
     target: str = "fixed_distance"  # fixed_distance | uniform
-    distance: float = 4e-3  # m, for fixed_distance
-    steps: int = 20  # control steps per evaluation episode (paper step 4: 20)
+    distance: float = config.bounded(4e-3, gt=0)  # m, for fixed_distance
+    steps: int = config.bounded(20, ge=1)  # control steps per evaluation episode (paper step 4: 20)
     seed: int = 12345  # held-out targets: a seed training never uses
     heatmap: bool = True
-    heatmap_steps: int = 100
-    reach_radius: float = 50e-6  # m, "reached" for the time-to-target figure
+    heatmap_steps: int = config.bounded(100, ge=1)
+    reach_radius: float = config.bounded(50e-6, gt=0)  # m, "reached" for the time-to-target figure
     after_train: bool = True
 
     def __post_init__(self) -> None:
-        if self.n < 1 or self.steps < 1 or self.heatmap_steps < 1:
-            raise ValueError("n, steps and heatmap_steps must be >= 1")
+        config.check_bounds(self)
         if self.target not in ("fixed_distance", "uniform"):
             raise ValueError(f"target must be fixed_distance or uniform, got {self.target!r}")
-        if not self.distance > 0 or not self.reach_radius > 0:
-            raise ValueError("distance and reach_radius must be positive (m)")
 
 
 @dataclass
 class LogConfig:
     mcap: bool = True
-    mcap_worlds: int = 4  # worlds sampled per logged batch
-    mcap_every: int = 10  # log one batch in this many
+    mcap_worlds: int = config.bounded(4, ge=1)  # worlds sampled per logged batch
+    mcap_every: int = config.bounded(10, ge=1)  # log one batch in this many
     required: bool = False  # if False, a logging failure warns and training goes on
     tensorboard: bool = True
-    checkpoint_every: int = 10  # batches
+    checkpoint_every: int = config.bounded(10, ge=1)  # batches
 
     def __post_init__(self) -> None:
-        if self.mcap_worlds < 1 or self.mcap_every < 1 or self.checkpoint_every < 1:
-            raise ValueError("mcap_worlds, mcap_every and checkpoint_every must be >= 1")
+        config.check_bounds(self)
 
 
 @dataclass

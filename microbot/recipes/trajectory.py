@@ -45,14 +45,13 @@ class TrajectoryConfig:
     periods: float = 1.0
     z_mm: float = -4.0
     plane: str = "xy"  # circle: xy (z fixed at z_mm) or xz (y fixed at centre_mm[1])
-    reach_radius_um: float = 50.0
-    max_steps: int = 100
+    reach_radius_um: float = config.bounded(50.0, gt=0)
+    max_steps: int = config.bounded(100, ge=1)
 
     def __post_init__(self) -> None:
+        config.check_bounds(self)
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
-        if not self.reach_radius_um > 0 or self.max_steps < 1:
-            raise ValueError("reach_radius_um must be > 0 and max_steps >= 1")
         if len(self.centre_mm) != 2:
             raise ValueError(f"centre_mm must be (x, y) in mm, got {self.centre_mm!r}")
         self.waypoints()  # range checks (inside the ROI, positive sizes) with the generators' messages

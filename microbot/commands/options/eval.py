@@ -27,5 +27,5 @@ def check(args: argparse.Namespace) -> None:
     """The run is there, the overrides name keys of a run's config, ``--out`` may take the results."""
     check_live(args)
     preflight.check_source(args.run)
-    preflight.check_overrides("train", args.overrides)
+    preflight.check_run_overrides(args.run, args.overrides)
     check_out_and_device(args)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from microbot import preflight
 from microbot.commands.options.common import add_device, add_live, add_out, check_live, check_out_and_device
@@ -23,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def check(args: argparse.Namespace) -> None:
     check_live(args)
     if args.write_scenes:
+        if args.out and not Path(args.out).is_dir():
+            raise UserError(f"--out {args.out}: no such folder (--write-scenes writes the scenes' MJCF into it)")
         return
     if not args.recipe:
         raise UserError("a navigation recipe is needed (or --write-scenes)")

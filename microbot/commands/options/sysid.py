@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
+from microbot import preflight
 from microbot.apps.choices import ANCHORS
 from microbot.commands.options.common import add_out, check_out_and_device
 from microbot.errors import UserError
@@ -30,7 +30,5 @@ def check(args: argparse.Namespace) -> None:
             float(value)
         except ValueError:
             raise UserError(f"--anchor {args.anchor}: {value!r} is not a number") from None
-    for p in args.inputs:
-        if not Path(p).exists():
-            raise UserError(f"{p}: no such file or folder")
+    preflight.check_rollout_inputs(args.inputs)
     check_out_and_device(args)
