@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from microbot.apps import results
+from microbot.apps import plots, results
 from microbot.apps.follow import follow
 from microbot.apps.run_log import check_live_log, open_run_log, step_logger
 from microbot.jsonio import write_json
@@ -109,18 +109,24 @@ def _result(spec: SceneSpec, cfg: NavConfig, source: PolicySource, grid, cells, 
     }
 
 
-def outputs(name: str) -> tuple[str, str]:
-    """What ``microbot navigate`` writes for the recipe ``name``."""
-    return f"{name}.json", f"{name}.mcap"
+def outputs(name: str) -> tuple[str, str, str]:
+    """What ``microbot navigate`` writes for the recipe ``name`` (static or moving obstacles)."""
+    return f"{name}.json", f"{name}.mcap", f"{name}.png"
 
 
 def navigate_recipe(cfg: NavConfig, policy: str | PolicySource = "pid", out: Path | None = None,
-                    device: str = "cpu", live: str | None = None) -> dict:
-    """``microbot navigate`` for a static recipe: writes ``<out>/<name>.json`` and ``<name>.mcap`` (``out``: a new
-    ``navigate-<name>-<policy>-<time>`` folder under the logs root by default; the log is also served live on
-    ``live``)."""
+                    device: str = "cpu", live: str | None = None, figures: bool = True) -> dict:
+    """``microbot navigate`` for a static recipe: writes ``<out>/<name>.json``, ``<name>.mcap`` and (``figures``)
+    ``<name>.png`` (``out``: a new ``navigate-<name>-<policy>-<time>`` folder under the logs root by default; the
+    log is also served live on ``live``)."""
     name = policy.name if isinstance(policy, PolicySource) else str(policy)
     out = output_dir(f"navigate-{cfg.name}", source_label(name), out)
     res = navigate(cfg.scene_spec, cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device, live=live)
     write_json(out / f"{cfg.name}.json", res)
+    if figures:
+        ok = res["succeeded"]
+        plots.navigation(out / f"{cfg.name}.png", np.asarray(res["path_mm"]), np.asarray(res["positions_mm"]),
+                         f"{cfg.name} ({cfg.planner}, {res['policy']}): reached the goal in {ok['count']} of "
+                         f"{ok['n']} worlds; closest clearance {min(res['clearance_mm_min']):.2f} mm",
+                         cfg.scene_spec.with_margin(0.0))
     return res

@@ -27,7 +27,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from microbot.apps import results
+from microbot.apps import plots, results
 from microbot.apps.follow import start_at
 from microbot.apps.run_log import RealTime, check_live_log, open_run_log
 from microbot.control import reset_policy_state
@@ -177,6 +177,7 @@ def _result(cfg: DynamicNavConfig, field_model: str, targets, positions, tgts, c
         "grid": list(cfg.grid), "check_margin_mm": cfg.check_margin_mm,
         "plan_margin_mm": results.mm(cfg.plan_margin_m * 1e3),
         "horizon_s": cfg.horizon_s, "lookahead_mm": cfg.lookahead_mm, "period_s": cfg.period_s,
+        "control_period_s": dt,
         "success": arrive is not None, "time_s": results.seconds(arrive), "steps": len(tgts),
         "final_distance_mm": results.mm(final * 1e3),
         "replans": targets.replans, "blocked_replans": targets.blocked, "escapes": targets.escapes,
@@ -205,13 +206,33 @@ def _entered(scene: DynamicScene, frame: GridFrame, point: np.ndarray, t_s: floa
 
 
 def run_recipe(cfg: DynamicNavConfig, policy: str | PolicySource = "pid", out: Path | None = None,
-               replan: bool | None = None, device: str = "cpu", live: str | None = None) -> dict:
-    """``microbot navigate`` for a dynamic recipe: writes ``<out>/<name>.json`` and ``<name>.mcap`` (``out``: a new
-    ``navigate-<name>-<policy>-<time>`` folder under the logs root by default; served live on ``live``)."""
+               replan: bool | None = None, device: str = "cpu", live: str | None = None,
+               figures: bool = True) -> dict:
+    """``microbot navigate`` for a dynamic recipe: writes ``<out>/<name>.json``, ``<name>.mcap`` and (``figures``)
+    ``<name>.png`` (``out``: a new ``navigate-<name>-<policy>-<time>`` folder under the logs root by default;
+    served live on ``live``)."""
     if replan is not None:
         cfg = replace(cfg, replan=replan)
     name = policy.name if isinstance(policy, PolicySource) else str(policy)
     out = output_dir(f"navigate-{cfg.name}", source_label(name), out)
     res = navigate_dynamic(cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device, live=live)
     write_json(out / f"{cfg.name}.json", res)
+    if figures:
+        figure(out / f"{cfg.name}.png", cfg, res)
     return res
+
+
+def figure(path: Path, cfg: DynamicNavConfig, res: dict) -> None:
+    """``res`` (of :func:`navigate_dynamic`) from the top: where the obstacles swept, where they were when the MR
+    came closest, the MR's track and the planner's targets (``plots.moving_navigation``)."""
+    geometry = cfg.scene_with_margin(0.0)
+    pos = np.asarray(res["positions_mm"]) * 1e-3
+    dt = res["control_period_s"]
+    times = [cfg.t0_s + k * dt for k in range(len(pos))]
+    closest = int(np.argmin([_clearance(geometry, p, t) for p, t in zip(pos, times)]))
+    outcome = (f"reached the goal at {res['time_s']:.2f} s" if res["success"]
+               else f"did not reach the goal ({res['final_distance_mm']:.2f} mm off)")
+    plots.moving_navigation(path, res["positions_mm"], res["targets_mm"], geometry.scene_at, times, closest,
+                            f"{cfg.name} ({'D* Lite replanning every step' if cfg.replan else 'the t = 0 plan only'}, "
+                            f"{res['policy']}): {outcome}; closest clearance {res['clearance_mm_min']:.2f} mm",
+                            cfg.z_mm)

@@ -38,23 +38,10 @@ def _array(values) -> np.ndarray:
 def evaluation(out: Path, history: list, heat: torch.Tensor | None, result: dict) -> None:
     """``distance_over_training.png``, ``heatmap_xy.png`` (log colour scale) and ``time_to_target.png`` from
     eval.json's content ``result``."""
-    plt = _pyplot()
     task = (f"{result['steps']} steps ({result['steps'] * result['control_period_s']:g} s) to "
             f"{_target_words(result)}")
     if history:
-        fig, ax = plt.subplots(figsize=(5.6, 3.4))
-        pts = [(h["frames"], h["final_distance_um"]) for h in history if h.get("final_distance_um") is not None]
-        ended = f"{len(pts)} of {len(history)} batches had an episode end"
-        ax.plot(*(zip(*pts) if pts else ([], [])), marker=".",
-                label=f"training episodes ended in a batch (stochastic, the stage's task; {ended})")
-        ax.axhline(result["untrained_final_distance_um_mean"], color="grey", ls="--",
-                   label=f"untrained, evaluation (n = {result['n']})")
-        ax.axhline(result["final_distance_um_mean"], color="tab:green", ls=":",
-                   label=f"trained, evaluation (n = {result['n']})")
-        ax.set_xlim(0, max(h["frames"] for h in history))
-        ax.set_xlabel("frames trained"), ax.set_ylabel("mean final distance (µm)"), ax.set_yscale("log")
-        ax.set_title(f"final distance over training; evaluation: {task}", fontsize=8), ax.legend(fontsize=6.5)
-        fig.tight_layout(), _save(fig, out / "distance_over_training.png", dpi=120), plt.close(fig)
+        distance_over_training(out / "distance_over_training.png", history, result, task)
     if heat is not None:
         h = result["heatmap"]
         note = (f"final error after {h['steps']} steps ({h['steps'] * result['control_period_s']:g} s) from random "
@@ -63,6 +50,31 @@ def evaluation(out: Path, history: list, heat: torch.Tensor | None, result: dict
         heatmap(out / "heatmap_xy.png", heat * 1e6, note=note)
     time_to_target(out / "time_to_target.png", result["time_to_target"], result["steps"],
                    result["control_period_s"])
+
+
+def distance_over_training(path: Path, history: list, result: dict, task: str) -> None:
+    """The training episodes' mean final distance per batch over the frames trained, with the evaluation of the
+    trained policy (the headline, drawn on top) and of the untrained one; the legend below the axes, off the data."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    pts = [(h["frames"], h["final_distance_um"]) for h in history
+           if h.get("final_distance_um") is not None and np.isfinite(h["final_distance_um"])]
+    trained, untrained = result["final_distance_um_mean"], result["untrained_final_distance_um_mean"]
+    ax.plot(*(zip(*pts) if pts else ([], [])), marker=".", lw=1, color="tab:blue", zorder=2,
+            label=f"training episodes that ended in a batch (stochastic policy, the stage's own task; "
+                  f"{len(pts)} of {len(history)} batches had one)")
+    ax.axhline(untrained, color="0.45", ls="--", lw=1.2, zorder=3,
+               label=f"untrained, evaluation (n = {result['n']}): {untrained:.0f} µm")
+    ax.axhline(trained, color="tab:green", lw=2.4, zorder=4,
+               label=f"trained, evaluation (n = {result['n']}): {trained:.1f} µm")
+    ys = [y for y in [*(y for _, y in pts), trained, untrained] if y is not None and np.isfinite(y) and y > 0]
+    if ys:
+        ax.set_ylim(min(ys) / 1.5, max(ys) * 1.5)  # every line inside, none on the frame
+    ax.set_xlim(0, max(h["frames"] for h in history))
+    ax.set_xlabel("frames trained"), ax.set_ylabel("mean final distance (µm)"), ax.set_yscale("log")
+    ax.set_title(f"final distance over training; evaluation: {task}", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16), frameon=False)
+    _save(fig, path, dpi=120, bbox_inches="tight"), plt.close(fig)
 
 
 def _target_words(result: dict) -> str:
@@ -168,29 +180,49 @@ def robustness(path: Path, result: dict) -> None:
     fig.tight_layout(), _save(fig, path, dpi=120), plt.close(fig)
 
 
-def training_curve(path: Path, hist: list[tuple[int, float, str]], title: str) -> None:
-    """Training episodes' final distance (µm, log) over frames, one colour per stage (paper Fig. 2c/3a)."""
+def training_curve(path: Path, hist: list[tuple[int, float | None, str]], title: str) -> None:
+    """Training episodes' final distance (µm, log) over frames (``hist``: (frames, distance or None, stage) per
+    batch), one colour per stage, each stage's start marked (paper Fig. 2c/3a). Every stage is in the legend, with
+    a marker even for a single point; one whose batches ended no episode says so there instead of a line."""
+    import textwrap
+
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.4))
-    for stage in dict.fromkeys(h[2] for h in hist):
-        pts = [(f, d) for f, d, s in hist if s == stage and d == d and d is not None]
+    fig, ax = plt.subplots(figsize=(7.0, 3.8))
+    for k, stage in enumerate(dict.fromkeys(h[2] for h in hist)):
+        rows = [(f, d) for f, d, s in hist if s == stage]
+        pts = [(f, d) for f, d in rows if d is not None and d == d]
+        colour = f"C{k}"
+        ax.axvline(rows[0][0], color=colour, lw=0.6, ls=":")
         if pts:
-            ax.plot(*zip(*pts), label=stage)
-    ax.set_xlabel("frames (stages one after another)"), ax.set_ylabel("final distance (µm)"), ax.set_yscale("log")
-    ax.set_title(title, fontsize=8), ax.legend(fontsize=7), fig.tight_layout(), _save(fig, path, dpi=120)
-    plt.close(fig)
+            ax.plot(*zip(*pts), marker=".", ms=4, lw=1, color=colour,
+                    label=f"{stage} ({len(pts)} of {len(rows)} batches)")
+        else:
+            ax.plot([], [], " ", label=f"{stage}: no episode ended in its {len(rows)} batches")
+    ax.set_xlabel("frames (stages one after another; dotted: a stage starts)"), ax.set_ylabel("final distance (µm)")
+    ax.set_yscale("log")
+    ax.set_title("\n".join(textwrap.wrap(title, 90)), fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    _save(fig, path, dpi=120, bbox_inches="tight"), plt.close(fig)
 
 
 def trajectory(path: Path, waypoints_m, positions_m, title: str) -> None:
-    """Waypoints and the MR's path (mm) seen from the top (x-y) and the side (x-z)."""
+    """The waypoints, joined in order as the path to follow, and the MR's path (mm), from the top (x-y) and the side
+    (x-z); the first waypoint and the MR's start marked."""
+    import textwrap
+
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3.6))
+    wp, pos = np.asarray(waypoints_m) * 1e3, np.asarray(positions_m) * 1e3
+    fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.9))
     for ax, (i, j, lab) in zip(axes, ((0, 1, "y"), (0, 2, "z"))):
-        ax.plot(waypoints_m[:, i] * 1e3, waypoints_m[:, j] * 1e3, "o", ms=3, color="0.6", label="waypoints")
-        ax.plot(positions_m[:, i] * 1e3, positions_m[:, j] * 1e3, lw=1, label="MR")
+        ax.plot(wp[:, i], wp[:, j], "o-", ms=3, lw=0.8, color="0.55", zorder=3, label="waypoints, in order")
+        ax.plot(*wp[0, [i, j]], "s", ms=6, mfc="none", color="0.3", label="first waypoint")
+        ax.plot(pos[:, i], pos[:, j], lw=1.2, color="tab:blue", alpha=0.85, label="MR")
+        ax.plot(*pos[0, [i, j]], "o", ms=4, color="tab:blue", label="MR start")
         ax.set_xlabel("x (mm)"), ax.set_ylabel(f"{lab} (mm)"), ax.set_aspect("equal", adjustable="datalim")
-    axes[0].legend(fontsize=7), fig.suptitle(title, fontsize=8), fig.tight_layout(), _save(fig, path, dpi=120)
-    plt.close(fig)
+        ax.set_title("top view (x-y)" if lab == "y" else "side view (x-z)", fontsize=8)
+    axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    fig.suptitle("\n".join(textwrap.wrap(title, 110)), fontsize=8)
+    _save(fig, path, dpi=120, bbox_inches="tight"), plt.close(fig)
 
 
 def navigation(path: Path, path_mm, positions_mm, title: str, scene=None,
@@ -217,6 +249,42 @@ def navigation(path: Path, path_mm, positions_mm, title: str, scene=None,
     if im is not None:
         fig.colorbar(im, ax=axes, shrink=0.7, label="share of the depth that is solid")
     fig.suptitle(title, fontsize=9), _save(fig, path, dpi=120), plt.close(fig)
+
+
+def moving_navigation(path: Path, positions_mm, targets_mm, scene_at, times_s, closest: int, title: str,
+                      z_mm: float, roi_mm=((-10.0, 10.0), (-10.0, 10.0)), cells: int = 160) -> None:
+    """Navigation among moving obstacles, from the top at the plane ``z_mm``: grey where the obstacles are for a
+    share of the run's ``times_s`` (s, one per position; ``scene_at(t)``: the scene then, anything with
+    ``occupied_at(points_m)``), the obstacles outlined in red where they were at step ``closest`` (the MR's closest
+    approach) and the MR there, the MR's track and the targets the planner set each step (mm)."""
+    closest_s = times_s[closest]
+    from matplotlib.colors import LinearSegmentedColormap
+
+    plt = _pyplot()
+    pos, tgt = np.asarray(positions_mm), np.asarray(targets_mm).reshape(-1, 3)
+    u, v = np.linspace(*roi_mm[0], cells), np.linspace(*roi_mm[1], cells)
+    pts = np.stack(np.broadcast_arrays(u[None, :], v[:, None], np.full((1, 1), z_mm)), axis=-1) * 1e-3
+    share = np.mean([scene_at(t).occupied_at(pts) for t in times_s], axis=0)
+    fig, ax = plt.subplots(figsize=(6.4, 5.2))
+    greys = LinearSegmentedColormap.from_list("swept", ["white", "0.45"])
+    im = ax.imshow(share, origin="lower", extent=(*roi_mm[0], *roi_mm[1]), cmap=greys, vmin=0.0, vmax=1.0,
+                   interpolation="nearest")
+    ax.contour(u, v, scene_at(closest_s).occupied_at(pts).astype(float), levels=[0.5], colors="tab:red",
+               linewidths=1.2)
+    ax.plot([], [], color="tab:red", lw=1.2, label=f"obstacles at the closest approach ({closest_s:.2f} s)")
+    if len(tgt):
+        ax.plot(tgt[:, 0], tgt[:, 1], ":", color="tab:orange", lw=1.2, label="target set by the planner, each step")
+    ax.plot(pos[:, 0], pos[:, 1], lw=1.4, color="tab:blue", label="MR")
+    ax.plot(*pos[0, :2], "o", color="tab:blue", ms=4, label="start")
+    ax.plot(*pos[closest, :2], "o", ms=6, mfc="none", mec="tab:red", mew=1.5, label="MR at the closest approach")
+    if len(tgt):
+        ax.plot(*tgt[-1, :2], "*", color="tab:red", ms=9, label="last target")
+    ax.set_xlim(*roi_mm[0]), ax.set_ylim(*roi_mm[1]), ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)"), ax.set_ylabel("y (mm)")
+    ax.set_title(f"{title}\ntop view at z = {z_mm:g} mm", fontsize=8)
+    fig.colorbar(im, ax=ax, shrink=0.7, label="share of the run an obstacle is there")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.12), frameon=False)
+    _save(fig, path, dpi=120, bbox_inches="tight"), plt.close(fig)
 
 
 def _solids(ax, scene, roi_mm, i: int, j: int, k: int, cells: int = 160, depth: int = 21):

@@ -24,11 +24,12 @@ def run(args) -> int:
     cfg = load_navigation(args.recipe, args.overrides)  # recipe, policy and device refused before the folder
     live, policy, out = open_policy_run(f"navigate-{cfg.name}", args, outputs(cfg.name))
     try:
+        figures = not args.no_figures
         if isinstance(cfg, DynamicNavConfig):
-            res = run_recipe(cfg, policy, out, False if args.no_replan else None, args.device, live)
+            res = run_recipe(cfg, policy, out, False if args.no_replan else None, args.device, live, figures)
             keys = DYNAMIC_KEYS
         else:
-            res, keys = navigate_recipe(cfg, policy, out, args.device, live), SUMMARY_KEYS
+            res, keys = navigate_recipe(cfg, policy, out, args.device, live, figures), SUMMARY_KEYS
     except ValueError as e:
         raise UserError(str(e)) from None
     print(json.dumps(strict({k: res[k] for k in (*keys, "live") if k in res}), indent=1))

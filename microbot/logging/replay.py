@@ -231,6 +231,7 @@ def write_plots(paths: Iterable[str | Path], out_dir: str | Path, world: int | N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    paths = [Path(p) for p in paths]
     series = plot_series(paths)
     if not series:
         raise ValueError("no /env<w>/plot messages in the given files: nothing to plot")
@@ -238,20 +239,32 @@ def write_plots(paths: Iterable[str | Path], out_dir: str | Path, world: int | N
         raise ValueError(f"world {world} was not logged; logged worlds: {sorted(series)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    axis = time_axis(_metadata(paths[0]))
     fig, ax = plt.subplots(figsize=(9, 4))
     for w, s in sorted(series.items()):
         ax.plot(s["time_s"], s["distance_mm"], lw=1, label=f"env{w}")
-    ax.set(xlabel="time (s)", ylabel="distance to target (mm)", title="MR-target distance")
+    ax.set(xlabel=axis, ylabel="distance to target (mm)", title="MR-target distance")
     ax.legend(loc="upper right", fontsize="small", ncol=2)
     fig.tight_layout()
     fig.savefig(out / "distance.png", dpi=120)
     plt.close(fig)
     w = min(series) if world is None else world
-    _currents_strip(plt, series[w], w, out / "currents.png")
+    _currents_strip(plt, series[w], w, out / "currents.png", axis)
     return [out / "distance.png", out / "currents.png"]
 
 
-def _currents_strip(plt, s: dict, world: int, path: Path) -> None:
+def time_axis(metadata: dict[str, str]) -> str:
+    """What the plots' time axis is, from a file's ``microbot.run`` metadata (``mode``, ``clock``): a training log
+    holds sampled rollouts (a few worlds of one batch in ``log.mcap_every``) whose sim time runs on from one logged
+    batch to the next, so its axis is that stitched time, not the training's."""
+    if metadata.get("clock") == "wall":
+        return "time since the start (s, host clock)"
+    if metadata.get("mode") == "train":
+        return "sim time (s) of the sampled training rollouts, stitched end to end (not training time)"
+    return "sim time (s)"
+
+
+def _currents_strip(plt, s: dict, world: int, path: Path, axis: str = "sim time (s)") -> None:
     """The eight coil currents of one world as a heat strip: one row per coil over time, a diverging colour scale
     symmetric about 0 A (eight step lines on one axis hide one another)."""
     cur = np.asarray(s["currents_A"], dtype=float).T  # (coils, steps)
@@ -262,7 +275,7 @@ def _currents_strip(plt, s: dict, world: int, path: Path) -> None:
     im = ax.imshow(cur, aspect="auto", cmap="RdBu_r", vmin=-top, vmax=top, interpolation="nearest",
                    extent=(t[0] - dt / 2, t[-1] + dt / 2, cur.shape[0] - 0.5, -0.5))
     ax.set_yticks(range(cur.shape[0]), [f"coil {c}" for c in range(cur.shape[0])], fontsize=7)
-    ax.set(xlabel="time (s)", title=f"coil currents, env{world} (each cell: one control step)")
+    ax.set(xlabel=axis, title=f"coil currents, env{world} (each cell: one control step)")
     fig.colorbar(im, ax=ax, label="current (A)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

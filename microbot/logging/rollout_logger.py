@@ -21,9 +21,8 @@ Files (``writer``): the first segment is ``path``; past ``max_segment_bytes`` th
 ``<stem>-seg001.mcap`` and so on, each complete on its own. An existing ``path`` is refused unless ``overwrite``
 (replace it) or ``resume`` (keep every existing segment and continue in the next free one).
 Failures: an unwritable path or a failed write (full disk) raises ``LoggingError``; with ``required=False`` it
-warns once and the logger turns itself off so training goes on (a live view with it). A live view that cannot
-start (``LiveViewError``) raises in both modes: it was asked for by name. A background writer process that dies is
-a ``WriterDied``. Bad input raises ``ValueError`` in both modes.
+warns once and the logger (and its live view) turns itself off so the run goes on. A live view that cannot start
+(``LiveViewError``) and bad input (``ValueError``) raise in both modes; a dead writer process is a ``WriterDied``.
 
 Cost: ``log()`` only slices the logged worlds on the device and starts one small copy to the host; messages are
 built every ``process_every`` steps, by the sink (``sink``): in this process, or with ``background=True``
@@ -165,7 +164,7 @@ class RolloutLogger:
         self.overwrite, self.resume = overwrite, resume
         self.roi = roi or ROI()
         live_at = parse_address(live) if isinstance(live, (str, int)) else live
-        self.cameras = tuple(cameras)
+        self.cameras, self._live = tuple(cameras), live_at is not None
         self.process_every = int(process_every) if process_every is not None else (1 if live_at else 64)
         self.flush_interval_s = flush_interval_s
         wall = (mode == "rig") if wall_clock is None else bool(wall_clock)
@@ -179,7 +178,6 @@ class RolloutLogger:
             chunk_size=int(chunk_size), flush_interval_s=flush_interval_s, image_every=int(image_every),
             jpeg_quality=int(jpeg_quality), metadata={str(k): str(v) for k, v in (metadata or {}).items()},
             live=live_at, cameras=self.cameras if mode == "rig" else ())
-        self._live = live_at is not None
         self.failed: LoggingError | None = None
         self.worlds: list[int] | None = None  # logged world indices, known after the first log()
         self._closed = self._disabled = False
@@ -324,8 +322,8 @@ class RolloutLogger:
             self._sink.abort()
         if self.required or isinstance(e, LiveViewError):  # a live view asked for by name: an error, always
             raise e
+        live = "; the live view, which serves what the log writes, is off too" if self._live else ""
         if first:
-            live = "; the live view, which serves what the log writes, is off too" if self._live else ""
             warnings.warn(f"rollout logging turned off: {e}{live}; the run goes on without it (required=False)",
                           RuntimeWarning, stacklevel=3)
 

@@ -5,7 +5,14 @@ import argparse
 from pathlib import Path
 
 from microbot import preflight
-from microbot.commands.options.common import add_device, add_live, add_out, check_live, check_out_and_device
+from microbot.commands.options.common import (
+    add_device,
+    add_live,
+    add_no_figures,
+    add_out,
+    check_live,
+    check_out_and_device,
+)
 from microbot.errors import UserError
 
 
@@ -16,6 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_out(parser, "<recipe>.json and <recipe>.mcap (with --write-scenes: the scenes' MJCF)")
     parser.add_argument("--no-replan", action="store_true", help="moving obstacles: follow the t = 0 plan only")
     add_device(parser)
+    add_no_figures(parser, "<recipe>.png (the path and the MR's track over the scene)")
     parser.add_argument("--write-scenes", action="store_true",
                         help="regenerate assets/scenes/*.xml from their .yaml descriptions (into --out if given)")
     add_live(parser)

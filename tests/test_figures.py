@@ -1,0 +1,123 @@
+"""Each figure shows what its name says, nothing clipped and no legend on the data: the figures are drawn (Agg)
+and their artists read back before they are saved (``plots._save``), so a legend over the lines, a title or label
+outside the saved area, a stage missing from a legend or an entry without a line, or waypoints as loose dots fail
+here; the replay plots' time axis says what it is, and ``navigate`` writes its figure (also among moving
+obstacles)."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from microbot.apps import plots
+
+RESULT = {"steps": 20, "control_period_s": 0.05, "target": "fixed_distance", "distance_m": 4e-3, "n": 100,
+          "final_distance_um_mean": 248.6, "untrained_final_distance_um_mean": 5200.0}
+
+
+@pytest.fixture()
+def drawn(monkeypatch):
+    """The figures ``plots`` saves: (figure, savefig kwargs), drawn and still open."""
+    import matplotlib.pyplot as plt
+
+    figures = []
+
+    def keep(fig, path, **kwargs):
+        fig.canvas.draw()
+        figures.append((fig, kwargs))
+
+    monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(plt, "close", lambda fig=None: None)
+    yield figures
+    for fig, _ in figures:
+        plt.close(fig)
+
+
+def _shown(fig, kwargs, artist) -> bool:
+    """Whether ``artist`` lies inside what is saved: the figure, or with ``bbox_inches="tight"`` all of it."""
+    if kwargs.get("bbox_inches") == "tight":
+        return True
+    box, r = artist.get_window_extent(fig.canvas.get_renderer()), fig.bbox
+    return box.x0 >= r.x0 - 1 and box.y0 >= r.y0 - 1 and box.x1 <= r.x1 + 1 and box.y1 <= r.y1 + 1
+
+
+def _legend_off_the_data(fig, ax) -> None:
+    leg = ax.get_legend() or fig.legends[0]
+    box, data = leg.get_window_extent(fig.canvas.get_renderer()), ax.get_window_extent(fig.canvas.get_renderer())
+    assert not box.overlaps(data), "the legend covers the data"
+
+
+def test_distance_over_training_shows_the_headline_and_keeps_its_legend_off_the_lines(drawn):
+    history = [{"frames": 1000 * (k + 1), "final_distance_um": 5000.0 * math.exp(-k / 8) + 300} for k in range(40)]
+    history[3]["final_distance_um"] = None  # a batch in which no episode ended
+    plots.distance_over_training(Path("x.png"), history, RESULT, "20 steps (1 s) to targets 4 mm away")
+    (fig, kwargs), = drawn
+    ax = fig.axes[0]
+    _legend_off_the_data(fig, ax)
+    for text in (ax.yaxis.label, ax.xaxis.label, ax.title, ax.get_legend()):
+        assert _shown(fig, kwargs, text), f"clipped: {getattr(text, 'get_text', lambda: 'legend')()}"
+    lo, hi = ax.get_ylim()
+    for line in ax.get_lines():
+        y = np.asarray(line.get_ydata(), float)
+        assert np.all((y >= lo) & (y <= hi)), f"{line.get_label()} outside the axes"
+    headline = next(ln for ln in ax.get_lines() if ln.get_label().startswith("trained"))
+    assert headline.get_zorder() == max(ln.get_zorder() for ln in ax.get_lines()), "the headline is drawn under"
+    assert "248.6 µm" in headline.get_label()
+
+
+def test_training_curves_name_every_stage_and_draw_every_entry(drawn):
+    hist = [(1000, 5000.0, "1-stage1_sim")]  # one batch: a point, drawn as a marker
+    hist += [(1000 * k, 3000.0 / k, "2-stage2_2d") for k in range(2, 30)]
+    hist += [(30000 + 1000 * k, None, "3-stage3_3d") for k in range(4)]  # no episode ended
+    title = ("ours: training episodes' final distance (stochastic policy, each stage's own task; one point per "
+             "batch that ended episodes)")
+    plots.training_curve(Path("t.png"), hist, title)
+    (fig, kwargs), = drawn
+    ax = fig.axes[0]
+    _legend_off_the_data(fig, ax)
+    assert _shown(fig, kwargs, ax.title) and _shown(fig, kwargs, ax.get_legend())
+    entries = [t.get_text() for t in ax.get_legend().get_texts()]
+    for stage in ("1-stage1_sim", "2-stage2_2d", "3-stage3_3d"):
+        assert any(text.startswith(stage) for text in entries), f"{stage} is not in the legend"
+    for text in entries:
+        line = next(ln for ln in ax.get_lines() if ln.get_label() == text)
+        visible = len(line.get_xdata()) > 1 and line.get_linestyle() != "None" or line.get_marker() not in ("", "None")
+        assert visible or "no episode ended" in text, f"legend entry {text!r} has nothing drawn"
+
+
+def test_trajectory_waypoints_are_joined_in_order(drawn):
+    t = np.linspace(0, 2 * np.pi, 12)
+    wps = np.stack([4e-3 * np.cos(t), 4e-3 * np.sin(t), np.linspace(-3e-3, 3e-3, 12)], axis=1)
+    plots.trajectory(Path("s.png"), wps, wps + 1e-5, "Fig. 3d spiral: 12 waypoints")
+    (fig, kwargs), = drawn
+    for ax in fig.axes:
+        line = next(ln for ln in ax.get_lines() if ln.get_label().startswith("waypoints"))
+        assert line.get_linestyle() not in ("None", ""), "the waypoints are loose dots, not a path"
+        assert len(line.get_xdata()) == len(wps)
+    assert _shown(fig, kwargs, fig._suptitle)
+
+
+def test_replay_plots_say_their_time_is_stitched_sampled_rollouts():
+    from microbot.logging.replay import time_axis
+
+    assert "sampled training rollouts, stitched end to end" in time_axis({"mode": "train", "clock": "sim"})
+    assert time_axis({"mode": "eval", "clock": "sim"}) == "sim time (s)"
+    assert "host clock" in time_axis({"mode": "rig", "clock": "wall"})
+
+
+def test_navigate_writes_its_figure_among_moving_obstacles(tmp_path, capsys):
+    from microbot.commands import main as cli
+    from microbot.recipes.navigation import load_navigation
+
+    cfg = load_navigation("nav_dynamic")
+    p = tmp_path / "short.yaml"
+    fields = {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}
+    p.write_text("\n".join(f"{k}: {json.dumps(v)}" for k, v in {**fields, "name": "short", "max_steps": 8}.items()))
+    assert cli(["navigate", str(p), "--out", str(tmp_path)]) == 0, capsys.readouterr().err
+    png = (tmp_path / "short.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert cli(["navigate", str(p), "--out", str(tmp_path)]) == 2  # the figure counts among what --out holds
+    assert "short.png" in capsys.readouterr().err
