@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -32,15 +31,44 @@ def _refusal(capsys, rc: int) -> str:
     return err
 
 
+# a child's own peak resident memory (KiB) after running ``microbot ARGS`` (or, with no arguments, after importing
+# what ``microbot train`` imports): VmHWM, which no earlier test of this process can have raised already
+PEAK = """
+import sys
+if sys.argv[1:]:
+    from microbot.commands import main
+    main(sys.argv[1:])
+else:
+    import microbot.commands.train, microbot.recipes
+    microbot.recipes.load_recipe("quickstart")
+with open("/proc/self/status") as f:
+    print(next(int(line.split()[1]) for line in f if line.startswith("VmHWM:")))
+"""
+
+
+def _peak_kib(args: list[str], tmp_path: Path) -> int:
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1]), "MICROBOT_LOGS": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", PEAK, *args], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return int(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the peak resident memory from /proc")
+def test_an_absurd_world_count_allocates_nothing_big(tmp_path):
+    """Measured in a child process of its own, against a child that only imports what the command imports: the
+    refusal adds less than 200 MiB to the peak (a test process's own peak is long past any refusal's)."""
+    base = _peak_kib([], tmp_path)
+    refused = _peak_kib(["train", "quickstart", "env.num_worlds=100000000"], tmp_path)
+    assert refused - base < 200 * 1024, f"the refusal raised the peak by {(refused - base) / 1024:.0f} MiB"
+
+
 def test_an_absurd_world_count_is_refused_in_seconds(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("MICROBOT_LOGS", str(tmp_path / "logs"))
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB
     t = time.perf_counter()
     rc = cli(["train", "quickstart", "env.num_worlds=100000000"])
     seconds = time.perf_counter() - t
     err = _refusal(capsys, rc)
     assert seconds < 10, seconds
-    assert (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) < 200 * 1024  # nothing big was allocated
     assert "env.num_worlds=100000000 needs about" in err and "TiB" in err and "of RAM is available" in err, err
     assert "env.num_worlds=" in err.split("of it): ", 1)[1] and "nothing was allocated or written" in err, err
     assert not (tmp_path / "logs").exists()
