@@ -23,7 +23,7 @@ from microbot.live_address import LiveAddress, from_cli, parse_address
 from microbot.logging import LoggingError, RolloutLogger
 from microbot.logging.check import check_file, check_seek
 from microbot.logging.contract_env import ContractEnv
-from microbot.logging.live import STATIC_EVERY_S, LiveServer
+from microbot.logging.live import STATIC_EVERY_S, TIME_EVERY_S, LiveServer
 from microbot.logging.schemas import TOPIC_LOG, TOPIC_SCENE_STATIC, TOPIC_TF, TOPIC_TF_STATIC
 from tests.live.client import SUBPROTOCOLS, FoxgloveClient, Panel
 
@@ -235,6 +235,25 @@ def assert_sim_stamped(client: FoxgloveClient, panel: Panel, start: int, dt: flo
         if topic.endswith("/plot"):
             for t, data, _ in got:
                 assert abs(start + client.decode(topic, data)["time_s"] * 1e9 - t) < 1e3
+
+
+def test_a_burst_sends_the_clock_at_a_bounded_rate_and_ends_on_the_newest_time():
+    """Thousands of steps a second (training): the clock goes out at most every TIME_EVERY_S, so a viewer's queue of
+    control messages cannot fill (the SDK would disconnect it), and once the burst is over the viewer's clock is the
+    newest log time."""
+    live = LiveServer(LiveAddress("127.0.0.1", 0), ["/env0/plot"])
+    client = FoxgloveClient(live.url)
+    try:
+        client.wait(lambda: live.stats()["subscriptions"] == 1, what="subscription")
+        t0 = time.monotonic()
+        for i in range(3000):
+            live.publish("/env0/plot", json.dumps({"world": 0, "step": i}).encode(), 10**9 + i * 50_000_000)
+        client.wait(lambda: client.clock_ns == 10**9 + 2999 * 50_000_000, what="the newest time")
+        seconds = time.monotonic() - t0
+    finally:
+        live.close()
+        client.close()
+    assert client.time_messages <= seconds / TIME_EVERY_S + 3 < 3000
 
 
 def test_the_log_is_replayed_to_a_late_subscriber_but_never_twice_to_a_viewer():

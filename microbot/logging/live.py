@@ -11,10 +11,12 @@ same topics and schemas as the MCAP writer (``channels.open_channel``). Whoever 
   (it does not count those: see the README).
 
 Time: the server has the SDK's ``time`` capability and publishes the run's clock (``broadcast_time``): before the
-first message of each newer log time (ns) the sender thread sends that time, so a viewer that stamps what it
-receives with the server's clock (Lichtblick and Foxglove do, for a live connection) plots and logs the run in its
-own time (the sim clock: the run's start + simulated time), as the MCAP file does. The SDK sends time and data on
-two queues, so a message can be stamped one log time off when a client is behind.
+first message of each newer log time (ns) the sender thread sends that time (at most every ``TIME_EVERY_S`` of
+wall time, and the newest once the queue is idle), so a viewer that stamps what it receives with the server's clock
+(Lichtblick and Foxglove do, for a live connection) plots and logs the run in its own time (the sim clock: the
+run's start + simulated time), as the MCAP file does. The SDK sends time and data on two queues, so a message can
+be stamped one log time off when a client is behind; faster than 100 steps a second (training), steps within one
+``TIME_EVERY_S`` share a stamp.
 
 Static data (``STATIC_TOPICS``: the scene, ``/tf_static``, obstacles, path): the newest message of each is kept and
 sent again whenever a client subscribes to its topic and every ``static_every_s`` seconds (wall clock) while one
@@ -52,6 +54,8 @@ STATIC_TOPICS = (TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_SCENE_OBSTACLES, TOP
 QUEUE_SIZE = 8192  # messages waiting for the sender thread (a few seconds of a 4-world training log)
 CLIENT_BACKLOG = 4096  # messages the SDK keeps per client before it drops that client's oldest
 STATIC_EVERY_S = 1.0  # s (wall clock) between re-sends of the static topics while a client subscribes
+TIME_EVERY_S = 0.01  # s (wall clock): the clock is sent at most this often (the SDK disconnects a client whose
+# queue of control messages, time ones included, fills: one per step at training speed would fill it)
 LOG_REPLAY = 256  # /log lines kept for a client that subscribes to the log later
 CLOSE_TIMEOUT_S = 5.0
 
@@ -97,7 +101,9 @@ class LiveServer:
         self.offered = self.sent = self.dropped = self.resent = self.replayed = self.clients_max = 0
         self.queue_size, self.client_backlog = int(queue_size), int(client_backlog)
         self.static_every_s = float(static_every_s)
-        self._clock_ns = 0  # the newest time sent to the clients
+        self._clock_ns = 0  # the newest log time handed to the SDK
+        self._sent_clock_ns = 0  # the newest time sent to the clients
+        self._clock_sent_at = 0.0  # when (time.monotonic, s)
         try:
             self.server = foxglove.start_server(name=name, host=address.host, port=address.port, context=self.ctx,
                                                 capabilities=[Capability.Time], server_listener=_Listener(self),
@@ -173,10 +179,12 @@ class LiveServer:
         every ``static_every_s`` while a client subscribes."""
         due = time.monotonic() + self.static_every_s
         while True:
+            behind = self._clock_ns > self._sent_clock_ns
+            wait = min(due, self._clock_sent_at + TIME_EVERY_S) if behind else due
             try:
-                item = self._queue.get(timeout=max(0.0, due - time.monotonic()))
+                item = self._queue.get(timeout=max(0.0, wait - time.monotonic()))
             except queue.Empty:
-                item = ("statics",)
+                item = ("statics",) if time.monotonic() >= due else ("clock",)
             if item is None:
                 return
             if item[0] == "data":
@@ -184,19 +192,29 @@ class LiveServer:
             elif item[0] == "statics":
                 self._send_statics()
                 due = time.monotonic() + self.static_every_s
+            elif item[0] == "clock":
+                self._time(force=True)
             else:  # ("again", [(ch, msg, log_time), ...]): a new subscriber's static message or log lines
                 if self._clock_ns:
-                    self.server.broadcast_time(self._clock_ns)  # a clock for a client that has none yet
+                    self._time(force=True, again=True)  # a clock for a client that has none yet
                 for ch, msg, log_time in item[1]:
                     self._send(ch, msg, log_time)
 
     def _send(self, ch, msg, log_time: int) -> None:
         if log_time > self._clock_ns:
             self._clock_ns = log_time
-            self.server.broadcast_time(log_time)
+            self._time()
         ch.log(msg, log_time=log_time)
         with self._lock:
             self.sent += 1
+
+    def _time(self, force: bool = False, again: bool = False) -> None:
+        """Send the clock (the newest log time) if it moved on, at most every ``TIME_EVERY_S`` unless ``force``;
+        ``again``: also when it did not move (for a new client)."""
+        now = time.monotonic()
+        if (self._clock_ns > self._sent_clock_ns or again) and (force or now - self._clock_sent_at >= TIME_EVERY_S):
+            self.server.broadcast_time(self._clock_ns)
+            self._sent_clock_ns, self._clock_sent_at = self._clock_ns, now
 
     def _send_statics(self) -> None:
         with self._lock:

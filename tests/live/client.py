@@ -61,6 +61,7 @@ class FoxgloveClient:
         self._arrived: dict[str, list[float]] = defaultdict(list)  # when each message arrived (monotonic s)
         self.panels: list[Panel] = []
         self.clock_ns: int | None = None  # the newest server time (the ``time`` capability)
+        self.time_messages = 0
         self.server_info: dict | None = None
         self._decoders: dict = {}
         self._lock = threading.Lock()
@@ -76,6 +77,7 @@ class FoxgloveClient:
                     self._control(json.loads(frame))
                 elif frame[0] == TIME:
                     (self.clock_ns,) = struct.unpack_from("<Q", frame, 1)
+                    self.time_messages += 1
                 elif frame[0] == MESSAGE_DATA:
                     self._message(frame)
         except ConnectionClosed:
