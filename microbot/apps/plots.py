@@ -3,6 +3,7 @@ as the axis labels say; error scales that span decades are logarithmic."""
 from __future__ import annotations
 
 import io
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -184,8 +185,6 @@ def training_curve(path: Path, hist: list[tuple[int, float | None, str]], title:
     """Training episodes' final distance (µm, log) over frames (``hist``: (frames, distance or None, stage) per
     batch), one colour per stage, each stage's start marked (paper Fig. 2c/3a). Every stage is in the legend, with
     a marker even for a single point; one whose batches ended no episode says so there instead of a line."""
-    import textwrap
-
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.0, 3.8))
     for k, stage in enumerate(dict.fromkeys(h[2] for h in hist)):
@@ -208,8 +207,6 @@ def training_curve(path: Path, hist: list[tuple[int, float | None, str]], title:
 def trajectory(path: Path, waypoints_m, positions_m, title: str) -> None:
     """The waypoints, joined in order as the path to follow, and the MR's path (mm), from the top (x-y) and the side
     (x-z); the first waypoint and the MR's start marked."""
-    import textwrap
-
     plt = _pyplot()
     wp, pos = np.asarray(waypoints_m) * 1e3, np.asarray(positions_m) * 1e3
     fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.9))
