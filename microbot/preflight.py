@@ -100,20 +100,24 @@ def check_run_overrides(source: str | Path, overrides: Sequence[str]) -> None:
     run = Path(source)
     run = run.parent if run.name == folders.CHECKPOINTS else run
     layers = [(flat, config.COMMAND_LINE)]
-    if (run / "config.yaml").is_file():
+    known = (run / "config.yaml").is_file()
+    if known:
         layers.insert(0, (_flatten(_mapping(run / "config.yaml"), "train"), str(run / "config.yaml")))
-    check_env(layers)
+    check_env(layers, "paper" if known else None)
 
 
-def check_env(layers: Sequence[tuple[Mapping[str, Any], str]]) -> None:
+def check_env(layers: Sequence[tuple[Mapping[str, Any], str]], field_model: str | None = "paper") -> None:
     """The env values that need more than their key's range, over layers of flat settings (the later wins; each
     with where it came from): ``env.i_max`` (A) within the rating of ``env.field_model`` (where a layer names
-    ``env.i_max``), and ``env.device`` a device."""
+    ``env.i_max``, and the field model is known: named by a layer, else ``field_model``, the default), and
+    ``env.device`` a device."""
     merged: dict[str, tuple[Any, str]] = {}
     for flat, where in layers:
         merged |= {k: (v, where) for k, v in flat.items() if k in ("env.i_max", "env.field_model", "env.device")}
-    if "env.i_max" in merged:
-        (i_max, where), (model, model_where) = merged["env.i_max"], merged.get("env.field_model", ("paper", ""))
+    if field_model is not None:
+        merged.setdefault("env.field_model", (field_model, ""))
+    if "env.i_max" in merged and "env.field_model" in merged:
+        (i_max, where), (model, model_where) = merged["env.i_max"], merged["env.field_model"]
         try:
             field_files.check_i_max(float(i_max), model)
         except ValueError as e:

@@ -66,7 +66,7 @@ def fake_run(tmp_path) -> Path:
     (["reproduce", "--scale", "cpu"], "trains nothing here"),
     # values out of their declared range, a field model's rating, a device without a driver, files that are not MCAP
     (["eval", "{run}", "eval.n=-5"], "command line: eval.n must be >= 1, got -5"),
-    (["eval", "zoo:quickstart-s0", "env.i_max=20"], "env.i_max must be in (0, 8] A"),
+    (["eval", "zoo:quickstart-s0", "env.i_max=20", "env.field_model=paper"], "env.i_max must be in (0, 8] A"),
     (["train", "quickstart", "env.i_max=20"], "command line: env.i_max must be in (0, 8] A"),
     (["train", "chain_fast", "log.checkpoint_every=0"], "log.checkpoint_every must be >= 1, got 0"),
     (["train", "quickstart", "--resume", "{run}", "env.num_worlds=0"], "env.num_worlds must be >= 1"),
