@@ -215,9 +215,9 @@ def test_every_closed_segment_has_its_summary_and_index(tmp_path, background):
 def test_replay_refuses_what_is_not_mcap_in_one_line(tmp_path, capsys, content):
     path = tmp_path / "input.mcap"
     path.write_bytes(content)
-    assert cli_main(["replay", str(path)]) != 0
+    assert cli_main(["replay", str(path)]) == 2
     out, err = capsys.readouterr()
-    assert out.strip().splitlines() == [f"microbot replay: {path}: not an MCAP file"]
-    assert "Traceback" not in err
-    assert cli_main(["replay", str(path), "--check", "--plots", str(tmp_path / "png")]) != 0
-    assert capsys.readouterr().out.strip().endswith(": not an MCAP file")
+    assert err.strip().splitlines() == [f"microbot replay: {path}: not an MCAP file"] and not out  # as every error
+    assert cli_main(["replay", str(path), "--check", "--plots", str(tmp_path / "png")]) == 2
+    assert capsys.readouterr().err.strip().endswith(": not an MCAP file")
+    assert not (tmp_path / "png").exists()
