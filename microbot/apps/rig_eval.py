@@ -21,9 +21,10 @@ from microbot.task import sim_for
 
 
 def evaluate_on_rig(source, env: RealEAS, n: int = 50, steps: int = 20, distance: float = 4e-3,
-                    log=None) -> dict:
+                    log=None, mcap=None) -> dict:
     """``n`` episodes of ``source`` (a ``microbot.runs.policy.PolicySource``) on ``env``; see the module docstring.
-    ``log(msg)`` is told each episode's result."""
+    ``log(msg)`` is told each episode's result; ``mcap`` (a ``RolloutLogger``) logs every episode (the input of
+    ``microbot sysid``)."""
     if n < 1 or steps < 1:
         raise ValueError(f"evaluate_on_rig: n and steps must be >= 1, got {n}, {steps}")
     staged = make_stage(env, StageConfig(max_steps=steps, target="fixed_distance", target_distance=distance),
@@ -38,6 +39,8 @@ def evaluate_on_rig(source, env: RealEAS, n: int = 50, steps: int = 20, distance
         starts.append(td["mr_pos"][0].clone()), targets.append(td["target_pos"][0].clone())
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             r = staged.rollout(steps, actor, tensordict=td, auto_reset=False, break_when_any_done=True)
+        if mcap is not None:
+            mcap.log(r)
         tracked.append(float(r["next", "distance"][0, -1, 0]))
         if env.truth_position is not None:
             true.append(float(np.linalg.norm(env.truth_position - targets[-1].numpy())))

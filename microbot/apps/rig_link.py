@@ -33,7 +33,7 @@ class RigLink:
         out = self._exchange(line.strip(), timeout)
         if not out.get("ok"):
             raise RuntimeError(f"virtual rig refused {line!r}: {out.get('error')}")
-        if "t" in out and "frames" in out:
+        if isinstance(out.get("frames"), dict) and "t" in out:  # advance, place (virtual clock): the truth
             self.latest = out
         return out
 

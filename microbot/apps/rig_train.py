@@ -1,7 +1,7 @@
 """Training on the rig (the paper's steps 2-4 on the EAS itself): the rig a run trains on, and what ``train`` does
 differently there.
 
-``open_training_rig(spec)`` opens the rig of ``--rig``: ``virtual`` starts a virtual rig for the run (its plant and
+``open_rig_session(spec)`` opens the rig of ``--rig``: ``virtual`` starts a virtual rig for the run (its plant and
 clock from the spec: by default the realistic mismatch on a virtual clock), ``PORT`` with ``--cameras TOP SIDE``
 a real one (always real time), and ``--rig-control HOST:PORT`` attaches to a virtual rig started elsewhere. Every
 rig homes with the paper's PID before each episode; ``--operator stdin`` asks a person once when homing fails
@@ -16,9 +16,12 @@ rig homes with the paper's PID before each episode; ``--operator stdin`` asks a 
 from __future__ import annotations
 
 import contextlib
+import shutil
 import sys
+import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -68,7 +71,7 @@ def ask_operator(why: str) -> None:
 
 
 @contextlib.contextmanager
-def open_training_rig(spec: RigSpec, field_model: str = "paper", config: dict | None = None,
+def open_rig_session(spec: RigSpec, field_model: str = "paper", config: dict | None = None,
                       seed: int = 0) -> Iterator[RigSession]:
     """The rig of ``spec`` opened for training (homing with the paper's PID, the run's field model and start
     region, ``config`` more RealEASConfig fields), closed afterwards (coils 0 A, the virtual rig stopped)."""
@@ -155,11 +158,12 @@ class RigSession:
         return isinstance(error, RigInterrupted)
 
 
-def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, **kwargs):
+def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, evaluate: bool = True, **kwargs):
     """Train ``cfg`` (a rig recipe or a chain with rig stages) on the rig of ``spec``; returns the last stage's run
     folder. A single rig recipe started from a policy is evaluated on the rig first (``rig.eval_before``) and every
     run on it afterwards (``eval.n`` held-out 4-mm episodes each): ``rig_eval.json`` in the run folder holds both,
-    with the tracker's error and the rig time. ``kwargs`` go to ``train`` / ``train_chain``."""
+    with the tracker's error and the rig time (``evaluate=False``: neither). ``kwargs`` go to ``train`` /
+    ``train_chain``."""
     from microbot.apps.chain import train_chain
     from microbot.apps.train import train
     from microbot.recipes import ChainConfig, stage_configs
@@ -171,43 +175,79 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
                         "recipe (recipes/rig/)")
     first = on_rig[0]
     config = {"start_half": tuple(first.rig.start_half), "recovery_timeout_s": first.rig.recovery_timeout_s}
-    with open_training_rig(spec, field_model=first.env.field_model, config=config, seed=first.seed) as session:
+    with open_rig_session(spec, field_model=first.env.field_model, config=config, seed=first.seed) as session:
         log(f"rig: {session.info['rig']} ({session.info['clock']} clock) on {session.info['port']}")
-        before = None
-        if not isinstance(cfg, ChainConfig) and cfg.rig.eval_before and cfg.init_from and not resume:
+        before, kwargs = None, dict(kwargs)
+        if evaluate and not isinstance(cfg, ChainConfig) and cfg.rig.eval_before and cfg.init_from and not resume:
             log(f"rig: evaluating the starting policy {cfg.init_from} on {cfg.eval.n} episodes ...")
-            before = rig_evaluation(cfg.init_from, session, cfg)
+            scratch = Path(tempfile.mkdtemp(prefix="microbot-rig-"))
+            before = rig_evaluation(cfg.init_from, session, cfg, mcap_path=scratch / BEFORE_LOG)
             session.before = before
+            kwargs["on_run_dir"] = _keeping(scratch, kwargs.get("on_run_dir"))
         if isinstance(cfg, ChainConfig):
             last = train_chain(cfg, run=run, resume=resume, rig=session, **kwargs)[-1]
         else:
             last = train(cfg, run=run, resume=resume, rig=session, **kwargs)
-        log(f"rig: evaluating the trained policy on {on_rig[-1].eval.n} episodes ...")
-        after = rig_evaluation(last, session, on_rig[-1])
-        write_rig_eval(last, before, after, session)
-        log(f"rig eval: {_line(before, after)}")
+        if evaluate:
+            log(f"rig: evaluating the trained policy on {on_rig[-1].eval.n} episodes ...")
+            after = rig_evaluation(last, session, on_rig[-1])
+            write_rig_eval(last, before, after, session)
+            log(f"rig eval: {_line(before, after)}")
     return last
 
 
-def rig_evaluation(policy, session: RigSession, cfg) -> dict:
+BEFORE_LOG = "rig_before.mcap"  # the starting policy's rig episodes, in the run's rollouts/ (what sysid fits)
+
+
+def _keeping(scratch: Path, then=None):
+    """An ``on_run_dir`` that moves the before-training log from ``scratch`` into the new run's rollouts/."""
+
+    def moved(run: Path) -> None:
+        (run / "rollouts").mkdir(parents=True, exist_ok=True)
+        for f in scratch.glob("*.mcap"):
+            shutil.move(str(f), run / "rollouts" / f.name)
+        shutil.rmtree(scratch, ignore_errors=True)
+        if then is not None:
+            then(run)
+
+    return moved
+
+
+def rig_evaluation(policy, session: RigSession, cfg, mcap_path=None) -> dict:
     """``policy`` (a run, checkpoint or zoo:NAME) on the session's rig: ``cfg.eval.n`` episodes of
-    ``cfg.eval.steps`` steps to targets ``cfg.eval.distance`` away, and the same targets in the policy's sim."""
+    ``cfg.eval.steps`` steps to targets ``cfg.eval.distance`` away, and the same targets in the policy's sim;
+    ``mcap_path`` logs the episodes there (every step; the rig's own time base on a virtual clock)."""
     from microbot.apps.rig_eval import evaluate_on_rig, same_in_sim
     from microbot.runs import load_policy
 
     source = load_policy(str(policy), "cpu")
-    out = evaluate_on_rig(source, session.env, n=cfg.eval.n, steps=cfg.eval.steps, distance=cfg.eval.distance)
+    with _rig_log(session, cfg, mcap_path) as mcap:
+        out = evaluate_on_rig(source, session.env, n=cfg.eval.n, steps=cfg.eval.steps, distance=cfg.eval.distance,
+                              mcap=mcap)
     out["sim_same_targets_um"] = same_in_sim(source, out.pop("starts"), out.pop("targets"), cfg.eval.steps)
     out["policy"] = str(policy)
     session.env.pause()
     return out
 
 
+@contextlib.contextmanager
+def _rig_log(session: RigSession, cfg, path):
+    """A RolloutLogger of the rig's episodes at ``path`` (None: no log)."""
+    if path is None:
+        yield None
+        return
+    from microbot.logging import RolloutLogger
+
+    env = session.env
+    with RolloutLogger(path, mode="rig", control_period_s=env.cfg.control_period, roi=env.roi,
+                       floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(), i_max=env.cfg.i_max,
+                       wall_clock=session.info["clock"] == "real", overwrite=True, background=True) as log:
+        yield log
+
+
 def write_rig_eval(run, before: dict | None, after: dict, session: RigSession) -> None:
     """``rig_eval.json``: the policy on the rig before (if measured here, or kept from the run's start) and after
     training, and which rig (virtual or real, clock, plant)."""
-    from pathlib import Path
-
     from microbot.jsonio import read_json, write_json
 
     path = Path(run) / "rig_eval.json"

@@ -46,7 +46,7 @@ from microbot.sim.physics import MRParams
 @dataclass
 class Samples:
     """Transitions (N,): start/end positions (m), dt (s), currents (A) held over the step, end axis, end field (T),
-    start axis."""
+    start axis, and the currents of the step before (A; 0 at an episode's first step)."""
 
     p0: torch.Tensor
     p1: torch.Tensor
@@ -55,24 +55,25 @@ class Samples:
     axis: torch.Tensor
     field: torch.Tensor | None = None
     axis0: torch.Tensor | None = None
+    currents_prev: torch.Tensor | None = None
+
+    OPTIONAL = ("field", "axis0", "currents_prev")
 
     def __len__(self) -> int:
         return int(self.p0.shape[0])
 
     def select(self, keep: torch.Tensor) -> Samples:
         return Samples(self.p0[keep], self.p1[keep], self.dt[keep], self.currents[keep], self.axis[keep],
-                       None if self.field is None else self.field[keep],
-                       None if self.axis0 is None else self.axis0[keep])
+                       **{k: None if getattr(self, k) is None else getattr(self, k)[keep] for k in self.OPTIONAL})
 
     @staticmethod
     def cat(parts: list[Samples]) -> Samples:
         if not parts:
             raise ValueError("no transitions to fit")
-        has_field = all(p.field is not None for p in parts)
-        has_axis0 = all(p.axis0 is not None for p in parts)
+        opt = {k: torch.cat([getattr(p, k) for p in parts]) if all(getattr(p, k) is not None for p in parts) else None
+               for k in Samples.OPTIONAL}
         return Samples(*(torch.cat([getattr(p, k) for p in parts]) for k in ("p0", "p1", "dt", "currents", "axis")),
-                       field=torch.cat([p.field for p in parts]) if has_field else None,
-                       axis0=torch.cat([p.axis0 for p in parts]) if has_axis0 else None)
+                       **opt)
 
 
 @dataclass
@@ -104,10 +105,12 @@ def samples_from_rollout(td, control_period: float = 0.05) -> Samples:
     nxt = flat["next"]
     fld = nxt.get("field", None)
     n = flat.shape[0]
+    keys = flat.keys()
     return Samples(flat["mr_pos"].double(), nxt["mr_pos"].double(),
                    torch.full((n,), float(control_period), dtype=torch.float64),
                    nxt["currents"].double(), nxt["mr_axis"].double(), None if fld is None else fld.double(),
-                   flat["mr_axis"].double() if "mr_axis" in flat.keys() else None)  # noqa: SIM118 - TensorDict
+                   flat["mr_axis"].double() if "mr_axis" in keys else None,
+                   flat["currents"].double() if "currents" in keys else None)
 
 
 def samples_from_mcap(paths: list[Path]) -> Samples:
@@ -124,15 +127,15 @@ def samples_from_mcap(paths: list[Path]) -> Samples:
         for a, b in itertools.pairwise(seq):
             if b["step"] != a["step"] + 1 or None in (*a["mr_pos_m"], *b["mr_pos_m"], *b["currents_A"], *b["mr_axis"]):
                 continue
-            f = b.get("field_T")
+            f, before = b.get("field_T"), a.get("currents_A")
             parts.append((a["mr_pos_m"], b["mr_pos_m"], b["time_s"] - a["time_s"], b["currents_A"], b["mr_axis"],
-                          None if f is None or None in f else f, None if None in a["mr_axis"] else a["mr_axis"]))
+                          None if f is None or None in f else f, None if None in a["mr_axis"] else a["mr_axis"],
+                          None if before is None or None in before else before))
     if not parts:
         raise ValueError(f"no consecutive logged steps in {', '.join(map(str, paths))}: nothing to fit")
     t = lambda i: torch.tensor([p[i] for p in parts], dtype=torch.float64)
-    has_field = all(p[5] is not None for p in parts)
-    has_axis0 = all(p[6] is not None for p in parts)
-    return Samples(t(0), t(1), t(2), t(3), t(4), t(5) if has_field else None, t(6) if has_axis0 else None)
+    opt = [t(i) if all(p[i] is not None for p in parts) else None for i in (5, 6, 7)]
+    return Samples(t(0), t(1), t(2), t(3), t(4), *opt)
 
 
 def load_rollout(path: Path) -> TensorDict:
@@ -213,21 +216,10 @@ def fit(samples: Samples, field_model, mr: MRParams | None = None, anchor: str =
         y = s.field.reshape(-1)
         gain = torch.linalg.lstsq(X, y[:, None]).solution[:, 0]
         field_rel = float((y - X @ gain).pow(2).mean().sqrt() / y.pow(2).mean().sqrt())
-    a = s.axis / s.axis.norm(dim=-1, keepdim=True)
-    v = (s.p1 - s.p0) / s.dt[:, None]
-    aa = a[:, :, None] * a[:, None, :]
-    eye = torch.eye(3, dtype=torch.float64)
-    D = mr.drag_perpendicular * (eye - aa) + mr.drag_parallel * aa  # (N, 3, 3)
-    y = (D @ v[:, :, None])[:, :, 0]
-    fhat = torch.einsum("nijc,ni,nc,c->nj", grad, a, s.currents, gain)  # per unit moment, N / (A m^2)
-    z = torch.zeros_like(fhat)
-    z[:, 2] = 1.0
-    X = torch.stack([fhat.reshape(-1), z.reshape(-1)], -1)
-    alpha, beta = torch.linalg.lstsq(X, y.reshape(-1, 1)).solution[:, 0].tolist()
-    res = (y.reshape(-1) - X @ torch.tensor([alpha, beta], dtype=torch.float64)).reshape(-1, 3)
-    res_v = torch.linalg.solve(D, res[:, :, None])[:, :, 0]
-    rms = float(res_v.pow(2).sum(-1).mean().sqrt())
-    speed = float(v.pow(2).sum(-1).mean().sqrt())
+    lags = LATENCY_GRID if s.currents_prev is not None else (0.0,)
+    fits = {lag: _velocity_fit(s, _blend(s, lag), grad, gain, mr) for lag in lags}
+    lag = min(fits, key=lambda k: fits[k][2])  # the loop delay that explains the motion best
+    alpha, beta, rms, speed = fits[lag]
     if not (alpha > 0 and beta < 0):
         raise ValueError(f"fit is unphysical (|m|/s = {alpha:.3g}, (B - W)/s = {beta:.3g}): too little excitation?")
     if anchor == "net_weight":
@@ -240,7 +232,37 @@ def fit(samples: Samples, field_model, mr: MRParams | None = None, anchor: str =
     return SysIdResult(moment=moment, drag_scale=scale, buoyancy=mr.weight - net, net_weight=net,
                        field_gain=gain.tolist(), anchor=anchor, samples=len(s), residual_rms=rms,
                        residual_rel=rms / max(speed, 1e-30), field_residual_rel=field_rel, alpha=alpha, beta=beta,
-                       extra={"anchor_value": value, "speed_rms": speed, "transitions_total": len(samples)})
+                       extra={"anchor_value": value, "speed_rms": speed, "transitions_total": len(samples),
+                              "latency_steps": lag,
+                              "latency_residual_rel": {f"{k:g}": round(v[2] / max(v[3], 1e-30), 5)
+                                                       for k, v in fits.items()}})
+
+
+# the loop delays tried, in control periods: the currents acting over a step are (1 - f) I_t + f I_{t-1}
+LATENCY_GRID = tuple(k / 10 for k in range(11))
+
+
+def _blend(s: Samples, lag: float) -> torch.Tensor:
+    """The currents (N, C) acting over each step when the loop lags by ``lag`` (0..1) control periods."""
+    return s.currents if lag == 0 else (1 - lag) * s.currents + lag * s.currents_prev
+
+
+def _velocity_fit(s: Samples, currents: torch.Tensor, grad: torch.Tensor, gain: torch.Tensor, mr: MRParams):
+    """Least squares of D(a) v = alpha sum_c g_c I_c G_c^T a + beta z: (alpha, beta, residual RMS m/s, RMS speed)."""
+    a = s.axis / s.axis.norm(dim=-1, keepdim=True)
+    v = (s.p1 - s.p0) / s.dt[:, None]
+    aa = a[:, :, None] * a[:, None, :]
+    eye = torch.eye(3, dtype=torch.float64)
+    D = mr.drag_perpendicular * (eye - aa) + mr.drag_parallel * aa  # (N, 3, 3)
+    y = (D @ v[:, :, None])[:, :, 0]
+    fhat = torch.einsum("nijc,ni,nc,c->nj", grad, a, currents, gain)  # per unit moment, N / (A m^2)
+    z = torch.zeros_like(fhat)
+    z[:, 2] = 1.0
+    X = torch.stack([fhat.reshape(-1), z.reshape(-1)], -1)
+    alpha, beta = torch.linalg.lstsq(X, y.reshape(-1, 1)).solution[:, 0].tolist()
+    res = (y.reshape(-1) - X @ torch.tensor([alpha, beta], dtype=torch.float64)).reshape(-1, 3)
+    res_v = torch.linalg.solve(D, res[:, :, None])[:, :, 0]
+    return alpha, beta, float(res_v.pow(2).sum(-1).mean().sqrt()), float(v.pow(2).sum(-1).mean().sqrt())
 
 
 def to_recipe_yaml(r: SysIdResult, mr: MRParams | None = None, spread: float = 0.0) -> str:
@@ -267,4 +289,9 @@ def to_recipe_yaml(r: SysIdResult, mr: MRParams | None = None, spread: float = 0
         f"  field_gain: [{1 - spread:.6g}, {1 + spread:.6g}]",
         f"  field_gain_nominal: [{', '.join(f'{x:.6g}' for x in g)}]",
     ]
+    lag = r.extra.get("latency_steps", 0.0)
+    if lag > 0:  # the sim's latency is whole control steps: train on both neighbours of the fitted delay
+        lo, hi = math.floor(lag), math.ceil(lag)
+        lines += [f"  latency: [{lo}, {hi}]  # the loop lags {lag:g} control periods (commands, coils, cameras)",
+                  "env:", f"  max_latency: {hi}"]
     return "\n".join(lines) + "\n"

@@ -262,7 +262,7 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
                          "state": state, "config": config.to_container(cfg)}, run / "checkpoints" / name)
 
     tb = _tensorboard(cfg, run) if main else None
-    mcap = _mcap_logger(cfg, run, env, resume="resume" in start, live=live, rig=rig is not None) if main else None
+    mcap = _mcap_logger(cfg, run, env, resume="resume" in start, live=live, rig=rig) if main else None
     stopped = 0
     closers = [mcap.close if mcap is not None else None, tb.close if tb is not None else None,
                (lambda: _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
@@ -433,15 +433,19 @@ def _tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
     return Scalars(run / "tb", required=cfg.log.required)
 
 
-def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None, rig: bool = False):
+def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None, rig=None):
     """The training log; a resumed run continues in the next free segment and keeps every earlier one; ``live``
-    serves it live too. On the rig every step is logged (mode ``rig``: the host clock's times)."""
+    serves it live too. On the rig every step is logged (mode ``rig``; stamped with the host clock on a real rig,
+    with the rig's own time on a virtual clock) by a writer process, which closes the file whole even when the
+    trainer is killed."""
     if not cfg.log.mcap:
         return None
     base = env.base_env
     try:
-        return RolloutLogger(run / "rollouts" / "train.mcap", mode="rig" if rig else "train",
-                             worlds=None if rig else cfg.log.mcap_worlds,
+        return RolloutLogger(run / "rollouts" / "train.mcap", mode="rig" if rig is not None else "train",
+                             worlds=None if rig is not None else cfg.log.mcap_worlds,
+                             wall_clock=rig is not None and rig.info["clock"] == "real",
+                             background=rig is not None,  # its own writer process: a killed trainer's log is closed
                              control_period_s=cfg.env.control_period, roi=base.roi, floor_z=base.floor_z,
                              coil_poses=base.field_model.coil_poses(), i_max=cfg.env.i_max,
                              required=cfg.log.required, overwrite=not resume, resume=resume, live=live)

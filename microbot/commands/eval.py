@@ -19,6 +19,8 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
+    if args.rig is not None:
+        return _run_on_rig(args)
     live = from_cli(args.live) if distributed.is_main() else None
     ck = distributed.on_main(load_checkpoint, args.run)
     cfg = checkpoint_config(ck, args.run)
@@ -33,4 +35,31 @@ def _run(args) -> int:
     brief = {k: v for k, v in result.items() if k not in ("heatmap", "time_to_target")}
     if distributed.is_main():
         print(json.dumps(strict(brief), indent=1))
+    return 0
+
+
+RIG_OUTPUTS = ("rig_eval.json", "rollouts/rig_eval.mcap")
+
+
+def _run_on_rig(args) -> int:
+    """The policy on a rig (``--rig``): ``eval.n`` episodes (default ``RIG_EVAL_N``) into a new ``rig-eval-*`` folder:
+    rig_eval.json (true and tracked final errors, the tracker's error, rig time, the same targets in the sim) and
+    the episodes' MCAP (what ``microbot sysid`` fits)."""
+    from microbot.apps.rig_train import RigSpec, open_rig_session, rig_evaluation
+    from microbot.commands.options.eval import RIG_EVAL_N
+    from microbot.commands.options.rig_flags import rig_spec_kwargs
+    from microbot.jsonio import write_json
+
+    ck = load_checkpoint(args.run)
+    n = [] if any(o.startswith("eval.n=") for o in args.overrides) else [f"eval.n={RIG_EVAL_N}"]
+    cfg = config.load(TrainConfig, migrate_config(ck["config"]), [*n, *args.overrides], where=str(args.run))
+    out = output_dir("rig-eval", source_label(args.run), Path(args.out) if args.out else None, writes=RIG_OUTPUTS,
+                     overwrite=args.overwrite)
+    print(f"out: {out}", flush=True)
+    spec = RigSpec(**rig_spec_kwargs(args))
+    with open_rig_session(spec, field_model=cfg.env.field_model, seed=cfg.eval.seed) as session:
+        result = rig_evaluation(args.run, session, cfg, mcap_path=out / "rollouts" / "rig_eval.mcap")
+    write_json(out / "rig_eval.json", {"rig": session.info, **result})
+    print(json.dumps(strict({k: result[k] for k in ("final_true_um", "final_tracked_um", "sim_same_targets_um",
+                                                    "rig_periods", "homing_periods")}), indent=1))
     return 0

@@ -34,7 +34,8 @@ def _run(args) -> int:
     if spec is not None:  # on the rig: evaluated there before and after (microbot.apps.rig_train)
         from microbot.apps.rig_train import RigSpec, train_on_rig
 
-        last, evaluate_after = train_on_rig(cfg, RigSpec(**spec), **kwargs), True
+        last = train_on_rig(cfg, RigSpec(**spec), evaluate=not args.no_eval, **kwargs)
+        evaluate_after = True
     elif isinstance(cfg, ChainConfig):
         last, evaluate_after = train_chain(cfg, **kwargs)[-1], True
     else:

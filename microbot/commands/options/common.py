@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from microbot import folders, preflight
 from microbot.errors import UserError
@@ -50,3 +51,38 @@ def check_live(args: argparse.Namespace) -> None:
             parse_address(args.live)
         except ValueError as e:
             raise UserError(f"--live: {e}") from None
+
+
+def add_with(parser: argparse.ArgumentParser) -> None:
+    """``--with FILE``: a recipe fragment (e.g. ``microbot sysid``'s ``sysid.yaml``) applied as overrides."""
+    parser.add_argument("--with", dest="fragments", metavar="FILE", action="append", default=[],
+                        help="a YAML recipe fragment (sections of recipe keys, e.g. sysid.yaml's randomize:) applied "
+                             "on top of the recipe, before the command line's overrides; repeatable")
+
+
+def fragment_overrides(path: str) -> list[str]:
+    """The dotted ``key=value`` overrides of a YAML fragment's nested keys (lists in flow style), in file order."""
+    import json
+
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"--with {path}: no such file")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise UserError(f"--with {path}: not YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict) or not data:
+        raise UserError(f"--with {path}: expected a mapping of recipe sections (e.g. randomize:)")
+    out: list[str] = []
+
+    def walk(prefix: str, node) -> None:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(f"{prefix}{k}.", v)
+        else:
+            out.append(f"{prefix[:-1]}={json.dumps(node) if isinstance(node, (list, bool)) or node is None else node}")
+
+    walk("", data)
+    return out

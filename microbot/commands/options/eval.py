@@ -12,6 +12,9 @@ from microbot.commands.options.common import (
     check_live,
     check_out_and_device,
 )
+from microbot.commands.options.rig_flags import add_rig_arguments, check_rig_arguments
+
+RIG_EVAL_N = 50  # episodes on a rig unless eval.n is given: ~1 500 control periods, homing included
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,11 +24,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device(parser, None)
     add_no_figures(parser, "heatmap_xy.png, time_to_target.png and distance_over_training.png")
     add_live(parser)
+    add_rig_arguments(parser, "evaluating on the rig (held-out 4-mm episodes, homing before each; default "
+                              f"eval.n={RIG_EVAL_N}): rig_eval.json and rollouts/rig_eval.mcap")
 
 
 def check(args: argparse.Namespace) -> None:
     """The run is there, the overrides name keys of a run's config, ``--out`` may take the results."""
     check_live(args)
+    check_rig_arguments(args)
     preflight.check_source(args.run)
     preflight.check_run_overrides(args.run, args.overrides)
     check_out_and_device(args)

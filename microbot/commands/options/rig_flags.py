@@ -42,9 +42,9 @@ def plant_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
-def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
-    """``microbot train --rig ...``: train a rig recipe on a rig instead of the simulation."""
-    g = parser.add_argument_group("training on the rig (recipes/rig/...)")
+def add_rig_arguments(parser: argparse.ArgumentParser, what: str = "training on the rig (recipes/rig/...)") -> None:
+    """``--rig ...``: train a rig recipe (or evaluate a policy) on a rig instead of the simulation."""
+    g = parser.add_argument_group(what)
     g.add_argument("--rig", metavar="virtual|PORT", help="virtual: start a virtual rig for the run; PORT: the coil "
                                                          "driver's serial port of a real rig (with --cameras)")
     g.add_argument("--cameras", nargs=2, metavar=("TOP", "SIDE"), help="a real rig's camera URIs")

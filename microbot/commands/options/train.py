@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 
 from microbot import folders, preflight
-from microbot.commands.options.common import add_live, check_live
+from microbot.commands.options.common import add_live, add_with, check_live, fragment_overrides
 from microbot.commands.options.rig_flags import add_rig_arguments, check_rig_arguments
 from microbot.errors import RunDirError
 
@@ -19,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-eval", action="store_true", help="skip the evaluation after training")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_live(parser)
+    add_with(parser)
     add_rig_arguments(parser)
 
 
@@ -26,6 +27,7 @@ def check(args: argparse.Namespace) -> None:
     """The recipe and the overrides' keys, and the run folder (values are checked by the config classes)."""
     check_live(args)
     check_rig_arguments(args)
+    args.overrides = [o for f in args.fragments for o in fragment_overrides(f)] + list(args.overrides)
     chain = preflight.check_train_recipe(args.recipe, args.overrides)
     target = Path(args.resume or args.run_dir) if (args.resume or args.run_dir) else None
     if not chain:

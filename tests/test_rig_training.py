@@ -1,0 +1,200 @@
+"""Training on the (virtual) rig, as safety code: a run on a lock-step virtual rig started apart from the trainer
+(``rig virtual --clock virtual --control``), stopped by SIGTERM and then SIGKILL mid-episode and resumed each time.
+
+Checked after each stop: the coil driver's output falls to 0 A at once (SIGTERM: the host commands it; SIGKILL: the
+firmware's watchdog, the host being dead), the checkpoint loads, frames are counted once over all three parts, and
+every part's MCAP log reads back (the killed part's closed by its writer process). Also: a lost MR that homing cannot
+find stops the run with one line (exit 75) and a checkpoint; the virtual clock is deterministic; the plant's coil
+lag is the first-order lag with dead time it says."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from microbot.apps.rig_link import VirtualRigProcess
+from microbot.apps.rig_plant import IDEAL, CoilLag, PlantConfig, load_plant
+from microbot.commands import main as cli_main
+from microbot.logging.replay import summarize
+from microbot.runs import load_checkpoint, load_policy
+
+FLOOR_Z = -0.0048
+TINY = ["stage.max_steps=5", "ppo.rollout_steps=10", "ppo.minibatch_size=10", "ppo.epochs=1", "ppo.total_frames=60",
+        "ppo.critic_warmup_frames=20", "rig.warmup_worlds=2", "rig.eval_before=false", "eval.n=1", "eval.steps=5",
+        "log.tensorboard=false", "seed=0"]
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    r = VirtualRigProcess(["--clock", "virtual", "--control", "127.0.0.1:0"])
+    try:
+        r.calibration = tmp_path_factory.mktemp("rig") / "cal.json"  # fitted once, as on a real rig
+        assert cli_main(["rig", "calibrate", "--cameras", *r.cameras, "--out", str(r.calibration)]) == 0
+        yield r
+    finally:
+        r.close()
+
+
+def _trainer(rig, run: Path, *extra: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "microbot", "train", "rig/rig_stage4_fixed_distance", *TINY,
+                             "--rig", rig.port, "--cameras", *rig.cameras, "--rig-control", rig.control,
+                             "--calibration", str(rig.calibration), "--quiet", "--no-eval", *extra], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _batches(run: Path) -> int:
+    try:
+        return load_checkpoint(run / "checkpoints" / "latest.pt")["state"]["batches"]
+    except Exception:  # not written yet (or being replaced)
+        return 0
+
+
+def _stop_mid_episode(rig, p: subprocess.Popen, run: Path, sig: int, after_batches: int) -> float:
+    """Wait for ``after_batches`` checkpointed batches, then for the coils to be driven, then send ``sig``;
+    returns the time of the signal."""
+    deadline = time.monotonic() + 400
+    while _batches(run) < after_batches:
+        assert p.poll() is None and time.monotonic() < deadline, p.communicate()[1][-3000:]
+        time.sleep(0.1)
+    while not np.abs(rig.state()["driver_currents"]).max() > 0.05:  # mid-episode (or homing): coils on
+        assert p.poll() is None and time.monotonic() < deadline, p.communicate()[1][-3000:]
+    t = time.monotonic()
+    p.send_signal(sig)
+    return t
+
+
+def _zero_within(rig, t0: float, limit_s: float) -> float:
+    """Seconds after ``t0`` when every coil of the driver read 0 A; then it must stay there for 0.5 s."""
+    while True:
+        cur = np.abs(rig.state()["driver_currents"]).max()
+        now = time.monotonic()
+        if cur < 1e-3:
+            break
+        assert now - t0 < limit_s, f"coils still at {cur:.2f} A {now - t0:.2f} s after the stop"
+    at = now - t0
+    end = now + 0.5
+    while time.monotonic() < end:
+        assert np.abs(rig.state()["driver_currents"]).max() < 1e-3
+    return at
+
+
+def test_a_rig_run_stopped_twice_mid_episode_resumes_with_every_frame_counted_once(rig, tmp_path):
+    run = tmp_path / "r"
+    p = _trainer(rig, run, "--run-dir", str(run))
+    t = _stop_mid_episode(rig, p, run, signal.SIGTERM, after_batches=1)
+    assert _zero_within(rig, t, 2.0) < 2.0  # the host switches them off itself
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 128 + signal.SIGTERM, err[-3000:]
+    assert "stopped by SIGTERM" in err and f"--resume {run}" in err and "Traceback" not in err
+    first = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["interrupted"] and summary["frames"] == first["frames"] > 0 and summary["rig"]["periods"] > 0
+
+    p = _trainer(rig, run, "--resume", str(run))
+    t = _stop_mid_episode(rig, p, run, signal.SIGKILL, after_batches=first["batches"] + 1)
+    p.wait(timeout=30)
+    assert _zero_within(rig, t, 0.5) < 0.5  # the host is dead: the firmware's 50 ms watchdog ramps them down
+    second = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
+    assert second["frames"] > first["frames"] and second["rig"]["periods"] > first["rig"]["periods"]
+
+    p = _trainer(rig, run, "--resume", str(run))
+    _, err = p.communicate(timeout=400)
+    assert p.returncode == 0, err[-3000:]
+    s = json.loads((run / "summary.json").read_text())
+    frames = [h["frames"] for h in s["history"]]
+    assert s["frames"] == 60 and frames == list(range(10, 61, 10)), frames  # the killed partial batch is not in
+    assert not s["interrupted"] and s["resumes"]
+    assert load_policy(run).observation.layout() == load_policy("zoo:chain_fast-s0").observation.layout()
+    segments = sorted((run / "rollouts").glob("train*.mcap"))
+    assert [q.name for q in segments] == ["train-seg001.mcap", "train-seg002.mcap", "train.mcap"]
+    for q in segments:  # every part reads back whole, the killed one closed by its writer process
+        part = summarize([q])
+        assert part.complete and part.messages > 0 and part.ended(), q.name
+
+
+def test_a_lost_mr_that_homing_cannot_find_stops_the_run_with_a_checkpoint(rig, tmp_path):
+    run = tmp_path / "r"
+    rig.command(f"place 0 0 {FLOOR_Z} 1 0 0")
+    p = _trainer(rig, run, "--run-dir", str(run), "ppo.total_frames=1000")
+    try:
+        deadline = time.monotonic() + 400
+        while _batches(run) < 1:
+            assert p.poll() is None and time.monotonic() < deadline, p.communicate()[1][-3000:]
+            time.sleep(0.1)
+        rig.command("mr hide")  # an occlusion that does not clear: the episode halts, homing finds nothing
+        _, err = p.communicate(timeout=300)
+    finally:
+        p.kill()
+        rig.command("mr show")
+    lines = [x for x in err.strip().splitlines() if x.startswith("microbot train:")]
+    assert p.returncode == 75, err[-3000:]
+    assert len(lines) == 1 and "rig stopped" in lines[0] and "MR" in lines[0] and "--resume" in lines[0]
+    assert "Traceback" not in err
+    assert np.abs(rig.state()["driver_currents"]).max() < 1e-3
+    assert load_checkpoint(run / "checkpoints" / "latest.pt")["state"]["batches"] >= 1
+
+
+def test_the_virtual_clock_is_deterministic_and_lags_the_coils_as_configured(tmp_path):
+    plant = load_plant("ideal", coil_tau_s=0.02, command_delay_s=0.01)
+    runs = []
+    for _ in range(2):
+        with VirtualRigProcess(["--clock", "virtual", "--plant", "ideal", "--coil-tau-s", "0.02",
+                                "--command-delay-s", "0.01"]) as r:
+            from microbot.hw.driver import CoilDriver
+
+            with CoilDriver(r.port, max_current=8.0) as drv:
+                r.command(f"place 0 0 {FLOOR_Z} 1 0 0")
+                amps = np.array([2.0, -1.0, 0.5, 0.0, 1.5, -2.0, 0.0, 1.0])
+                drv.set_currents(amps)
+                time.sleep(0.01)  # the emulator's 1 ms ticks (tau 0.1 ms on a virtual clock): settled
+                got = [np.array(r.advance(0.01)["position"]) for _ in range(10)]
+                plant_now = np.array(r.state()["currents"])
+            runs.append(np.stack(got))
+    assert np.array_equal(runs[0], runs[1])  # the same commands give the same world, whatever the load
+    lag = CoilLag(plant, 0.01)
+    for _ in range(10):
+        lag.step(amps)
+    expected = amps * (1 - math.exp(-0.09 / 0.02))  # 1 step of dead time, then 9 steps of the lag
+    assert np.allclose(plant_now, expected, atol=2e-3), (plant_now, expected)  # the protocol's mA steps
+    assert np.allclose(lag.current, expected, rtol=1e-9)
+
+
+def test_plant_settings_are_checked_and_the_ideal_plant_is_the_training_sim(tmp_path):
+    assert IDEAL.moment_scale == IDEAL.drag_scale == 1 and not IDEAL.gains().std()
+    g = PlantConfig(seed=3).gains()
+    assert g.shape == (8,) and 0 < g.std() < 0.2 and np.array_equal(g, PlantConfig(seed=3).gains())
+    with pytest.raises(ValueError, match="moment_scale"):
+        PlantConfig(moment_scale=0)
+    with pytest.raises(ValueError, match="coil_gains"):
+        PlantConfig(coil_gains=(1.0, 2.0))
+    bad = tmp_path / "p.yaml"
+    bad.write_text("moment_scael: 0.9\n")
+    with pytest.raises(ValueError, match="unknown key.*moment_scael"):
+        load_plant(bad)
+    good = tmp_path / "q.yaml"
+    good.write_text("moment_scale: 0.9\ncoil_gains: [1, 1, 1, 1, 1, 1, 1, 1.1]\n")
+    p = load_plant(good, drag_scale=1.5)
+    assert p.moment_scale == 0.9 and p.drag_scale == 1.5 and p.gains()[-1] == pytest.approx(1.1)
+
+
+def test_the_plants_coil_geometry_moves_the_field_by_what_its_tolerance_allows():
+    from microbot.apps.rig_plant import plant_field_model
+    from microbot.magnetics import load_field_model
+
+    pts = torch.tensor([[0.0, 0.0, 0.0], [0.005, -0.004, -0.002]])
+    nominal = load_field_model("paper").field(pts)
+    same = plant_field_model(IDEAL).field(pts)
+    moved = plant_field_model(load_plant("realistic")).field(pts)
+    assert torch.equal(same, nominal)
+    rel = ((moved - nominal).norm(dim=1) / nominal.norm(dim=1)).max()
+    assert 1e-3 < float(rel) < 0.1  # 0.5 mm / 0.5 deg on coils ~90 mm away: percent, not tens of percent
