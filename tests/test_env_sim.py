@@ -108,6 +108,23 @@ def test_latency_delays_actions():
         env.set_params(mass=1.0)
 
 
+def test_a_fractional_action_delay_blends_the_command_before_into_each_period():
+    env = SimEAS(3, config=SimEASConfig(field_model="paper_centre", max_latency=1), seed=0)
+    env.set_params(action_delay=torch.tensor([0.0, 0.25, 1.0]), latency=torch.tensor([0, 1, 0]))
+    td = env.reset()
+    seen = []
+    for k in range(3):
+        td["action"] = torch.full((3, 8), 0.1 * (k + 1))
+        td = env.step(td)["next"]
+        seen.append(td["currents"][:, 0] / CFG.i_max)
+    seen = torch.stack(seen)
+    assert torch.allclose(seen[:, 0], torch.tensor([0.1, 0.2, 0.3]))
+    assert torch.allclose(seen[:, 1], torch.tensor([0.0, 0.075, 0.175]))  # 1 step + 1/4: 0.75 a_{t-1} + 0.25 a_{t-2}
+    assert torch.allclose(seen[:, 2], torch.tensor([0.0, 0.1, 0.2]))  # a whole period: the latency of one step
+    with pytest.raises(ValueError, match="action_delay"):
+        env.set_params(action_delay=1.5)
+
+
 def test_observation_noise_and_quantum():
     env = SimEAS(64, config=SimEASConfig(field_model="paper_centre", obs_noise_std=50e-6), seed=0)
     td = env.reset()

@@ -145,6 +145,7 @@ def test_the_loop_delay_is_found_from_the_commanded_currents(latency):
     _check(r, 1.12, 1.3, 1.0)
     text = to_recipe_yaml(r)
     assert ("latency: [1, 1]" in text and "max_latency: 1" in text) == (latency == 1), text
+    assert ("action_delay" in text) == (latency == 1)
     frag = yaml.safe_load(text)
     cfg = load_recipe("quickstart", [f"{k}={json.dumps(v)}" for k, v in
                                      {**{f"randomize.{a}": b for a, b in frag["randomize"].items()},

@@ -35,6 +35,9 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
+import yaml
+
+from microbot.magnetics import CoilSystem, load_field_model
 
 NUM_COILS = 8
 
@@ -110,8 +113,6 @@ def load_plant(spec: str | Path | None = None, **overrides) -> PlantConfig:
 
 
 def _read_yaml(path: Path) -> dict:
-    import yaml
-
     if not path.is_file():
         raise ValueError(f"--plant {path}: no such file (or use one of: {', '.join(NAMED)})")
     data = yaml.safe_load(path.read_text()) or {}
@@ -129,8 +130,6 @@ def _read_yaml(path: Path) -> dict:
 def plant_field_model(plant: PlantConfig):
     """The plant's field model: ``plant.field_model``, with each coil moved by ~N(0, coil_shift_m) per axis and
     tilted by ~N(0, coil_tilt_deg) (coil-geometry models; other models are used as they are)."""
-    from microbot.magnetics import CoilSystem, load_field_model
-
     model = load_field_model(plant.field_model)
     if not isinstance(model, CoilSystem) or (plant.coil_shift_m == 0 and plant.coil_tilt_deg == 0):
         return model

@@ -1,161 +1,24 @@
-"""Training on the rig (the paper's steps 2-4 on the EAS itself): the rig a run trains on, and what ``train`` does
-differently there.
-
-``open_rig_session(spec)`` opens the rig of ``--rig``: ``virtual`` starts a virtual rig for the run (its plant and
-clock from the spec: by default the realistic mismatch on a virtual clock), ``PORT`` with ``--cameras TOP SIDE``
-a real one (always real time), and ``--rig-control HOST:PORT`` attaches to a virtual rig started elsewhere. Every
-rig homes with the paper's PID before each episode; ``--operator stdin`` asks a person once when homing fails
-(``none``: a safe stop). ``RigSession`` is what ``microbot.apps.train`` needs of it:
-
-- the env its curriculum stage wraps (one world, ``RealEAS``, the same transforms as in the sim);
-- between batches the coils are off while the learner updates (``pause``): learning never runs inside the 50 ms
-  loop, and the rig idles (MR at rest) instead of holding a stale set-point;
-- a signal asks the loop to stop at once (currents 0 A, then the run's checkpoint of the last complete batch);
-- the rig's own time, counted in control periods (homing included), per batch and in total.
-"""
+"""Training on the rig end to end (``microbot train RECIPE --rig ...``): the starting policy evaluated on the rig,
+the training (``microbot.apps.train`` with a ``microbot.apps.rig_session.RigSession``), the trained policy evaluated
+there too; ``rig_eval.json`` in the run folder holds both, with the tracker's error and the rig time."""
 from __future__ import annotations
 
 import contextlib
 import shutil
-import sys
 import tempfile
-from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from microbot.envs import RealEAS, RealEASConfig, RecoveryFailed, RigInterrupted, RigSafeStop
+from microbot.apps.chain import train_chain
+from microbot.apps.rig_eval import evaluate_on_rig, same_in_sim
+from microbot.apps.rig_session import RigSession, RigSpec, open_rig_session
+from microbot.apps.train import train
 from microbot.errors import UserError
+from microbot.jsonio import read_json, write_json
+from microbot.logging import RolloutLogger
+from microbot.recipes import ChainConfig, stage_configs
+from microbot.runs import load_policy
 
-# what ends a rig training run early, always with the coils at 0 A: a lost camera or driver, a failed homing, a signal
-RIG_FAULTS = (RigSafeStop, RecoveryFailed)
-# the rig's time a run counts (a history row's rig_<name>): control periods, those spent homing, episodes, seconds
-RIG_COUNTERS = ("periods", "homing_periods", "episodes", "rig_s")
-
-
-class RigStopped(UserError):
-    """Training on the rig stopped on a fault (coils at 0 A, the last complete batch's checkpoint kept); exit status 75
-    (EX_TEMPFAIL: fix the rig, then ``--resume``)."""
-
-    exit_status = 75
-
-
-@dataclass
-class RigSpec:
-    """Which rig to train on (the command line's ``--rig`` and friends). ``target``: ``virtual`` or a serial port;
-    ``cameras``: [top, side] URIs (a real rig); ``calibration``: a file or ``auto``; ``control``: HOST:PORT of a
-    virtual rig started elsewhere (with ``target`` its port and ``cameras`` its streams); ``virtual_args``: the flags
-    a started virtual rig gets (plant, clock); ``operator``: ``stdin`` or ``none``."""
-
-    target: str
-    cameras: list[str] = field(default_factory=list)
-    calibration: str = "auto"
-    control: str | None = None
-    virtual_args: list[str] = field(default_factory=list)
-    operator: str = "none"
-
-    def __post_init__(self) -> None:
-        if self.operator not in ("stdin", "none"):
-            raise UserError(f"--operator {self.operator!r}: choose stdin or none")
-        if self.target != "virtual" and len(self.cameras) != 2:
-            raise UserError(f"--rig {self.target}: a real rig needs --cameras TOP SIDE")
-
-
-def ask_operator(why: str) -> None:
-    """``--operator stdin``: tell the person at the rig what failed and wait for Enter (EOF: give up)."""
-    print(f"\nrig: homing failed ({why}). Place the MR in the start region, then press Enter "
-          "(Ctrl-D to stop)", file=sys.stderr, flush=True)
-    if not sys.stdin.readline():
-        raise RecoveryFailed(f"{why}; the operator gave up (end of input)")
-
-
-@contextlib.contextmanager
-def open_rig_session(spec: RigSpec, field_model: str = "paper", config: dict | None = None,
-                      seed: int = 0) -> Iterator[RigSession]:
-    """The rig of ``spec`` opened for training (homing with the paper's PID, the run's field model and start
-    region, ``config`` more RealEASConfig fields), closed afterwards (coils 0 A, the virtual rig stopped)."""
-    from microbot.apps.rig_link import RigControl, VirtualRigProcess
-    from microbot.task import open_rig
-
-    rig, link = None, None
-    try:
-        if spec.target == "virtual" and spec.control is None:
-            rig = link = VirtualRigProcess(spec.virtual_args)
-            port, cameras, label = rig.port, rig.cameras, "virtual"
-        else:
-            link = RigControl(spec.control) if spec.control is not None else None
-            port, cameras, label = spec.target, spec.cameras, ("virtual" if link is not None else "real")
-        clock = link.clock() if link is not None else None
-        rcfg = RealEASConfig(field_model=field_model, **(config or {}))
-        env = open_rig(port, cameras, spec.calibration, config=rcfg, seed=seed, clock=clock,
-                       operator=ask_operator if spec.operator == "stdin" else None)
-    except RIG_FAULTS + (OSError, RuntimeError, TimeoutError, ValueError) as e:
-        if rig is not None:
-            rig.close()
-        raise UserError(f"--rig {spec.target}: cannot open the rig ({e})") from None
-    info = {"rig": label, "clock": "virtual" if clock is not None else "real", "port": port,
-            "plant": getattr(rig, "plant", None)}
-    env.keep_open = True  # the collectors of the run's stages close their env: the rig stays open for the next
-    try:
-        yield RigSession(env, info, link)
-    finally:
-        env.keep_open = False
-        env.close()
-        if rig is not None:
-            rig.close()
-        elif link is not None:
-            link.close()
-
-
-class RigSession:
-    """An open rig for ``train``: its env, the pause between batches, the stop on a signal, its time."""
-
-    def __init__(self, env: RealEAS, info: dict, link=None):
-        self.env, self.info, self.link = env, info, link
-        self.before: dict | None = None  # the starting policy's rig evaluation, kept in the run's state
-        self.mark()
-
-    def mark(self) -> None:
-        """Count the rig's time from now on (``after_batch`` adds what passed since)."""
-        self._seen_periods, self._seen_homing = self.env.periods, self.env.homing_periods
-
-    def stage_env(self, cfg):
-        """The rig wrapped in ``cfg``'s curriculum stage and observation (as ``build_env`` does for the sim)."""
-        from microbot.curriculum import make_stage
-
-        self.env.cfg.start_half = tuple(cfg.rig.start_half)
-        self.env.cfg.recovery_timeout_s = cfg.rig.recovery_timeout_s
-        return make_stage(self.env, cfg.stage, cfg.env.obs)
-
-    def after_batch(self, counters: dict, batch) -> None:
-        """Coils off for the learner; the batch's rig periods (homing included) and episodes added to ``counters``."""
-        self.env.pause()
-        periods, homing = self.env.periods - self._seen_periods, self.env.homing_periods - self._seen_homing
-        self._seen_periods, self._seen_homing = self.env.periods, self.env.homing_periods
-        period_s = self.env.cfg.control_period
-        counters["periods"] = counters.get("periods", 0) + periods
-        counters["homing_periods"] = counters.get("homing_periods", 0) + homing
-        counters["episodes"] = counters.get("episodes", 0) + int(batch["next", "done"].sum())
-        counters["rig_s"] = round(counters["periods"] * period_s, 2)
-
-    def request_stop(self, signum: int) -> None:
-        import signal
-
-        self.env.request_stop(f"stopped by {signal.Signals(signum).name}")
-
-    @staticmethod
-    def postfix(counters: dict, recent_um: list[float]) -> dict:
-        """What the progress bar shows: rig time (min:s), episodes, the homing share and the running error."""
-        s = counters.get("rig_s", 0.0)
-        share = counters.get("homing_periods", 0) / max(counters.get("periods", 0), 1)
-        err = float(np.mean(recent_um[-5:])) if recent_um else float("nan")
-        return {"rig": f"{int(s // 60)}:{int(s % 60):02d}", "ep": counters.get("episodes", 0),
-                "homing": f"{share:.0%}", "err_um": f"{err:.0f}"}
-
-    @staticmethod
-    def is_interrupt(error: BaseException) -> bool:
-        return isinstance(error, RigInterrupted)
+BEFORE_LOG = "rig_before.mcap"  # the starting policy's rig episodes, in the run's rollouts/ (what sysid fits)
 
 
 def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, evaluate: bool = True, **kwargs):
@@ -164,10 +27,6 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
     run on it afterwards (``eval.n`` held-out 4-mm episodes each): ``rig_eval.json`` in the run folder holds both,
     with the tracker's error and the rig time (``evaluate=False``: neither). ``kwargs`` go to ``train`` /
     ``train_chain``."""
-    from microbot.apps.chain import train_chain
-    from microbot.apps.train import train
-    from microbot.recipes import ChainConfig, stage_configs
-
     stages = stage_configs(cfg) if isinstance(cfg, ChainConfig) else [cfg]
     on_rig = [c for c in stages if c.rig.enabled]
     if not on_rig:
@@ -196,9 +55,6 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
     return last
 
 
-BEFORE_LOG = "rig_before.mcap"  # the starting policy's rig episodes, in the run's rollouts/ (what sysid fits)
-
-
 def _keeping(scratch: Path, then=None):
     """An ``on_run_dir`` that moves the before-training log from ``scratch`` into the new run's rollouts/."""
 
@@ -217,9 +73,6 @@ def rig_evaluation(policy, session: RigSession, cfg, mcap_path=None) -> dict:
     """``policy`` (a run, checkpoint or zoo:NAME) on the session's rig: ``cfg.eval.n`` episodes of
     ``cfg.eval.steps`` steps to targets ``cfg.eval.distance`` away, and the same targets in the policy's sim;
     ``mcap_path`` logs the episodes there (every step; the rig's own time base on a virtual clock)."""
-    from microbot.apps.rig_eval import evaluate_on_rig, same_in_sim
-    from microbot.runs import load_policy
-
     source = load_policy(str(policy), "cpu")
     with _rig_log(session, cfg, mcap_path) as mcap:
         out = evaluate_on_rig(source, session.env, n=cfg.eval.n, steps=cfg.eval.steps, distance=cfg.eval.distance,
@@ -236,8 +89,6 @@ def _rig_log(session: RigSession, cfg, path):
     if path is None:
         yield None
         return
-    from microbot.logging import RolloutLogger
-
     env = session.env
     with RolloutLogger(path, mode="rig", control_period_s=env.cfg.control_period, roi=env.roi,
                        floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(), i_max=env.cfg.i_max,
@@ -248,8 +99,6 @@ def _rig_log(session: RigSession, cfg, path):
 def write_rig_eval(run, before: dict | None, after: dict, session: RigSession) -> None:
     """``rig_eval.json``: the policy on the rig before (if measured here, or kept from the run's start) and after
     training, and which rig (virtual or real, clock, plant)."""
-    from microbot.jsonio import read_json, write_json
-
     path = Path(run) / "rig_eval.json"
     old = read_json(path)
     before = before or (old or {}).get("before") or _kept_before(Path(run))
@@ -257,8 +106,6 @@ def write_rig_eval(run, before: dict | None, after: dict, session: RigSession) -
 
 
 def _kept_before(run) -> dict | None:
-    from microbot.jsonio import read_json
-
     summary = read_json(run / "summary.json") or {}
     return (summary.get("rig") or {}).get("before")
 

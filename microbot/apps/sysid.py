@@ -290,8 +290,10 @@ def to_recipe_yaml(r: SysIdResult, mr: MRParams | None = None, spread: float = 0
         f"  field_gain_nominal: [{', '.join(f'{x:.6g}' for x in g)}]",
     ]
     lag = r.extra.get("latency_steps", 0.0)
-    if lag > 0:  # the sim's latency is whole control steps: train on both neighbours of the fitted delay
-        lo, hi = math.floor(lag), math.ceil(lag)
-        lines += [f"  latency: [{lo}, {hi}]  # the loop lags {lag:g} control periods (commands, coils, cameras)",
-                  "env:", f"  max_latency: {hi}"]
+    if lag > 0:  # the loop's delay: the sim's action_delay (a fraction of a period), then whole steps of latency
+        whole, part = (1, 0.0) if lag >= 1 else (0, lag)
+        lines.append(f"  action_delay: [{part:.3g}, {part:.3g}]  # the loop lags {lag:g} control periods (commands, "
+                     "coils, cameras)")
+        if whole:
+            lines += ["  latency: [1, 1]", "env:", "  max_latency: 1"]
     return "\n".join(lines) + "\n"

@@ -25,10 +25,9 @@ import math
 import signal
 import threading
 import time
-import warnings
 from collections.abc import Callable
 from contextlib import contextmanager
-from dataclasses import asdict, replace
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -37,8 +36,8 @@ from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from microbot import atomic, config
-from microbot.apps.rig_train import RIG_COUNTERS, RIG_FAULTS, RigStopped
-from microbot.apps.scalars import Scalars
+from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS, RigStopped
+from microbot.apps.train_records import close_all, log_scalars, mcap_logger, tensorboard, write_summary
 from microbot.control.ppo import (
     annealed_lr,
     fit_critic,
@@ -52,8 +51,7 @@ from microbot.control.ppo import (
     set_lr,
 )
 from microbot.errors import ConfigError, RunDirError, UserError, WriteError
-from microbot.jsonio import read_json, write_json
-from microbot.logging import LoggingError, RolloutLogger
+from microbot.logging import LoggingError
 from microbot.recipes import TrainConfig
 from microbot.recipes.train import check_rig_stage
 from microbot.runs import (
@@ -261,11 +259,11 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
             save_atomic({"actor": actor.state_dict(), "critic": critic.state_dict(), "optim": optim.state_dict(),
                          "state": state, "config": config.to_container(cfg)}, run / "checkpoints" / name)
 
-    tb = _tensorboard(cfg, run) if main else None
-    mcap = _mcap_logger(cfg, run, env, resume="resume" in start, live=live, rig=rig) if main else None
+    tb = tensorboard(cfg, run) if main else None
+    mcap = mcap_logger(cfg, run, env, resume="resume" in start, live=live, rig=rig) if main else None
     stopped = 0
     closers = [mcap.close if mcap is not None else None, tb.close if tb is not None else None,
-               (lambda: _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
+               (lambda: write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                        live=mcap.live_stats if mcap is not None else None)) if main else None]
     try:
         with _stop_on_signals(rig.request_stop if rig is not None else None) as flag:
@@ -281,9 +279,9 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         if not stopped:
             checkpoint("final.pt")
     except BaseException:
-        _close_all(closers, quiet=True)  # the first failure is the one to tell: a full disk fails these again
+        close_all(closers, quiet=True)  # the first failure is the one to tell: a full disk fails these again
         raise
-    _close_all(closers, quiet=False)
+    close_all(closers, quiet=False)
     if stopped > 0:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
                           f"continue with --resume {run}", stopped)
@@ -309,20 +307,6 @@ def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device
     finally:
         collector.shutdown()
     return {"frames": frames, "value_mse": mse}
-
-
-def _close_all(closers: list, quiet: bool) -> None:
-    """Call every closer (the MCAP log, the scalars, the summary), each even if one before it failed; then raise
-    the first failure, unless ``quiet`` (another error is on its way)."""
-    first = None
-    for close in closers:
-        try:
-            if close is not None:
-                close()
-        except Exception as e:
-            first = first or e
-    if first is not None and not quiet:
-        raise first
 
 
 def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig=None) -> None:
@@ -367,7 +351,7 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
             if rig is not None:
                 row.update({f"rig_{k}": state["rig"][k] for k in RIG_COUNTERS if k in state["rig"]})
             state["history"].append(row)
-            _log_scalars(tb, row, state["frames"])
+            log_scalars(tb, row, state["frames"])
             if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
                 t_log = time.perf_counter()
                 mcap.log(batch)
@@ -414,75 +398,3 @@ def _history_row(batch, state: dict, lr: float, collect_s: float, learn_s: float
             "lr": lr, **metrics}
 
 
-def _log_scalars(tb, row: dict, frames: int) -> None:
-    if tb is None:
-        return
-    for k, v in row.items():
-        if k != "frames" and v == v:  # skip NaN
-            tb.add_scalar(f"train/{k}", v, frames)
-
-
-def _tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
-    if not cfg.log.tensorboard:
-        return None
-    try:
-        import torch.utils.tensorboard  # noqa: F401 - optional: tensorboard may be absent
-    except ImportError:
-        warnings.warn("tensorboard is not installed: no TensorBoard scalars", stacklevel=2)
-        return None
-    return Scalars(run / "tb", required=cfg.log.required)
-
-
-def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None, rig=None):
-    """The training log; a resumed run continues in the next free segment and keeps every earlier one; ``live``
-    serves it live too. On the rig every step is logged (mode ``rig``; stamped with the host clock on a real rig,
-    with the rig's own time on a virtual clock) by a writer process, which closes the file whole even when the
-    trainer is killed."""
-    if not cfg.log.mcap:
-        return None
-    base = env.base_env
-    try:
-        return RolloutLogger(run / "rollouts" / "train.mcap", mode="rig" if rig is not None else "train",
-                             worlds=None if rig is not None else cfg.log.mcap_worlds,
-                             wall_clock=rig is not None and rig.info["clock"] == "real",
-                             background=rig is not None,  # its own writer process: a killed trainer's log is closed
-                             control_period_s=cfg.env.control_period, roi=base.roi, floor_z=base.floor_z,
-                             coil_poses=base.field_model.coil_poses(), i_max=cfg.env.i_max,
-                             required=cfg.log.required, overwrite=not resume, resume=resume, live=live)
-    except LoggingError:
-        if cfg.log.required or live is not None:
-            raise
-        warnings.warn(f"MCAP logging disabled: cannot write under {run / 'rollouts'}", stacklevel=2)
-        return None
-
-
-def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.device, origin: dict,
-                   interrupted: bool = False, live: dict | None = None) -> None:
-    """summary.json: what the run did, and its provenance (of its first start; a resume adds to ``resumes``)."""
-    hist = state["history"]
-    valid = [h["final_distance_um"] for h in hist if h["final_distance_um"] == h["final_distance_um"]]
-    summary = {
-        "name": cfg.name, "run": str(run), "device": str(device),
-        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
-        "frames": state["frames"], "wall_s": state["wall_s"],
-        "frames_per_s": state["frames"] / state["wall_s"] if state["wall_s"] > 0 else None,
-        "mcap_log_s": state.get("log_s", 0.0),  # training-loop time spent in RolloutLogger.log (main thread)
-        "train_final_distance_um_first": valid[0] if valid else None,
-        "train_final_distance_um_last": valid[-1] if valid else None,
-        "interrupted": interrupted, "ranks": distributed.world_size(),
-        "stage": asdict(cfg.stage), "num_worlds": cfg.env.num_worlds, "history": hist,
-    }
-    if live is not None:
-        summary["live"] = live  # the live view: clients, messages sent and dropped
-    for key in ("rig", "critic_warmup"):  # the rig's time and where it ran; the fresh critic's fit
-        if key in state:
-            summary[key] = state[key]
-    path = run / "summary.json"
-    old = read_json(path)  # keep what evaluation added
-    old = old if isinstance(old, dict) else {}
-    if "provenance" in old:
-        if old["provenance"].get("started") != origin["started"]:
-            summary["resumes"] = [*old.get("resumes", []), {k: origin[k] for k in ("started", "machine", "commit")}]
-    else:
-        summary["provenance"] = origin
-    write_json(path, {**old, **summary})

@@ -7,7 +7,11 @@ from pathlib import Path
 
 from microbot import config
 from microbot.apps.evaluate import OUTPUTS, check_fits, evaluate
-from microbot.jsonio import strict
+from microbot.apps.rig_session import RigSpec, open_rig_session
+from microbot.apps.rig_train import rig_evaluation
+from microbot.commands.options.eval import RIG_EVAL_N
+from microbot.commands.options.rig_flags import rig_spec_kwargs
+from microbot.jsonio import strict, write_json
 from microbot.live_address import from_cli
 from microbot.recipes import TrainConfig
 from microbot.runs import checkpoint_config, distributed, load_checkpoint, migrate_config, output_dir, source_label
@@ -45,11 +49,6 @@ def _run_on_rig(args) -> int:
     """The policy on a rig (``--rig``): ``eval.n`` episodes (default ``RIG_EVAL_N``) into a new ``rig-eval-*`` folder:
     rig_eval.json (true and tracked final errors, the tracker's error, rig time, the same targets in the sim) and
     the episodes' MCAP (what ``microbot sysid`` fits)."""
-    from microbot.apps.rig_train import RigSpec, open_rig_session, rig_evaluation
-    from microbot.commands.options.eval import RIG_EVAL_N
-    from microbot.commands.options.rig_flags import rig_spec_kwargs
-    from microbot.jsonio import write_json
-
     ck = load_checkpoint(args.run)
     n = [] if any(o.startswith("eval.n=") for o in args.overrides) else [f"eval.n={RIG_EVAL_N}"]
     cfg = config.load(TrainConfig, migrate_config(ck["config"]), [*n, *args.overrides], where=str(args.run))

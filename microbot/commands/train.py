@@ -7,6 +7,8 @@ from pathlib import Path
 
 from microbot.apps.chain import train_chain
 from microbot.apps.evaluate import evaluate
+from microbot.apps.rig_session import RigSpec
+from microbot.apps.rig_train import train_on_rig
 from microbot.apps.train import train
 from microbot.commands.options.rig_flags import rig_spec_kwargs
 from microbot.live_address import from_cli
@@ -32,8 +34,6 @@ def _run(args) -> int:
               "live": live}
     spec = rig_spec_kwargs(args)
     if spec is not None:  # on the rig: evaluated there before and after (microbot.apps.rig_train)
-        from microbot.apps.rig_train import RigSpec, train_on_rig
-
         last = train_on_rig(cfg, RigSpec(**spec), evaluate=not args.no_eval, **kwargs)
         evaluate_after = True
     elif isinstance(cfg, ChainConfig):

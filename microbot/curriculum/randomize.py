@@ -7,6 +7,8 @@ nominal values (MRParams, gain 1), the others absolute:
 - ``moment`` (factor on |m|), ``buoyancy`` (factor on the buoyant force), ``field_gain`` (factor, drawn per coil),
 - ``drag_scale`` (the sim's drag multiplier), ``friction`` (sliding coefficient of every contact),
 - ``latency`` (integer control steps, both ends included; needs ``env.max_latency`` >= high),
+- ``action_delay`` (a further fraction of a control period, in [0, 1]: a rig's dead time and coil lag, e.g. the
+  loop delay ``microbot sysid`` fits),
 - ``obs_noise`` (m, std of the Gaussian position noise), ``flow_mean`` (m/s; only with a flow).
 
 ``field_gain_nominal`` (one factor per coil, e.g. from ``microbot sysid``) is not a range: it sets the per-coil gains
@@ -26,7 +28,7 @@ from torchrl.envs import Transform
 from microbot.curriculum.targets import reset_mask
 
 FACTORS = ("moment", "buoyancy", "field_gain")  # relative to the nominal value
-NON_NEGATIVE = ("moment", "buoyancy", "field_gain", "drag_scale", "friction", "latency", "obs_noise")
+NON_NEGATIVE = ("moment", "buoyancy", "field_gain", "drag_scale", "friction", "latency", "obs_noise", "action_delay")
 
 
 @dataclass
@@ -38,6 +40,7 @@ class RandomizeConfig:
     buoyancy: list[float] | None = None
     field_gain: list[float] | None = None
     latency: list[int] | None = None
+    action_delay: list[float] | None = None
     obs_noise: list[float] | None = None
     friction: list[float] | None = None
     flow_mean: list[float] | None = None
@@ -57,6 +60,8 @@ class RandomizeConfig:
                 raise ValueError(f"{f.name} must be >= 0, got {list(r)}")
             if f.name in ("moment", "drag_scale") and r[0] <= 0:
                 raise ValueError(f"{f.name} must be > 0, got {list(r)}")
+            if f.name == "action_delay" and r[1] > 1:
+                raise ValueError(f"action_delay is a fraction of a control period in [0, 1], got {list(r)}")
             if f.name == "latency" and any(int(x) != x for x in r):
                 raise ValueError(f"latency must be whole control steps, got {list(r)}")
 

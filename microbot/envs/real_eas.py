@@ -24,7 +24,6 @@ import contextlib
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +35,8 @@ from torchrl.envs import EnvBase
 from microbot import spec as S
 from microbot.envs.clock import RealClock, VirtualClock
 from microbot.envs.loop_stats import LoopStats, TrackStats
+from microbot.envs.recovery import Recovery
+from microbot.envs.rig_config import RealEASConfig, RecoveryFailed, RigInterrupted, RigSafeStop
 from microbot.hw.driver import CoilDriver, CoilDriverError
 from microbot.magnetics import FieldModel, load_field_model
 from microbot.vision.calibration import RigCalibration, calibrate_view
@@ -48,55 +49,7 @@ Homing = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 VIEWS = ("top", "side")
 
 
-class RigSafeStop(RuntimeError):
-    """The rig stopped itself (currents 0 A) because a camera or the coil driver failed."""
-
-
-class RecoveryFailed(RuntimeError):
-    """Automatic recovery could not bring the MR back into the start region; an operator is needed."""
-
-
-class RigInterrupted(RigSafeStop):
-    """The host asked the rig to stop (``request_stop``: a signal while training): currents 0 A."""
-
-
-@dataclass
-class RealEASConfig:
-    """Task and safety settings (SI).
-
-    start_centre / start_half: the start region (box) recovery brings the MR into. recovery_timeout_s: homing
-    time limit. lost_wait_s: how long a lost MR may stay unseen (currents off) before the operator is asked.
-    max_frame_age_s: an older frame means the camera is lost (safe stop); driver_timeout_s likewise for the coil
-    driver's ACK (the round trip is ~ms; it happens before the loop's sleep, so it does not shift the period).
-    recovery_hold: consecutive periods inside the start region that count as recovered.
-    """
-
-    field_model: str = "paper"
-    i_max: float = S.I_MAX_DEFAULT
-    control_period: float = 0.05
-    start_centre: tuple[float, float, float] = (0.0, 0.0, -0.002)
-    start_half: tuple[float, float, float] = (0.002, 0.002, 0.003)
-    recovery_timeout_s: float = 10.0
-    recovery_hold: int = 3
-    lost_wait_s: float = 1.0
-    max_frame_age_s: float = 0.25
-    max_view_skew_s: float = 0.02  # s: wait up to this for both views' frames to be this close in time
-    # virtual clock only: real s to wait for the frames the rig says it published (a loaded machine's loopback)
-    frame_wait_s: float = 5.0
-    driver_timeout_s: float = 0.25  # a set-point not ACKed this long is a driver failure (safe stop)
-    # the driver stops its heartbeat this long after the last step's set-point: a stalled loop (or user code
-    # pausing between rollouts) lets the firmware's 50 ms watchdog ramp every coil to 0 A; the next step resumes
-    hold_s: float = 0.5
-
-    def __post_init__(self) -> None:
-        if not (self.i_max > 0 and self.control_period > 0 and self.recovery_timeout_s > 0
-                and self.max_frame_age_s > 0):
-            raise ValueError("i_max (A), control_period, recovery_timeout_s and max_frame_age_s (s) must be positive")
-        if any(h <= 0 for h in self.start_half) or len(self.start_centre) != 3:
-            raise ValueError(f"start region needs 3 positive half sizes (m), got {self.start_half}")
-
-
-class RealEAS(EnvBase):
+class RealEAS(Recovery, EnvBase):
     """The rig as an env; ``batch_size = [1]``. See the module docstring.
 
     port: the coil driver's serial port (or a ``CoilDriver``, e.g. pre-configured). cameras: [top, side] URIs
@@ -398,78 +351,6 @@ class RealEAS(EnvBase):
             for view in ("top", "side"):
                 td[f"pixels_{view}"] = torch.from_numpy(np.ascontiguousarray(self.last_frames[view]))[None]
         return TensorDict(td, batch_size=self.batch_size, device=self.device)
-
-    # --- recovery -------------------------------------------------------------------------------------------
-    def in_start_region(self, pos: np.ndarray) -> bool:
-        """Whether ``pos`` (m) is in the start region: ``cfg.start_half`` around the episode's start (the reset's
-        ``start_pos`` if it was given one, else ``cfg.start_centre``)."""
-        c, h = np.asarray(self._home), np.asarray(self.cfg.start_half)
-        return bool(np.all(np.abs(np.asarray(pos) - c) <= h))
-
-    def recover(self) -> float:
-        """Bring the MR into the start region (homing with the PID); ask the operator only if that fails.
-
-        Returns the time it took (s). Raises RecoveryFailed (currents 0 A) when it cannot."""
-        t0 = self.clock.monotonic()
-        self._homing = True
-        try:
-            why = self._try_recover()
-            if why and self.operator is not None:
-                self._event(f"operator asked: {why}")
-                self.operator(why)
-                why = self._try_recover()
-        finally:
-            self._homing = False
-        if why:
-            self._event(f"recovery failed: {why}")
-            raise RecoveryFailed(why)
-        return self.clock.monotonic() - t0
-
-    def _try_recover(self) -> str:
-        """'' on success, else why it failed. Currents are 0 A whenever this returns."""
-        cfg = self.cfg
-        self._next_tick = self._last_wake = None
-        fix = self._wait_visible()
-        if not fix.ok:
-            return f"MR not seen for {cfg.lost_wait_s} s ({fix.reason})"
-        if self.in_start_region(fix.position):
-            return ""
-        if self.homing is None:
-            return f"MR at {np.round(fix.position * 1e3, 2).tolist()} mm, outside the start region, and no homing " \
-                   "controller"
-        self._event(f"recovery: homing from {np.round(fix.position * 1e3, 2).tolist()} mm")
-        if hasattr(self.homing, "reset"):
-            self.homing.reset()
-        home = torch.tensor([self._home], dtype=torch.float32)
-        inside, end = 0, self.clock.monotonic() + cfg.recovery_timeout_s
-        try:
-            while self.clock.monotonic() < end:
-                pos = torch.as_tensor(fix.position, dtype=torch.float32).reshape(1, 3)
-                with torch.no_grad():
-                    action = self.homing(pos, home)
-                amps = torch.nan_to_num(action, nan=0.0).clamp(-1, 1).reshape(-1).double().numpy() * cfg.i_max
-                self._currents = torch.as_tensor(self._command(amps), dtype=torch.float32).reshape(1, -1)
-                self._wait_tick()
-                fix = self._locate()
-                if not fix.ok:
-                    self._currents_off()
-                    return f"MR lost while homing ({fix.reason})"
-                inside = inside + 1 if self.in_start_region(fix.position) else 0
-                if inside >= cfg.recovery_hold:
-                    self._event(f"recovered at {np.round(fix.position * 1e3, 2).tolist()} mm")
-                    return ""
-            return f"homing did not reach the start region in {cfg.recovery_timeout_s} s " \
-                   f"(at {np.round(fix.position * 1e3, 2).tolist()} mm)"
-        finally:
-            self._currents_off()
-
-    def _wait_visible(self):
-        end = self.clock.monotonic() + self.cfg.lost_wait_s
-        fix = self._locate()
-        while not fix.ok and self.clock.monotonic() < end:
-            self._wait_tick()
-            fix = self._locate()
-        return fix
 
     # --- lifecycle ------------------------------------------------------------------------------------------
     def close_rig(self) -> None:

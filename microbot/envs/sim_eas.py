@@ -49,7 +49,9 @@ class SimEAS(EnvBase):
 
     Per-world parameters for randomisation are plain tensors, changed in place (``set_params``):
     ``moment`` (A m^2), ``drag_scale``, ``buoyancy`` (N), ``field_gain`` (per coil), ``obs_noise`` (m), ``latency``
-    (control steps, <= ``max_latency``), ``friction`` (sliding, every contact); with a flow also ``flow_mean`` (m/s)
+    (control steps, <= ``max_latency``), ``action_delay`` (a further fraction 0..1 of a control period: over a period
+    the coils carry the time-weighted mean of the command before and the current one, as a rig's dead time and coil
+    lag make them), ``friction`` (sliding, every contact); with a flow also ``flow_mean`` (m/s)
     and ``flow_phase`` (pump phase in periods; drawn uniformly at every reset).
     """
 
@@ -67,7 +69,8 @@ class SimEAS(EnvBase):
         self.obs_noise = torch.full((W, 1), self.cfg.obs_noise_std, device=device)
         self._noisy = self.cfg.obs_noise_std > 0  # host-side flag: no device sync per step to test it
         self.latency = torch.zeros(W, dtype=torch.long, device=device)
-        self._history = torch.zeros(W, self.cfg.max_latency + 1, S.NUM_COILS, device=device)
+        self.action_delay = torch.zeros(W, device=device)  # control periods (0..1) on top of the whole ``latency``
+        self._history = torch.zeros(W, self.cfg.max_latency + 2, S.NUM_COILS, device=device)
         self._target = torch.zeros(W, 3, device=device)
         self._currents = torch.zeros(W, S.NUM_COILS, device=device)
         self._rng = torch.Generator(device=device)
@@ -96,7 +99,7 @@ class SimEAS(EnvBase):
         sim = self.sim
         targets = {"moment": sim.moment, "drag_scale": sim.drag_scale, "buoyancy": sim.buoyancy,
                    "field_gain": sim.gain, "obs_noise": self.obs_noise[:, 0], "latency": self.latency,
-                   "friction": sim.friction}
+                   "action_delay": self.action_delay, "friction": sim.friction}
         if sim.flow is not None:
             targets.update(flow_mean=sim.flow.mean_velocity, flow_phase=sim.flow.phase)
         for key, value in values.items():
@@ -106,6 +109,8 @@ class SimEAS(EnvBase):
             value = torch.as_tensor(value, dtype=dst.dtype, device=self.device)
             if key == "latency" and (value < 0).any() | (value > self.cfg.max_latency).any():
                 raise ValueError(f"latency must be in [0, max_latency={self.cfg.max_latency}] control steps")
+            if key == "action_delay" and ((value < 0).any() | (value > 1).any()):
+                raise ValueError("action_delay must be in [0, 1] control periods")
             if not torch.isfinite(value.float()).all():
                 raise ValueError(f"world parameter {key!r} must be finite")
             dst[mask] = value.expand_as(dst)[mask] if value.ndim else value
@@ -167,7 +172,11 @@ class SimEAS(EnvBase):
         action = torch.nan_to_num(action.detach().to(torch.float32), nan=0.0).clamp(-1.0, 1.0)
         self._history = torch.roll(self._history, 1, dims=1)
         self._history[:, 0] = action
-        applied = self._history[torch.arange(self.batch_size[0], device=self.device), self.latency]
+        rows = torch.arange(self.batch_size[0], device=self.device)
+        now, before = self._history[rows, self.latency], self._history[rows, self.latency + 1]
+        # a delay of a fraction r of the period: the command before acts for r of it (the period's mean current)
+        r = self.action_delay[:, None]
+        applied = now + r * (before - now)
         self._currents = applied * self.cfg.i_max
         self.sim.currents.copy_(self._currents)
         self.sim.step()

@@ -68,8 +68,10 @@ class BackgroundSink:
         fd = child.fileno()
         root = str(Path(microbot.__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
-        self.proc = subprocess.Popen([sys.executable, "-m", "microbot.logging.worker", str(fd)], pass_fds=(fd,),
-                                     stdin=subprocess.DEVNULL, env=env)
+        # -c, not -m: the package imports this module, and runpy warns when it then runs it a second time as __main__
+        code = "from microbot.logging.worker import main; main()"
+        self.proc = subprocess.Popen([sys.executable, "-c", code, str(fd)], pass_fds=(fd,), stdin=subprocess.DEVNULL,
+                                     env=env)
         child.close()
         self.failed: tuple[str, str] | None = None
         self._send(("init", cfg))

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from microbot import folders, preflight
 from microbot.errors import UserError
@@ -59,30 +58,3 @@ def add_with(parser: argparse.ArgumentParser) -> None:
                         help="a YAML recipe fragment (sections of recipe keys, e.g. sysid.yaml's randomize:) applied "
                              "on top of the recipe, before the command line's overrides; repeatable")
 
-
-def fragment_overrides(path: str) -> list[str]:
-    """The dotted ``key=value`` overrides of a YAML fragment's nested keys (lists in flow style), in file order."""
-    import json
-
-    import yaml
-
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"--with {path}: no such file")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise UserError(f"--with {path}: not YAML ({str(e).splitlines()[0]})") from None
-    if not isinstance(data, dict) or not data:
-        raise UserError(f"--with {path}: expected a mapping of recipe sections (e.g. randomize:)")
-    out: list[str] = []
-
-    def walk(prefix: str, node) -> None:
-        if isinstance(node, dict):
-            for k, v in node.items():
-                walk(f"{prefix}{k}.", v)
-        else:
-            out.append(f"{prefix[:-1]}={json.dumps(node) if isinstance(node, (list, bool)) or node is None else node}")
-
-    walk("", data)
-    return out

@@ -5,9 +5,10 @@ import argparse
 from pathlib import Path
 
 from microbot import folders, preflight
-from microbot.commands.options.common import add_live, add_with, check_live, fragment_overrides
+from microbot.commands.options.common import add_live, add_with, check_live
 from microbot.commands.options.rig_flags import add_rig_arguments, check_rig_arguments
 from microbot.errors import RunDirError
+from microbot.fragments import fragment_overrides
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
