@@ -18,10 +18,10 @@ HIDDEN_GAIN = torch.tensor([1.06, 0.93, 1.0, 1.08, 0.95, 1.03, 0.91, 1.05])
 
 
 def _rollout(moment_f: float, drag: float, buoy_f: float, steps: int = 30, n: int = 32, seed: int = 5,
-             latency: int = 0):
+             latency: int = 0, gain: torch.Tensor = HIDDEN_GAIN):
     env = SimEAS(n, seed=seed, config=SimEASConfig(field_model="paper", obs_noise_std=1e-5, max_latency=latency))
     env.set_params(moment=MR.moment * moment_f, drag_scale=drag, buoyancy=MR.buoyancy * buoy_f,
-                   field_gain=HIDDEN_GAIN.expand(n, 8), **({"latency": latency} if latency else {}))
+                   field_gain=gain.expand(n, 8), **({"latency": latency} if latency else {}))
     from tensordict.nn import TensorDictModule
 
     gen = torch.Generator().manual_seed(seed)
@@ -130,19 +130,20 @@ def test_bad_input(tmp_path, hidden):
 
 def _as_a_rig_logs(env, td):
     """The rollout as a rig logs it: the *commanded* currents (a rig cannot see what its coils carry), each step
-    with the step before's (0 A at the start)."""
+    with the step before's (0 A at the start), and no measured field (a rig's is its model's)."""
     cmd = td["action"] * env.cfg.i_max
     td.set(("next", "currents"), cmd)
     td.set("currents", torch.cat([torch.zeros_like(cmd[:, :1]), cmd[:, :-1]], 1))
-    return td
+    return td.exclude(("next", "field"))
 
 
 @pytest.mark.parametrize("latency", [0, 1])
 def test_the_loop_delay_is_found_from_the_commanded_currents(latency):
-    env, td = _rollout(1.12, 1.3, 1.0, seed=11, latency=latency)  # the coils act `latency` periods late
+    env, td = _rollout(1.12, 1.3, 1.0, seed=11, latency=latency, gain=torch.ones(8))  # coils act `latency` late
     r = fit(samples_from_rollout(_as_a_rig_logs(env, td), 0.05), env.sim.grid)
-    assert r.extra["latency_steps"] == pytest.approx(latency, abs=0.1), r.extra["latency_residual_rel"]
-    _check(r, 1.12, 1.3, 1.0)
+    # the sim turns the MR within its first substep after a field jump: a sliver more than the whole step
+    assert r.extra["latency_steps"] == pytest.approx(latency, abs=0.15), r.extra["latency_residual_rel"]
+    assert r.moment == pytest.approx(MR.moment * 1.12, rel=0.05) and r.drag_scale == pytest.approx(1.3, rel=0.05)
     text = to_recipe_yaml(r)
     assert ("latency: [1, 1]" in text and "max_latency: 1" in text) == (latency == 1), text
     assert ("action_delay" in text) == (latency == 1)

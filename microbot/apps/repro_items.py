@@ -19,7 +19,8 @@ from microbot.apps.navigate import navigate_recipe
 from microbot.apps.navigate_dynamic import run_recipe
 from microbot.apps.repro_base import GPU_PARTS, ZOO_ENTRIES, Context, Row, mean_std, seeds, stage_folders
 from microbot.apps.repro_plan import RUNS
-from microbot.apps.repro_rig import image_map_navigation, sim_to_real, tune_stable_pid
+from microbot.apps.repro_rig import image_map_navigation, tune_stable_pid
+from microbot.apps.rig_compare import compare_seed, gap_rows
 from microbot.curriculum import StageConfig
 from microbot.recipes import load_navigation, load_trajectory
 from microbot.runs import actor_from, checkpoint_config, load_checkpoint
@@ -283,18 +284,68 @@ def other_mr(ctx: Context):
 
 
 def sim2real(ctx: Context):
+    """The policy through the whole real stack on virtual rigs: the realistic mismatch, and plants that differ from
+    the sim in one respect each (where the gap comes from)."""
     folder = ctx.run("ours", ctx.scale.seeds[0])
+    item = "Fig. 2b: final error on the virtual rig (RealEAS: firmware emulator, rendered cameras, OpenCV tracking, " \
+           "50 ms loop on a virtual clock; the realistic mismatch) vs SimEAS on the same targets"
     if folder is None:
-        return [Row("Fig. 2b: the policy on the real stack (virtual rig) vs SimEAS, same targets", "qualitative match",
-                    "not run", "", ctx.command("sim2real"))], []
-    r = sim_to_real(ctx, folder)
-    return [Row("Fig. 2b: final error on the virtual rig (RealEAS, firmware emulator, rendered cameras, OpenCV "
-                "tracking, 50 ms loop) vs SimEAS on the same targets",
-                "qualitative match of sim and real trajectories",
-                f"rig {r['rig_um']:.0f} µm vs sim {r['sim_um']:.0f} µm; loop latency p50 {r['latency_ms_p50']:.1f} ms, "
-                f"p99 {r['latency_ms_p99']:.1f} ms", f"{r['n']} targets", ctx.command("sim2real"),
-                "the rig's error includes the tracker's (two 800-px views) and the virtual rig's 2 ms coil lag")], \
-        r["figures"]
+        return [Row(item, "qualitative match", "not run", "", ctx.command("sim2real"))], []
+    label, n, cmd = ctx.label("ours", ctx.scale.seeds[0]), ctx.scale.sim2real_targets, ctx.command("sim2real")
+    gap = gap_rows(str(folder), n=n, log=ctx.log)
+    real = gap[-1]
+    rows = [Row(item, "qualitative match of sim and real trajectories",
+                f"rig {real['true_um']['mean']:.0f} µm true ({real['tracked_um']['mean']:.0f} µm as tracked) vs sim "
+                f"{real['sim_um']['mean']:.0f} µm; the tracker's own error {real['tracker_rms_um']:.1f} µm RMS; frames "
+                f"{real['frame_age_ms']['mean']:.0f} ms old at the deadline", f"{n} targets, {label}", cmd,
+                "true: the virtual rig's own MR position at the last deadline; the tracker is not what costs")]
+    for g in gap[:-1]:
+        rows.append(Row(f"where the sim-to-rig gap comes from: a plant that differs only in {g['plant']}",
+                        "(no such analysis in the paper)", f"rig {g['true_um']['mean']:.0f} µm vs sim "
+                        f"{g['sim_um']['mean']:.0f} µm", f"{n} targets, {label}", cmd))
+    path = ctx.figures / "sim2real.png"
+    plots.bars(path, [g["plant"][:28] for g in gap], [g["true_um"]["mean"] for g in gap], "true final error (µm)",
+               f"{label} on virtual rigs, {n} 4-mm targets each")
+    return rows, [path.name]
+
+
+def rig_training(ctx: Context):
+    """The paper's other half: training on the rig. Step 4 fine-tuned on the virtual rig (realistic mismatch) from
+    the sim curriculum's policy, beside the sysid -> sim retrain path, per seed (``microbot.apps.rig_compare``)."""
+    got = []
+    for seed in ctx.scale.seeds:
+        folder = ctx.run("ours", seed)
+        if folder is not None:
+            policy = ctx.label("ours", seed) if ctx.zoo is not None else str(folder)
+            got.append(compare_seed(ctx.out / "rig", seed, policy, list(ctx.scale.rig_overrides), log=ctx.log))
+    cmd = ctx.command("rig_training")
+    if not got:
+        return [Row("Retrained on the rig (steps 2–4)", PAPER_RIG, "not run", "", cmd,
+                    "needs the sim curriculum's policy: " + _train_hint(ctx, "ours"))], []
+    n = f"{seeds(len(got))} x {got[0]['before_um']['n']} targets"
+    before = mean_std([r["before_um"]["mean"] for r in got])
+    rig_min = np.mean([r["rig_training_periods"] for r in got]) * 0.05 / 60
+    sysid_min = np.mean([r["sysid_rig_periods"] for r in got]) * 0.05 / 60
+    return [
+        Row("Retrained on the rig (steps 2–4): step 4 fine-tuned by PPO on the virtual rig (realistic mismatch) from "
+            "the sim curriculum's policy", PAPER_RIG,
+            f"{before} → {mean_std([r['rig_trained_um']['mean'] for r in got])} µm (true final error); "
+            f"{rig_min:.1f} min of rig time a seed", n, cmd,
+            "steps 2-3 on the rig: recipes/rig/rig_chain.yaml, not measured here"),
+        Row("sysid -> sim retrain: the rig's first episodes fitted (moment, drag, gains, loop delay), the policy "
+            "retrained in the sim with them, then back on the rig", "(not in the paper)", _sysid_cell(got, before,
+                                                                                                    sysid_min), n, cmd),
+    ], []
+
+
+def _sysid_cell(got: list[dict], before: str, minutes: float) -> str:
+    fitted = [r["sysid_retrained_um"]["mean"] for r in got if r["sysid_retrained_um"] is not None]
+    if not fitted:
+        return f"not fitted: {got[0]['sysid_error']}"
+    return f"{before} → {mean_std(fitted)} µm; {minutes:.1f} min of rig time a seed (the fitted log)"
+
+
+PAPER_RIG = "135 → 29.8 µm (steps 3 → 4, trained on the rig, n = 20; ~4 h per 100 000 steps)"
 
 
 def _train_hint(ctx: Context, kind: str, chain: bool = False) -> str:
@@ -312,5 +363,5 @@ def _train_hint(ctx: Context, kind: str, chain: bool = False) -> str:
 ITEMS = {
     "curriculum_ours": curriculum_ours, "curriculum_paper": curriculum_paper, "ablation": ablation,
     "rl_vs_pid": rl_vs_pid, "trajectories": trajectories, "navigation": navigation, "flow": flow,
-    "other_mr": other_mr, "sim2real": sim2real,
+    "other_mr": other_mr, "sim2real": sim2real, "rig_training": rig_training,
 }

@@ -32,11 +32,16 @@ class Scale:
     sim2real_steps: int
     flow_n: int
     trains: str  # where its missing runs are trained: "cpu" (tiny, anywhere), "gpu" (only on a GPU) or "never"
+    rig_overrides: tuple[str, ...] = ()  # the rig training's (and its sim retrain's) recipe overrides
 
 
 SCALES = {
     "smoke": Scale("smoke", (0,), True, 4, 10, 8, 3, 2, 4, 4, ("n=5", "max_steps=2"), ("max_steps=1",),
-                   ("max_steps=4",), 2, 3, 4, "cpu"),
+                   ("max_steps=4",), 2, 3, 4, "cpu", ("stage.max_steps=5", "ppo.rollout_steps=10",
+                                                      "ppo.minibatch_size=10", "ppo.epochs=1", "ppo.total_frames=20",
+                                                      "ppo.critic_warmup_frames=20", "rig.warmup_worlds=2",
+                                                      "env.num_worlds=2", "eval.n=6", "eval.steps=5",
+                                                      "log.tensorboard=false")),
     "full": Scale("full", (0, 1, 2), False, 100, None, 1000, 100, 10, 60, 100, (), ("reach_radius_um=100.0",), (),
                   20, 20, 30, "gpu"),
     # full evaluation sizes with one seed and at most 20 steps a waypoint, for policies trained elsewhere (--runs):
@@ -60,7 +65,7 @@ RUNS: dict[str, tuple[tuple[str, int | None], ...]] = {
     "curriculum_ours": (("ours", None),), "curriculum_paper": (("paper", None),),
     "ablation": (("ablation", None), ("ours", None)), "rl_vs_pid": (("ours", None),),
     "trajectories": (("ours", None),), "navigation": (("ours", 1),), "flow": (("flow", 1), ("flow_velocity", 1)),
-    "other_mr": (("other_mr", 1),), "sim2real": (("ours", 1),),
+    "other_mr": (("other_mr", 1),), "sim2real": (("ours", 1),), "rig_training": (("ours", None),),
 }
 
 

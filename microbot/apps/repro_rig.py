@@ -1,27 +1,22 @@
-"""Reproduction items that need more than a recipe: a PID tuned to be stable at this control period, navigation
-on a map taken from a rendered top-camera image (paper Fig. 6d-f), and the trained policy on the whole real stack
-against the virtual rig (paper Fig. 2b analogue)."""
+"""Reproduction items that need more than a recipe: a PID tuned to be stable at this control period and navigation
+on a map taken from a rendered top-camera image (paper Fig. 6d-f). (The policy on the virtual rig, and training
+there: ``microbot.apps.rig_compare``.)"""
 from __future__ import annotations
 
 import itertools
-from pathlib import Path
 
 import numpy as np
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from microbot.apps import plots
 from microbot.apps.follow import follow
 from microbot.apps.repro_base import Context
-from microbot.apps.rig_link import VirtualRigProcess
-from microbot.control import reset_policy_state
-from microbot.curriculum import FixedDistanceTarget, FixedTargets, StageConfig, make_stage
-from microbot.envs import RealEASConfig
+from microbot.curriculum import StageConfig
 from microbot.planning import astar, occupancy_from_image, shortcut
 from microbot.planning.scene import Cylinder, Scene
 from microbot.recipes import load_recipe
 from microbot.runs import load_policy, make_pid
-from microbot.task import build_env, evaluation_config, open_rig, sim_for
+from microbot.task import build_env, evaluation_config, sim_for
 from microbot.vision.calibration import RigCalibration
 from microbot.vision.render import rig_renderers
 
@@ -115,50 +110,3 @@ def _resample(pts: np.ndarray, spacing: float) -> np.ndarray:
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
         out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
     return np.asarray(out)
-
-
-# --- Fig. 2b analogue: the whole real stack ----------------------------------------------------------------------
-def sim_to_real(ctx: Context, folder: Path) -> dict:
-    """The trained policy through RealEAS on the virtual rig (serial link to the firmware emulator, two rendered
-    MJPEG cameras, OpenCV tracking, the 50 ms loop) to ``sim2real_targets`` 4-mm targets, then SimEAS from the same
-    starts to the same targets; final errors (µm) and the loop's latency (ms)."""
-    source = load_policy(folder, "cpu")
-    n, steps = ctx.scale.sim2real_targets, ctx.scale.sim2real_steps
-    starts, targets, rig_err = [], [], []
-    with VirtualRigProcess() as rig:
-        env = open_rig(rig.port, rig.cameras, "auto", config=RealEASConfig(field_model=source.field_model,
-                                                                          lost_wait_s=0.5, max_frame_age_s=1.0),
-                       seed=0)
-        try:
-            staged = make_stage(env, StageConfig(max_steps=steps, target="fixed_distance", target_distance=4e-3),
-                                source.observation, target=FixedDistanceTarget(4e-3))
-            actor = source.make(env)
-            for _ in range(n):
-                rig.command("place 0 0 -0.0048 1 0 0")
-                td = staged.reset()
-                starts.append(td["mr_pos"][0].clone()), targets.append(td["target_pos"][0].clone())
-                with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                    r = staged.rollout(steps, actor, tensordict=td, auto_reset=False, break_when_any_done=True)
-                rig_err.append(float(r["next", "distance"][0, -1, 0]))
-            lat = env.stats.percentiles((50, 99))["latency"]
-        finally:
-            env.close()
-    sim_err = _same_targets_in_sim(source, torch.stack(starts), torch.stack(targets), steps)
-    path = ctx.figures / "sim2real.png"
-    rig_um, sim_um = float(np.mean(rig_err)) * 1e6, float(sim_err.mean()) * 1e6
-    plots.bars(path, ["virtual rig", "SimEAS"], [rig_um, sim_um], "final error (µm)",
-               f"same {n} targets, 4 mm away, {steps} steps")
-    return {"n": n, "rig_um": rig_um, "sim_um": sim_um, "latency_ms_p50": lat["p50"] * 1e3,
-            "latency_ms_p99": lat["p99"] * 1e3, "figures": [path.name]}
-
-
-def _same_targets_in_sim(source, starts: torch.Tensor, targets: torch.Tensor, steps: int) -> torch.Tensor:
-    base = sim_for(source.config, num_worlds=starts.shape[0], seed=0)
-    env = make_stage(base, StageConfig(max_steps=steps, target="uniform"), source.observation,
-                     target=FixedTargets(targets))
-    actor = source.make(base)
-    reset_policy_state(actor)
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.reset(start_pos=starts)
-        r = env.rollout(steps, actor, tensordict=td, auto_reset=False, break_when_any_done=False)
-    return r["next", "distance"][:, -1, 0]

@@ -46,7 +46,7 @@ from microbot.sim.physics import MRParams
 @dataclass
 class Samples:
     """Transitions (N,): start/end positions (m), dt (s), currents (A) held over the step, end axis, end field (T),
-    start axis, and the currents of the step before (A; 0 at an episode's first step)."""
+    start axis, and the currents of the two steps before (N, 2, C) A: [t-1, t-2], 0 before an episode's start."""
 
     p0: torch.Tensor
     p1: torch.Tensor
@@ -110,7 +110,24 @@ def samples_from_rollout(td, control_period: float = 0.05) -> Samples:
                    torch.full((n,), float(control_period), dtype=torch.float64),
                    nxt["currents"].double(), nxt["mr_axis"].double(), None if fld is None else fld.double(),
                    flat["mr_axis"].double() if "mr_axis" in keys else None,
-                   flat["currents"].double() if "currents" in keys else None)
+                   _before(td) if "currents" in keys else None)
+
+
+def _before(td) -> torch.Tensor:
+    """(N, 2, C) A: the currents of the two steps before each step of a rollout ``[W, T]`` (0 before its start)."""
+    cur = td["currents"].double()
+    if cur.ndim == 2:
+        cur = cur[None]
+    prev2 = torch.cat([torch.zeros_like(cur[:, :1]), cur[:, :-1]], 1)
+    return torch.stack([cur, prev2], -2).reshape(-1, 2, cur.shape[-1])
+
+
+def _earlier(seq: list[dict], a: dict) -> list | None:
+    """The currents of row ``a`` and of the row before it in the episode ``seq`` (0 A before its start)."""
+    k = seq.index(a)
+    rows = [a, seq[k - 1] if k > 0 and seq[k - 1]["step"] == a["step"] - 1 else None]
+    out = [r.get("currents_A") if r is not None else [0.0] * len(a["currents_A"]) for r in rows]
+    return None if any(c is None or None in c for c in out) else out
 
 
 def samples_from_mcap(paths: list[Path]) -> Samples:
@@ -127,10 +144,10 @@ def samples_from_mcap(paths: list[Path]) -> Samples:
         for a, b in itertools.pairwise(seq):
             if b["step"] != a["step"] + 1 or None in (*a["mr_pos_m"], *b["mr_pos_m"], *b["currents_A"], *b["mr_axis"]):
                 continue
-            f, before = b.get("field_T"), a.get("currents_A")
+            f, before = b.get("field_T"), _earlier(seq, a)
             parts.append((a["mr_pos_m"], b["mr_pos_m"], b["time_s"] - a["time_s"], b["currents_A"], b["mr_axis"],
                           None if f is None or None in f else f, None if None in a["mr_axis"] else a["mr_axis"],
-                          None if before is None or None in before else before))
+                          before))
     if not parts:
         raise ValueError(f"no consecutive logged steps in {', '.join(map(str, paths))}: nothing to fit")
     t = lambda i: torch.tensor([p[i] for p in parts], dtype=torch.float64)
@@ -218,7 +235,8 @@ def fit(samples: Samples, field_model, mr: MRParams | None = None, anchor: str =
         field_rel = float((y - X @ gain).pow(2).mean().sqrt() / y.pow(2).mean().sqrt())
     lags = LATENCY_GRID if s.currents_prev is not None else (0.0,)
     fits = {lag: _velocity_fit(s, _blend(s, lag), grad, gain, mr) for lag in lags}
-    lag = min(fits, key=lambda k: fits[k][2])  # the loop delay that explains the motion best
+    best = min(v[2] for v in fits.values())  # the loop delay that explains the motion best; the shortest of ties
+    lag = min(k for k, v in fits.items() if v[2] <= best * (1 + 1e-3))
     alpha, beta, rms, speed = fits[lag]
     if not (alpha > 0 and beta < 0):
         raise ValueError(f"fit is unphysical (|m|/s = {alpha:.3g}, (B - W)/s = {beta:.3g}): too little excitation?")
@@ -238,13 +256,17 @@ def fit(samples: Samples, field_model, mr: MRParams | None = None, anchor: str =
                                                        for k, v in fits.items()}})
 
 
-# the loop delays tried, in control periods: the currents acting over a step are (1 - f) I_t + f I_{t-1}
-LATENCY_GRID = tuple(k / 10 for k in range(11))
+# the loop delays tried, in control periods: with k + r of them (k whole, 0 <= r < 1) the currents acting over a step
+# are (1 - r) I_{t-k} + r I_{t-k-1}, the time-weighted mean of the two commands in force during it
+LATENCY_GRID = tuple(k / 10 for k in range(21))
 
 
 def _blend(s: Samples, lag: float) -> torch.Tensor:
-    """The currents (N, C) acting over each step when the loop lags by ``lag`` (0..1) control periods."""
-    return s.currents if lag == 0 else (1 - lag) * s.currents + lag * s.currents_prev
+    """The currents (N, C) acting over each step when the loop lags by ``lag`` (0..2) control periods."""
+    history = torch.cat([s.currents[:, None], s.currents_prev, torch.zeros_like(s.currents[:, None])], 1)
+    k = min(int(lag), 2)
+    r = lag - k
+    return (1 - r) * history[:, k] + r * history[:, k + 1]
 
 
 def _velocity_fit(s: Samples, currents: torch.Tensor, grad: torch.Tensor, gain: torch.Tensor, mr: MRParams):
@@ -290,10 +312,11 @@ def to_recipe_yaml(r: SysIdResult, mr: MRParams | None = None, spread: float = 0
         f"  field_gain_nominal: [{', '.join(f'{x:.6g}' for x in g)}]",
     ]
     lag = r.extra.get("latency_steps", 0.0)
-    if lag > 0:  # the loop's delay: the sim's action_delay (a fraction of a period), then whole steps of latency
-        whole, part = (1, 0.0) if lag >= 1 else (0, lag)
-        lines.append(f"  action_delay: [{part:.3g}, {part:.3g}]  # the loop lags {lag:g} control periods (commands, "
+    if lag > 0:  # the loop's delay: whole steps of the sim's latency, then its action_delay (a fraction of a period)
+        whole = int(lag + 1e-9)
+        part = round(lag - whole, 3)
+        lines.append(f"  action_delay: [{part:g}, {part:g}]  # the loop lags {lag:g} control periods (commands, "
                      "coils, cameras)")
         if whole:
-            lines += ["  latency: [1, 1]", "env:", "  max_latency: 1"]
+            lines += [f"  latency: [{whole}, {whole}]", "env:", f"  max_latency: {whole}"]
     return "\n".join(lines) + "\n"

@@ -1,0 +1,127 @@
+"""Closing the sim-to-rig gap two ways, side by side on the virtual rig (its default plant: the realistic mismatch):
+
+1. **fine-tuning on the rig**: ``rig/rig_stage4_fixed_distance`` from a policy, which evaluates it on the rig first
+   and last (``rig_eval.json``) and keeps its first episodes' log (``rollouts/rig_before.mcap``);
+2. **sysid -> sim retrain**: ``microbot sysid`` on that log (the only rig time it costs), ``rig/sim_retrain`` in the
+   simulation with the fitted values (``--with sysid.yaml``), then the retrained policy on the rig.
+
+``compare_seed(out, seed, policy)`` runs both for one seed into ``out/rig-s<seed>``, ``sysid-s<seed>``,
+``sim-s<seed>`` and ``simeval-s<seed>`` (each step skipped when its output exists: resumable) and returns one row;
+``table(rows)`` is the side-by-side table (mean ± std across seeds). Also ``gap_rows``: one policy on virtual rigs
+whose plants differ from the sim in one respect each (where the gap comes from).
+"""
+from __future__ import annotations
+
+import statistics
+from dataclasses import asdict
+from pathlib import Path
+
+from microbot.apps.rig_eval import evaluate_on_rig, same_in_sim
+from microbot.apps.rig_session import RigSpec, open_rig_session
+from microbot.apps.rig_train import BEFORE_LOG, rig_evaluation, train_on_rig
+from microbot.apps.sysid import fit, load_samples, to_recipe_yaml
+from microbot.apps.train import train
+from microbot.fragments import fragment_overrides
+from microbot.jsonio import read_json, write_json
+from microbot.magnetics import load_field_model
+from microbot.recipes import load_recipe
+from microbot.runs import load_policy
+
+VIRTUAL = RigSpec("virtual", virtual_args=["--clock", "virtual"])  # the realistic mismatch, lock-step
+# plants that differ from the training sim in one respect each (microbot rig virtual flags), then all together
+GAP_PLANTS = {
+    "ideal (the training sim itself)": ["--plant", "ideal"],
+    "MR moment 0.85, drag 1.3, coil gains ±5 %": ["--plant", "ideal", "--moment-scale", "0.85", "--drag-scale", "1.3",
+                                                  "--coil-gain-std", "0.05"],
+    "coil lag 15 ms, dead time 10 ms, camera delay 20 ms": ["--plant", "ideal", "--coil-tau-s", "0.015",
+                                                             "--command-delay-s", "0.01", "--camera-delay-s", "0.02"],
+    "coil geometry off by 0.5 mm / 0.5°": ["--plant", "ideal", "--coil-shift-mm", "0.5", "--coil-tilt-deg", "0.5"],
+    "camera noise 5 grey levels": ["--plant", "ideal", "--noise-std", "5"],
+    "the realistic mismatch (all of them)": [],
+}
+
+
+def compare_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), log=print) -> dict:
+    """Both paths for ``seed`` from ``policy`` (a zoo entry or run); see the module docstring."""
+    rig, fitted, sim, back = (out / f"{k}-s{seed}" for k in ("rig", "sysid", "sim", "simeval"))
+    start = [f"seed={seed}", f"init_from={policy}", *overrides]
+    if not (rig / "rig_eval.json").is_file():
+        cfg = load_recipe("rig/rig_stage4_fixed_distance", start)
+        train_on_rig(cfg, VIRTUAL, run=rig, overwrite=True, progress=False, log=log)
+    if not (fitted / "sysid.yaml").is_file() and not (fitted / "failed.json").is_file():
+        fitted.mkdir(parents=True, exist_ok=True)
+        try:
+            result = fit(load_samples([rig / "rollouts" / BEFORE_LOG]), load_field_model("paper"))
+        except ValueError as e:  # too little motion in the log to fit (a tiny run): the row says so
+            write_json(fitted / "failed.json", {"error": str(e)})
+        else:
+            write_json(fitted / "sysid.json", asdict(result))
+            (fitted / "sysid.yaml").write_text(to_recipe_yaml(result))
+    if (fitted / "failed.json").is_file():
+        return _row(seed, policy, read_json(rig / "rig_eval.json"), read_json(rig / "summary.json"),
+                    read_json(fitted / "failed.json"), None)
+    if not (sim / "checkpoints" / "final.pt").is_file():
+        cfg = load_recipe("rig/sim_retrain", [*fragment_overrides(fitted / "sysid.yaml"), *start])
+        train(cfg, run=sim, overwrite=True, progress=False)
+    if not (back / "rig_eval.json").is_file():
+        cfg = load_policy(sim).config
+        with open_rig_session(VIRTUAL, field_model=cfg.env.field_model, seed=cfg.eval.seed) as session:
+            result = rig_evaluation(sim, session, load_recipe("rig/rig_stage4_fixed_distance", start),
+                                    mcap_path=back / "rig_eval.mcap")
+        write_json(back / "rig_eval.json", {"rig": session.info, **result})
+    return _row(seed, policy, read_json(rig / "rig_eval.json"), read_json(rig / "summary.json"),
+                read_json(fitted / "sysid.json"), read_json(back / "rig_eval.json"))
+
+
+def _row(seed: int, policy: str, r: dict, summary: dict, fitted: dict, b: dict | None) -> dict:
+    """One seed's results; ``b`` None when sysid could not fit (``fitted`` then holds its ``error``)."""
+    rig = summary["rig"]
+    return {
+        "seed": seed, "policy": policy, "clock": r["rig"]["clock"], "plant": r["rig"].get("plant"),
+        "before_um": r["before"]["final_true_um"], "sim_same_targets_um": r["before"]["sim_same_targets_um"],
+        "rig_trained_um": r["after"]["final_true_um"], "sysid_retrained_um": b["final_true_um"] if b else None,
+        "sysid_error": fitted.get("error"),
+        "rig_training_periods": rig["periods"], "rig_training_homing_periods": rig["homing_periods"],
+        "rig_training_episodes": rig["episodes"], "sysid_rig_periods": r["before"]["rig_periods"],
+        "sysid_fit": {k: fitted[k] for k in ("moment", "drag_scale", "field_gain") if k in fitted},
+        "sysid_delay_periods": fitted.get("extra", {}).get("latency_steps"),
+        "tracker_before": r["before"].get("tracker"),
+        "learn_s": round(sum(h["learn_s"] for h in summary["history"]), 1), "rig_training_wall_s": summary["wall_s"],
+    }
+
+
+def table(rows: list[dict]) -> str:
+    """The side-by-side table (markdown) of ``compare_seed`` rows."""
+    def ms(key: str) -> str:
+        v = [r[key]["mean"] for r in rows if r[key] is not None]
+        if not v:
+            return "not fitted"
+        return f"{statistics.mean(v):.1f} ± {statistics.stdev(v):.1f}" if len(v) > 1 else f"{v[0]:.1f}"
+
+    rig = statistics.mean(r["rig_training_periods"] for r in rows)
+    sysid = statistics.mean(r["sysid_rig_periods"] for r in rows)
+    return "\n".join([
+        f"| path (seeds {', '.join(str(r['seed']) for r in rows)}; {rows[0]['clock']} clock) | true final error on the "
+        f"rig, µm | rig time it took |",
+        "|---|---|---|",
+        f"| before (the policy as trained in the sim) | {ms('before_um')} (same targets in the sim: "
+        f"{ms('sim_same_targets_um')}) | - |",
+        f"| fine-tuned on the rig | {ms('rig_trained_um')} | {rig:.0f} periods ({rig * 0.05 / 60:.1f} min) |",
+        f"| sysid -> sim retrain | {ms('sysid_retrained_um')} | {sysid:.0f} periods ({sysid * 0.05 / 60:.1f} min) |",
+    ])
+
+
+def gap_rows(policy: str, n: int = 20, log=print) -> list[dict]:
+    """``policy`` on a virtual rig per ``GAP_PLANTS`` entry (``n`` episodes each, the same seed): the true and tracked
+    final errors, the same targets in the sim, the tracker's own error and the frames' age."""
+    source = load_policy(policy, "cpu")
+    out = []
+    for label, flags in GAP_PLANTS.items():
+        spec = RigSpec("virtual", virtual_args=["--clock", "virtual", *flags])
+        with open_rig_session(spec, field_model=source.field_model) as session:
+            r = evaluate_on_rig(source, session.env, n=n)
+        sim = same_in_sim(source, r.pop("starts"), r.pop("targets"))
+        out.append({"plant": label, "true_um": r["final_true_um"], "tracked_um": r["final_tracked_um"], "sim_um": sim,
+                    "tracker_rms_um": r["tracker"]["all"].get("rms_3d_um"), "frame_age_ms": r["frame_age_ms"]})
+        log(f"{label}: rig {r['final_true_um']['mean']:.0f} µm (true) vs sim {sim['mean']:.0f} µm")
+    return out
