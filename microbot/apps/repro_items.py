@@ -333,13 +333,16 @@ def rig_training(ctx: Context):
             f"{rig_min:.1f} min of rig time a seed", n, cmd,
             "steps 2-3 on the rig: recipes/rig/rig_chain.yaml, not measured here"),
         Row("sysid -> sim retrain: the rig's first episodes fitted (moment, drag, gains, loop delay), the policy "
-            "retrained in the sim with them, then back on the rig", "(not in the paper)", _sysid_cell(got, before,
-                                                                                                    sysid_min), n, cmd),
+            "retrained in the sim with them, then back on the rig", "(not in the paper)",
+            _sysid_cell(got, "sysid_retrained_um", before, sysid_min), n, cmd),
+        Row("sysid -> delay compensation: the same fit, no training; the policy sees the position its command will "
+            "meet, predicted over the fitted loop delay (a Smith predictor)", "(not in the paper)",
+            _sysid_cell(got, "sysid_compensated_um", before, sysid_min), n, cmd),
     ], []
 
 
-def _sysid_cell(got: list[dict], before: str, minutes: float) -> str:
-    fitted = [r["sysid_retrained_um"]["mean"] for r in got if r["sysid_retrained_um"] is not None]
+def _sysid_cell(got: list[dict], key: str, before: str, minutes: float) -> str:
+    fitted = [r[key]["mean"] for r in got if r[key] is not None]
     if not fitted:
         return f"not fitted: {got[0]['sysid_error']}"
     return f"{before} → {mean_std(fitted)} µm; {minutes:.1f} min of rig time a seed (the fitted log)"

@@ -3,10 +3,13 @@
 1. **fine-tuning on the rig**: ``rig/rig_stage4_fixed_distance`` from a policy, which evaluates it on the rig first
    and last (``rig_eval.json``) and keeps its first episodes' log (``rollouts/rig_before.mcap``);
 2. **sysid -> sim retrain**: ``microbot sysid`` on that log (the only rig time it costs), ``rig/sim_retrain`` in the
-   simulation with the fitted values (``--with sysid.yaml``), then the retrained policy on the rig.
+   simulation with the fitted values (``--with sysid.yaml``), then the retrained policy on the rig;
+3. **sysid -> delay compensation**: the starting policy itself on the rig, seeing the position its command will
+   meet, predicted over the fitted loop delay with the fitted model (``eval --rig --compensate sysid.json``).
 
-``compare_seed(out, seed, policy)`` runs both for one seed into ``out/rig-s<seed>``, ``sysid-s<seed>``,
-``sim-s<seed>`` and ``simeval-s<seed>`` (each step skipped when its output exists: resumable) and returns one row;
+``compare_seed(out, seed, policy)`` runs them for one seed into ``out/rig-s<seed>``, ``sysid-s<seed>``,
+``sim-s<seed>``, ``simeval-s<seed>`` and ``comp-s<seed>`` (each step skipped when its output exists: resumable) and
+returns one row;
 ``table(rows)`` is the side-by-side table (mean ± std across seeds). Also ``gap_rows``: one policy on virtual rigs
 whose plants differ from the sim in one respect each (where the gap comes from).
 """
@@ -43,7 +46,7 @@ GAP_PLANTS = {
 
 def compare_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), log=print) -> dict:
     """Both paths for ``seed`` from ``policy`` (a zoo entry or run); see the module docstring."""
-    rig, fitted, sim, back = (out / f"{k}-s{seed}" for k in ("rig", "sysid", "sim", "simeval"))
+    rig, fitted, sim, back, comp = (out / f"{k}-s{seed}" for k in ("rig", "sysid", "sim", "simeval", "comp"))
     start = [f"seed={seed}", f"init_from={policy}", *overrides]
     if not (rig / "rig_eval.json").is_file():
         cfg = load_recipe("rig/rig_stage4_fixed_distance", start)
@@ -59,28 +62,29 @@ def compare_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), l
             (fitted / "sysid.yaml").write_text(to_recipe_yaml(result))
     if (fitted / "failed.json").is_file():
         return _row(seed, policy, read_json(rig / "rig_eval.json"), read_json(rig / "summary.json"),
-                    read_json(fitted / "failed.json"), None)
+                    read_json(fitted / "failed.json"), None, None)
     if not (sim / "checkpoints" / "final.pt").is_file():
         cfg = load_recipe("rig/sim_retrain", [*fragment_overrides(fitted / "sysid.yaml"), *start])
         train(cfg, run=sim, overwrite=True, progress=False)
-    if not (back / "rig_eval.json").is_file():
-        cfg = load_policy(sim).config
-        with open_rig_session(VIRTUAL, field_model=cfg.env.field_model, seed=cfg.eval.seed) as session:
-            result = rig_evaluation(sim, session, load_recipe("rig/rig_stage4_fixed_distance", start),
-                                    mcap_path=back / "rig_eval.mcap")
-        write_json(back / "rig_eval.json", {"rig": session.info, **result})
+    evaluation = load_recipe("rig/rig_stage4_fixed_distance", start)  # its eval section: n, steps, distance
+    for folder, source, compensate in ((back, sim, None), (comp, policy, fitted / "sysid.json")):
+        if not (folder / "rig_eval.json").is_file():
+            with open_rig_session(VIRTUAL, field_model=evaluation.env.field_model, seed=evaluation.eval.seed) as s:
+                result = rig_evaluation(source, s, evaluation, mcap_path=folder / "rig_eval.mcap",
+                                        compensate=compensate)
+            write_json(folder / "rig_eval.json", {"rig": s.info, **result})
     return _row(seed, policy, read_json(rig / "rig_eval.json"), read_json(rig / "summary.json"),
-                read_json(fitted / "sysid.json"), read_json(back / "rig_eval.json"))
+                read_json(fitted / "sysid.json"), read_json(back / "rig_eval.json"), read_json(comp / "rig_eval.json"))
 
 
-def _row(seed: int, policy: str, r: dict, summary: dict, fitted: dict, b: dict | None) -> dict:
-    """One seed's results; ``b`` None when sysid could not fit (``fitted`` then holds its ``error``)."""
+def _row(seed: int, policy: str, r: dict, summary: dict, fitted: dict, b: dict | None, c: dict | None) -> dict:
+    """One seed's results; ``b``, ``c`` None when sysid could not fit (``fitted`` then holds its ``error``)."""
     rig = summary["rig"]
     return {
         "seed": seed, "policy": policy, "clock": r["rig"]["clock"], "plant": r["rig"].get("plant"),
         "before_um": r["before"]["final_true_um"], "sim_same_targets_um": r["before"]["sim_same_targets_um"],
         "rig_trained_um": r["after"]["final_true_um"], "sysid_retrained_um": b["final_true_um"] if b else None,
-        "sysid_error": fitted.get("error"),
+        "sysid_compensated_um": c["final_true_um"] if c else None, "sysid_error": fitted.get("error"),
         "rig_training_periods": rig["periods"], "rig_training_homing_periods": rig["homing_periods"],
         "rig_training_episodes": rig["episodes"], "sysid_rig_periods": r["before"]["rig_periods"],
         "sysid_fit": {k: fitted[k] for k in ("moment", "drag_scale", "field_gain") if k in fitted},
@@ -108,6 +112,7 @@ def table(rows: list[dict]) -> str:
         f"{ms('sim_same_targets_um')}) | - |",
         f"| fine-tuned on the rig | {ms('rig_trained_um')} | {rig:.0f} periods ({rig * 0.05 / 60:.1f} min) |",
         f"| sysid -> sim retrain | {ms('sysid_retrained_um')} | {sysid:.0f} periods ({sysid * 0.05 / 60:.1f} min) |",
+        f"| sysid -> delay compensation (no training) | {ms('sysid_compensated_um')} | the same |",
     ])
 
 

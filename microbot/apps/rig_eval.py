@@ -21,14 +21,14 @@ from microbot.task import sim_for
 
 
 def evaluate_on_rig(source, env: RealEAS, n: int = 50, steps: int = 20, distance: float = 4e-3,
-                    log=None, mcap=None) -> dict:
+                    log=None, mcap=None, before=()) -> dict:
     """``n`` episodes of ``source`` (a ``microbot.runs.policy.PolicySource``) on ``env``; see the module docstring.
     ``log(msg)`` is told each episode's result; ``mcap`` (a ``RolloutLogger``) logs every episode (the input of
-    ``microbot sysid``)."""
+    ``microbot sysid``); ``before``: transforms ahead of the stage's (e.g. ``DelayCompensation``)."""
     if n < 1 or steps < 1:
         raise ValueError(f"evaluate_on_rig: n and steps must be >= 1, got {n}, {steps}")
     staged = make_stage(env, StageConfig(max_steps=steps, target="fixed_distance", target_distance=distance),
-                        source.observation, target=FixedDistanceTarget(distance))
+                        source.observation, target=FixedDistanceTarget(distance), before=list(before))
     actor = source.make(env)
     periods0, homing0, track0 = env.periods, env.homing_periods, len(env.track.error)
     ages0 = len(env.stats.frame_age)

@@ -12,12 +12,14 @@ from microbot.apps.chain import train_chain
 from microbot.apps.rig_eval import evaluate_on_rig, same_in_sim
 from microbot.apps.rig_session import RigSession, RigSpec, open_rig_session
 from microbot.apps.train import train
+from microbot.curriculum.delay import DelayCompensation, LoopModel
 from microbot.errors import UserError
 from microbot.jsonio import read_json, write_json
 from microbot.logging import RolloutLogger
 from microbot.recipes import ChainConfig, stage_configs
 from microbot.runs import load_policy
 
+RESTING_HEIGHT = 0.2e-3  # m, the MR's centre above the floor when it lies there (its radius)
 BEFORE_LOG = "rig_before.mcap"  # the starting policy's rig episodes, in the run's rollouts/ (what sysid fits)
 
 
@@ -69,16 +71,24 @@ def _keeping(scratch: Path, then=None):
     return moved
 
 
-def rig_evaluation(policy, session: RigSession, cfg, mcap_path=None) -> dict:
+def rig_evaluation(policy, session: RigSession, cfg, mcap_path=None, compensate: Path | None = None) -> dict:
     """``policy`` (a run, checkpoint or zoo:NAME) on the session's rig: ``cfg.eval.n`` episodes of
     ``cfg.eval.steps`` steps to targets ``cfg.eval.distance`` away, and the same targets in the policy's sim;
-    ``mcap_path`` logs the episodes there (every step; the rig's own time base on a virtual clock)."""
+    ``mcap_path`` logs the episodes there (every step; the rig's own time base on a virtual clock). ``compensate``
+    (a ``microbot sysid`` result, ``sysid.json``): the policy sees the position its command will meet, predicted over
+    the fitted loop delay (``microbot.curriculum.delay``)."""
     source = load_policy(str(policy), "cpu")
+    env = session.env
+    before = [] if compensate is None else [DelayCompensation(LoopModel.from_sysid(read_json(compensate),
+                                                                                   env.cfg.control_period),
+                                                              env.field_model, env.cfg.i_max,
+                                                              lowest_z=env.floor_z + RESTING_HEIGHT)]
     with _rig_log(session, cfg, mcap_path) as mcap:
-        out = evaluate_on_rig(source, session.env, n=cfg.eval.n, steps=cfg.eval.steps, distance=cfg.eval.distance,
-                              mcap=mcap)
+        out = evaluate_on_rig(source, env, n=cfg.eval.n, steps=cfg.eval.steps, distance=cfg.eval.distance,
+                              mcap=mcap, before=before)
     out["sim_same_targets_um"] = same_in_sim(source, out.pop("starts"), out.pop("targets"), cfg.eval.steps)
     out["policy"] = str(policy)
+    out["compensated_with"] = None if compensate is None else str(compensate)
     session.env.pause()
     return out
 

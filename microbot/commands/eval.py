@@ -57,7 +57,8 @@ def _run_on_rig(args) -> int:
     print(f"out: {out}", flush=True)
     spec = RigSpec(**rig_spec_kwargs(args))
     with open_rig_session(spec, field_model=cfg.env.field_model, seed=cfg.eval.seed) as session:
-        result = rig_evaluation(args.run, session, cfg, mcap_path=out / "rollouts" / "rig_eval.mcap")
+        result = rig_evaluation(args.run, session, cfg, mcap_path=out / "rollouts" / "rig_eval.mcap",
+                                compensate=Path(args.compensate) if args.compensate else None)
     write_json(out / "rig_eval.json", {"rig": session.info, **result})
     print(json.dumps(strict({k: result[k] for k in ("final_true_um", "final_tracked_um", "sim_same_targets_um",
                                                     "rig_periods", "homing_periods")}), indent=1))

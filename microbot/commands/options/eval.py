@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from microbot import preflight
 from microbot.commands.options.common import (
@@ -13,6 +14,7 @@ from microbot.commands.options.common import (
     check_out_and_device,
 )
 from microbot.commands.options.rig_flags import add_rig_arguments, check_rig_arguments
+from microbot.errors import UserError
 
 RIG_EVAL_N = 50  # episodes on a rig unless eval.n is given: ~1 500 control periods, homing included
 
@@ -26,12 +28,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_live(parser)
     add_rig_arguments(parser, "evaluating on the rig (held-out 4-mm episodes, homing before each; default "
                               f"eval.n={RIG_EVAL_N}): rig_eval.json and rollouts/rig_eval.mcap")
+    parser.add_argument("--compensate", metavar="SYSID_JSON", help="--rig: predict the position the policy's command "
+                                                                    "will meet over the loop delay `microbot sysid` "
+                                                                    "fitted (its sysid.json): a Smith predictor")
 
 
 def check(args: argparse.Namespace) -> None:
     """The run is there, the overrides name keys of a run's config, ``--out`` may take the results."""
     check_live(args)
     check_rig_arguments(args)
+    if args.compensate is not None:
+        if args.rig is None:
+            raise UserError("--compensate needs --rig: it predicts over the rig's loop delay")
+        if not Path(args.compensate).is_file():
+            raise UserError(f"--compensate {args.compensate}: no such file (microbot sysid writes sysid.json)")
     preflight.check_source(args.run)
     preflight.check_run_overrides(args.run, args.overrides)
     check_out_and_device(args)
