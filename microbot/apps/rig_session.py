@@ -134,6 +134,14 @@ class RigSession:
         counters["homing_periods"] = counters.get("homing_periods", 0) + homing
         counters["episodes"] = counters.get("episodes", 0) + int(batch["next", "done"].sum())
         counters["rig_s"] = round(counters["periods"] * period_s, 2)
+        counters["loop"] = self.loop_timing()
+
+    def loop_timing(self) -> dict:
+        """The 50 ms loop's timing so far (ms): lateness of the wake-ups and the periods (p50, p99, max), and the
+        periods missed whole (overruns). On a virtual clock the schedule is exact by construction."""
+        pct = self.env.stats.percentiles((50, 99, 100))
+        ms = {k: {q: round(v * 1e3, 2) for q, v in pct[k].items()} for k in ("late", "period")}
+        return {**ms, "overruns": self.env.stats.overruns, "clock": self.info["clock"]}
 
     def request_stop(self, signum: int) -> None:
         self.env.request_stop(f"stopped by {signal.Signals(signum).name}")
