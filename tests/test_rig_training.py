@@ -198,3 +198,25 @@ def test_the_plants_coil_geometry_moves_the_field_by_what_its_tolerance_allows()
     assert torch.equal(same, nominal)
     rel = ((moved - nominal).norm(dim=1) / nominal.norm(dim=1)).max()
     assert 1e-3 < float(rel) < 0.1  # 0.5 mm / 0.5 deg on coils ~90 mm away: percent, not tens of percent
+
+
+def test_eval_on_the_rig_reports_the_true_error_and_logs_the_episodes(rig, tmp_path):
+    from microbot.sim import MRParams
+
+    mr = MRParams()
+    out = tmp_path / "e"
+    common = ["--rig", rig.port, "--cameras", *rig.cameras, "--rig-control", rig.control,
+              "--calibration", str(rig.calibration)]
+    assert cli_main(["eval", "zoo:chain_fast-s0", "eval.n=3", *common, "--out", str(out)]) == 0
+    r = json.loads((out / "rig_eval.json").read_text())
+    assert r["n"] == 3 and r["final_true_um"]["n"] == 3 and r["sim_same_targets_um"]["n"] == 3
+    assert r["tracker"]["all"]["rms_3d_um"] < 20 and r["rig_periods"] >= 3 * 20 and r["compensated_with"] is None
+    log = summarize([out / "rollouts" / "rig_eval.mcap"])
+    assert log.complete and len(log.ended()) == 3
+    fit = tmp_path / "sysid.json"  # the nominal MR's model, as sysid would write it, with a loop delay of 1.1
+    fit.write_text(json.dumps({"alpha": mr.moment, "beta": mr.buoyancy - mr.weight, "field_gain": [1.0] * 8,
+                               "extra": {"latency_steps": 1.1}}))
+    assert cli_main(["eval", "zoo:chain_fast-s0", "eval.n=2", *common, "--compensate", str(fit), "--out",
+                     str(tmp_path / "c")]) == 0
+    assert json.loads((tmp_path / "c" / "rig_eval.json").read_text())["compensated_with"] == str(fit)
+    assert cli_main(["eval", "zoo:chain_fast-s0", "--compensate", str(fit)]) == 2  # it needs a rig
