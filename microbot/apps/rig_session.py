@@ -42,6 +42,14 @@ class RigStopped(UserError):
     exit_status = 75
 
 
+class RigSignalled(UserError):
+    """The rig stopped on SIGINT/SIGTERM outside training (an evaluation): coils at 0 A; exit 128 + the signal."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
+
+
 @dataclass
 class RigSpec:
     """Which rig to train on (the command line's ``--rig`` and friends). ``target``: ``virtual`` or a serial port;
@@ -104,6 +112,28 @@ def open_rig_session(spec: RigSpec, field_model: str = "paper", config: dict | N
             rig.close()
         elif link is not None:
             link.close()
+
+
+@contextlib.contextmanager
+def guarded(session: RigSession, what: str):
+    """Around rig work outside training (an evaluation): SIGINT/SIGTERM stop the loop at once (coils 0 A, then
+    ``RigSignalled``), and a fault (lost camera or driver, failed homing) ends as one ``RigStopped`` line."""
+    flag = {"signum": 0}
+
+    def handler(signum, frame):
+        flag["signum"] = signum
+        session.env.request_stop(f"stopped by {signal.Signals(signum).name}")
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    except RIG_FAULTS as e:
+        if flag["signum"]:
+            raise RigSignalled(f"{what}: {e}; the coils are at 0 A", flag["signum"]) from None
+        raise RigStopped(f"{what}: rig stopped ({e}) with the coils at 0 A") from None
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
 class RigSession:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from microbot.apps.chain import train_chain
 from microbot.apps.rig_eval import evaluate_on_rig, same_in_sim
-from microbot.apps.rig_session import RigSession, RigSpec, open_rig_session
+from microbot.apps.rig_session import RigSession, RigSpec, guarded, open_rig_session
 from microbot.apps.train import train
 from microbot.curriculum.delay import DelayCompensation, LoopModel
 from microbot.errors import UserError
@@ -42,7 +42,8 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
         if evaluate and not isinstance(cfg, ChainConfig) and cfg.rig.eval_before and cfg.init_from and not resume:
             log(f"rig: evaluating the starting policy {cfg.init_from} on {cfg.eval.n} episodes ...")
             scratch = Path(tempfile.mkdtemp(prefix="microbot-rig-"))
-            before = rig_evaluation(cfg.init_from, session, cfg, mcap_path=scratch / BEFORE_LOG)
+            with guarded(session, "evaluating the starting policy"):
+                before = rig_evaluation(cfg.init_from, session, cfg, mcap_path=scratch / BEFORE_LOG)
             session.before = before
             kwargs["on_run_dir"] = _keeping(scratch, kwargs.get("on_run_dir"))
         if isinstance(cfg, ChainConfig):
@@ -51,7 +52,8 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
             last = train(cfg, run=run, resume=resume, rig=session, **kwargs)
         if evaluate:
             log(f"rig: evaluating the trained policy on {on_rig[-1].eval.n} episodes ...")
-            after = rig_evaluation(last, session, on_rig[-1])
+            with guarded(session, f"evaluating {last}"):
+                after = rig_evaluation(last, session, on_rig[-1])
             write_rig_eval(last, before, after, session)
             log(f"rig eval: {_line(before, after)}")
     return last

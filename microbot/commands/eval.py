@@ -7,7 +7,7 @@ from pathlib import Path
 
 from microbot import config
 from microbot.apps.evaluate import OUTPUTS, check_fits, evaluate
-from microbot.apps.rig_session import RigSpec, open_rig_session
+from microbot.apps.rig_session import RigSpec, guarded, open_rig_session
 from microbot.apps.rig_train import rig_evaluation
 from microbot.commands.options.eval import RIG_EVAL_N
 from microbot.commands.options.rig_flags import rig_spec_kwargs
@@ -56,7 +56,8 @@ def _run_on_rig(args) -> int:
                      overwrite=args.overwrite)
     print(f"out: {out}", flush=True)
     spec = RigSpec(**rig_spec_kwargs(args))
-    with open_rig_session(spec, field_model=cfg.env.field_model, seed=cfg.eval.seed) as session:
+    with open_rig_session(spec, field_model=cfg.env.field_model, seed=cfg.eval.seed) as session, \
+            guarded(session, f"evaluating {args.run} on the rig"):
         result = rig_evaluation(args.run, session, cfg, mcap_path=out / "rollouts" / "rig_eval.mcap",
                                 compensate=Path(args.compensate) if args.compensate else None)
     write_json(out / "rig_eval.json", {"rig": session.info, **result})
