@@ -111,7 +111,15 @@ def test_stop_wins_and_latches(rig):
         tr = rig.wait_trace(t_stop + 0.05)
         t, cur = tr.between(t_stop, t_stop + 0.05)
         off = np.flatnonzero(np.abs(cur).max(axis=1) <= 0.02)
-        assert off.size and t[off[0]] - t_stop <= 0.004, "STOP must cut every coil within a few ms"
+        assert off.size, "STOP must cut every coil"
+        # from the STOP frame's arrival (its closing delimiter, the last to reach the UART before the cut): up to
+        # ~1.7 ms until the main loop, busy with the tick's 8 current loops, decodes it, the ~0.5 ms freewheel
+        # from 4 A, and the 1 ms trace sample (0.9-2.7 ms seen over 20 runs)
+        rx = tr.rx_delims[tr.rx_delims < t[off[0]]]
+        assert t[off[0]] - rx.max() <= 0.003, "STOP must cut every coil within 3 ms of arriving"
+        # the ack's tick maps to trace time ~2 ms early (the tick starts after the firmware's init) and is 1 ms
+        # coarse (3.0-4.4 ms seen): a bound from it only shows that STOP did not wait for anything
+        assert t[off[0]] - t_stop <= 0.006, "STOP must cut every coil within a few ms"
         assert np.all(np.abs(cur[off[0]:]) <= 0.02)
         with pytest.raises(CoilDriverError, match="STOPPED"):
             d.set_currents(np.ones(8))

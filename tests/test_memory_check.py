@@ -32,7 +32,9 @@ def _refusal(capsys, rc: int) -> str:
 
 
 # a child's own peak resident memory (KiB) after running ``microbot ARGS`` (or, with no arguments, after importing
-# what ``microbot train`` imports): VmHWM, which no earlier test of this process can have raised already
+# what ``microbot train`` imports and sizing one and two worlds of the scene as the estimate does: Warp's CPU runtime
+# and a MuJoCo-Warp model, 120-210 MiB whatever the world count): VmHWM, which no earlier test of this process can
+# have raised already
 PEAK = """
 import sys
 if sys.argv[1:]:
@@ -40,7 +42,8 @@ if sys.argv[1:]:
     main(sys.argv[1:])
 else:
     import microbot.commands.train, microbot.recipes
-    microbot.recipes.load_recipe("quickstart")
+    from microbot.sim import footprint
+    footprint.world_bytes(microbot.recipes.load_recipe("quickstart").env.scene_file)
 with open("/proc/self/status") as f:
     print(next(int(line.split()[1]) for line in f if line.startswith("VmHWM:")))
 """
@@ -55,11 +58,11 @@ def _peak_kib(args: list[str], tmp_path: Path) -> int:
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the peak resident memory from /proc")
 def test_an_absurd_world_count_allocates_nothing_big(tmp_path):
-    """Measured in a child process of its own, against a child that only imports what the command imports: the
-    refusal adds less than 200 MiB to the peak (a test process's own peak is long past any refusal's)."""
+    """Measured in a child process of its own, against a child that imports what the command imports and sizes the
+    scene: the refusal adds less than 100 MiB to the peak (a test process's own peak is long past any refusal's)."""
     base = _peak_kib([], tmp_path)
     refused = _peak_kib(["train", "quickstart", "env.num_worlds=100000000"], tmp_path)
-    assert refused - base < 200 * 1024, f"the refusal raised the peak by {(refused - base) / 1024:.0f} MiB"
+    assert refused - base < 100 * 1024, f"the refusal raised the peak by {(refused - base) / 1024:.0f} MiB"
 
 
 def test_an_absurd_world_count_is_refused_in_seconds(tmp_path, capsys, monkeypatch):

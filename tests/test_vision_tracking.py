@@ -107,6 +107,19 @@ def test_calibration_from_corner_marks_recovers_a_rotated_camera(tmp_path):
     assert np.allclose(fit.to_pixel(fit.to_world(uv)), uv)
 
 
+@pytest.mark.parametrize("noise_std", [5.0, 8.0])
+def test_calibration_finds_the_dim_corner_marks_in_every_noisy_frame(noise_std):
+    """The vignetted, gradient-lit corners darken the marks there; at the virtual rig's realistic sensor noise
+    (5 grey levels) a threshold on the whole image's median lost one of them in about one frame of ten."""
+    cal = RigCalibration.ideal()
+    for view, r in rig_renderers(cal, RenderConfig(noise_std=noise_std), seed=0).items():
+        for k in range(len(r._bank)):
+            fit = calibrate_view(r._bank[k], view)
+            assert fit.residual_px < 0.5, (view, k, fit.residual_px)
+        img = r.render([0.0085, 0.0, -0.0048], [1, 0, 0])  # the MR on the floor, 1 mm from a corner mark
+        assert len(find_marks(img)) == 4
+
+
 def test_calibration_refuses_bad_input(tmp_path):
     with pytest.raises(ValueError, match="2x3"):
         CameraCalibration(np.zeros((3, 3)))

@@ -104,7 +104,8 @@ def _rig_log(session: RigSession, cfg, path):
     env = session.env
     with RolloutLogger(path, mode="rig", control_period_s=env.cfg.control_period, roi=env.roi,
                        floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(), i_max=env.cfg.i_max,
-                       wall_clock=session.info["clock"] == "real", overwrite=True, background=True) as log:
+                       wall_clock=session.info["clock"] == "real", overwrite=True, background=True,
+                       process_every=1) as log:
         yield log
 
 

@@ -51,8 +51,8 @@ def tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
 def mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None, rig=None):
     """The training log; a resumed run continues in the next free segment and keeps every earlier one; ``live``
     serves it live too. On the rig every step is logged (mode ``rig``; stamped with the host clock on a real rig,
-    with the rig's own time on a virtual clock) by a writer process, which closes the file whole even when the
-    trainer is killed."""
+    with the rig's own time on a virtual clock) by a writer process, handed each step as it is logged (none staged
+    here), which closes the file whole even when the trainer is killed."""
     if not cfg.log.mcap:
         return None
     base = env.base_env
@@ -61,6 +61,7 @@ def mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None
                              worlds=None if rig is not None else cfg.log.mcap_worlds,
                              wall_clock=rig is not None and rig.info["clock"] == "real",
                              background=rig is not None,  # its own writer process: a killed trainer's log is closed
+                             process_every=1 if rig is not None else None,  # ...with every step it was handed
                              control_period_s=cfg.env.control_period, roi=base.roi, floor_z=base.floor_z,
                              coil_poses=base.field_model.coil_poses(), i_max=cfg.env.i_max,
                              required=cfg.log.required, overwrite=not resume, resume=resume, live=live)

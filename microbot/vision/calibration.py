@@ -163,13 +163,20 @@ def roi_corner_marks(view: str, roi_size=(0.020, 0.020, 0.010), roi_centre=(0.0,
 
 
 def find_marks(image: np.ndarray, min_area: float = 4.0, max_area: float = 60.0,
-               threshold: float | None = None) -> np.ndarray:
-    """Pixel centroids (N, 2) of small dark dots (area in px^2 within [min_area, max_area])."""
+               threshold: float | None = None, contrast: float = 0.7, background_px: int = 41) -> np.ndarray:
+    """Pixel centroids (N, 2) of small dark dots (area in px^2 within [min_area, max_area]).
+
+    A pixel is dark where it is below ``contrast`` times the local background (a ``background_px`` median, wider
+    than the MR, so uneven light and vignetting do not hide the marks in the image corners), or below
+    ``threshold`` (a grey level) where one is given."""
     import cv2
 
     img = _gray(image)
-    thr = 0.5 * float(np.median(img[::8, ::8])) if threshold is None else threshold
-    _, mask = cv2.threshold(img, thr, 255, cv2.THRESH_BINARY_INV)
+    if threshold is None:
+        bg = cv2.medianBlur(img, int(background_px) | 1).astype(np.float32)
+        mask = (img.astype(np.float32) < contrast * bg).astype(np.uint8)
+    else:
+        mask = (img < threshold).astype(np.uint8)
     n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
     keep = [i for i in range(1, n) if min_area <= stats[i, cv2.CC_STAT_AREA] <= max_area]
     out = []
