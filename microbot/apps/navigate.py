@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from microbot.apps import results
+from microbot.apps import plots, results
 from microbot.apps.follow import follow
+from microbot.apps.run_log import check_live_log, open_run_log, step_logger
 from microbot.jsonio import write_json
-from microbot.logging import RolloutLogger
 from microbot.planning import SceneSpec, clearance, obstacle_dicts, plan_route
 from microbot.recipes import NavConfig
 from microbot.runs import PolicySource, load_policy, output_dir, source_label
@@ -47,23 +47,18 @@ def navigate(spec: SceneSpec, cfg: NavConfig, policy: str | Path | PolicySource 
     With ``mcap`` each step is logged as it happens (``live``, ``"[HOST:]PORT"``: served live too) and each
     world's episode ends with its outcome (goal reached or not).
     """
-    if live is not None and mcap is None:
-        raise ValueError("a live view needs an MCAP log (mcap=...): it serves what the log writes")
+    check_live_log(live, mcap)
     source = policy if isinstance(policy, PolicySource) else load_policy(policy, device)
     grid, cells, wps = plan_route(spec, tuple(cfg.grid), cfg.plan_margin_mm * 1e-3, cfg.spacing_mm * 1e-3, cfg.planner)
     base = sim_for(source.config, field_model=cfg.field_model, scene=spec.name, num_worlds=num_worlds, seed=cfg.seed,
                    device=device)
     field_model = base.cfg.field_model
     dt = base.cfg.control_period
-    log = None
-    if mcap is not None:
-        log = RolloutLogger(mcap, mode="eval", control_period_s=dt, roi=base.roi, floor_z=base.floor_z,
-                            coil_poses=base.field_model.coil_poses(), obstacles=obstacle_dicts(spec.scene),
-                            planned_path=wps, overwrite=True, metadata={"scene": spec.name, "policy": source.name},
-                            live=live)
+    log = open_run_log(mcap, base, {"scene": spec.name, "policy": source.name}, live,
+                       obstacles=obstacle_dicts(spec.scene), planned_path=wps)
     try:
         r = follow(base, source.make(base), wps, reach_radius=cfg.reach_radius_um * 1e-6, max_steps=cfg.max_steps,
-                   start=spec.start_m, observation=source.observation, on_step=log.log if log is not None else None)
+                   start=spec.start_m, observation=source.observation, on_step=step_logger(log, live, dt))
         result = _result(spec, cfg, source, grid, cells, wps, r, field_model, check_margin_m, dt)
         if log is not None:
             log.end_episodes(goal_outcomes(result, cfg.goal_radius_mm))
@@ -114,18 +109,24 @@ def _result(spec: SceneSpec, cfg: NavConfig, source: PolicySource, grid, cells, 
     }
 
 
-def outputs(name: str) -> tuple[str, str]:
-    """What ``microbot navigate`` writes for the recipe ``name``."""
-    return f"{name}.json", f"{name}.mcap"
+def outputs(name: str) -> tuple[str, str, str]:
+    """What ``microbot navigate`` writes for the recipe ``name`` (static or moving obstacles)."""
+    return f"{name}.json", f"{name}.mcap", f"{name}.png"
 
 
 def navigate_recipe(cfg: NavConfig, policy: str | PolicySource = "pid", out: Path | None = None,
-                    device: str = "cpu", live: str | None = None) -> dict:
-    """``microbot navigate`` for a static recipe: writes ``<out>/<name>.json`` and ``<name>.mcap`` (``out``: a new
-    ``navigate-<name>-<policy>-<time>`` folder under the logs root by default; the log is also served live on
-    ``live``)."""
+                    device: str = "cpu", live: str | None = None, figures: bool = True) -> dict:
+    """``microbot navigate`` for a static recipe: writes ``<out>/<name>.json``, ``<name>.mcap`` and (``figures``)
+    ``<name>.png`` (``out``: a new ``navigate-<name>-<policy>-<time>`` folder under the logs root by default; the
+    log is also served live on ``live``)."""
     name = policy.name if isinstance(policy, PolicySource) else str(policy)
     out = output_dir(f"navigate-{cfg.name}", source_label(name), out)
     res = navigate(cfg.scene_spec, cfg, policy, mcap=out / f"{cfg.name}.mcap", device=device, live=live)
     write_json(out / f"{cfg.name}.json", res)
+    if figures:
+        ok = res["succeeded"]
+        plots.navigation(out / f"{cfg.name}.png", np.asarray(res["path_mm"]), np.asarray(res["positions_mm"]),
+                         f"{cfg.name} ({cfg.planner}, {res['policy']}): reached the goal in {ok['count']} of "
+                         f"{ok['n']} worlds; closest clearance {min(res['clearance_mm_min']):.2f} mm",
+                         cfg.scene_spec.with_margin(0.0))
     return res

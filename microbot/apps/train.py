@@ -25,10 +25,9 @@ import math
 import signal
 import threading
 import time
-import warnings
 from collections.abc import Callable
 from contextlib import contextmanager
-from dataclasses import asdict, replace
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -37,9 +36,11 @@ from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from microbot import atomic, config
-from microbot.apps.scalars import Scalars
+from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS, RigStopped
+from microbot.apps.train_records import close_all, log_scalars, mcap_logger, tensorboard, write_summary
 from microbot.control.ppo import (
     annealed_lr,
+    fit_critic,
     learn,
     load_optimizer_state,
     make_actor,
@@ -49,10 +50,10 @@ from microbot.control.ppo import (
     make_update,
     set_lr,
 )
-from microbot.errors import ConfigError, UserError, WriteError
-from microbot.jsonio import read_json, write_json
-from microbot.logging import LoggingError, RolloutLogger
+from microbot.errors import ConfigError, RunDirError, UserError, WriteError
+from microbot.logging import LoggingError
 from microbot.recipes import TrainConfig
+from microbot.recipes.train import check_rig_stage
 from microbot.runs import (
     checkpoint_config,
     distributed,
@@ -80,18 +81,20 @@ class TrainingDiverged(UserError):
 
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
           overwrite: bool = False, origin: dict | None = None,
-          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None,
+          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None,
           learner: Callable[..., Path] | None = None) -> Path:
     """Train PPO as ``cfg`` says (or ``learner``, ``_train``'s stand-in: ``microbot.apps.learners``); returns the run
     folder. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards. ``origin`` (``recipe``, ``overrides``)
     goes into summary.json's provenance (``microbot.runs.provenance``). ``on_run_dir`` is told the run folder as
     soon as it is made (rank 0), before training starts. ``live`` (``"[HOST:]PORT"``) serves the sampled worlds'
-    log live (rank 0), its counts in summary.json's ``live``."""
+    log live (rank 0), its counts in summary.json's ``live``. ``rig`` (a ``microbot.apps.rig_train.RigSession``)
+    trains on the rig instead of the sim (``cfg.rig.enabled``): see ``microbot.apps.rig_train``."""
     if live is not None and not cfg.log.mcap:
         raise ConfigError("--live serves what the MCAP log writes: it needs log.mcap=true")
     if (learner is None) != (cfg.algo == "ppo"):
         raise ConfigError(f"algo: {cfg.algo} trains through microbot.apps.learners.train")
+    _check_rig(cfg, rig)
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
     memory.check_training(cfg, device)  # before anything is allocated or written
@@ -104,7 +107,9 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
             torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
         origin = origin or {"recipe": cfg.name, "overrides": None}
         now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
-        return (learner or _train)(cfg, device, run, start, progress, now, live)
+        if learner is not None:
+            return learner(cfg, device, run, start, progress, now, live)
+        return _train(cfg, device, run, start, progress, now, live, rig)
     except (WriteError, LoggingError) as e:  # a full disk, a read-only or vanished folder: one line, what is kept
         frames = space.latest_frames(run)  # read back once: what is kept decides how to go on
         raise space.as_write_error(e).but(kept=space.kept(run, frames), hint=space.resume_hint(run, frames)) from None
@@ -134,6 +139,26 @@ def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, de
     return start, run
 
 
+def _check_rig(cfg: TrainConfig, rig) -> None:
+    """A rig recipe trains on a rig (and only there), in one process, one world."""
+    if cfg.rig.enabled and rig is None:
+        raise ConfigError(f"recipe {cfg.name!r} trains on the rig (rig.enabled): pass --rig virtual, or --rig PORT "
+                          "--cameras TOP SIDE for a real one")
+    if rig is not None and not cfg.rig.enabled:
+        raise ConfigError(f"recipe {cfg.name!r} trains in the simulation: --rig needs a rig recipe (recipes/rig/, "
+                          "rig.enabled=true)")
+    if rig is not None and distributed.world_size() > 1:
+        raise ConfigError("training on the rig runs in one process: not under torchrun")
+    if rig is not None and cfg.algo != "ppo":
+        raise ConfigError(f"algo: {cfg.algo} does not train on the rig yet (its loop has no pause between batches, "
+                          "no homing count): use algo=ppo")
+    if cfg.rig.enabled:
+        try:
+            check_rig_stage(cfg)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+
+
 def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.device) -> dict:
     """The checkpoint to resume (``{"resume": ck}``) or to start from (``{"init": ck}``), checked against ``cfg``."""
     if resume:
@@ -144,6 +169,7 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
         if was != now:
             raise UserError(f"--resume {run}: the run's policy observation is {was}, this recipe's is {now} "
                             "(check env.obs.terms)")
+        _refuse_finished(run, int(ck["state"]["frames"]), cfg.ppo.total_frames)
         return {"resume": ck}
     if cfg.init_from:
         ck = load_checkpoint(cfg.init_from, map_location=device)
@@ -154,9 +180,19 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
     return {}
 
 
+def _refuse_finished(run: Path, frames: int, total_frames: int) -> None:
+    """A finished run (its ``final.pt`` written, ``total_frames`` reached) has nothing to resume: a RunDirError,
+    before anything is written."""
+    if frames >= total_frames and (Path(run) / "checkpoints" / "final.pt").is_file():
+        raise RunDirError(f"--resume {run}: the run is finished ({frames} of ppo.total_frames={total_frames} "
+                          "frames) and is left as it is; raise ppo.total_frames to train it further, or evaluate "
+                          f"it with microbot eval {run}")
+
+
 @contextmanager
-def _stop_on_signals():
-    """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch.
+def _stop_on_signals(on_signal: Callable[[int], None] | None = None):
+    """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch (on the rig,
+    ``on_signal(signum)`` stops the rig's loop at once, see ``microbot.apps.rig_train``).
 
     The handler writes ``raised`` alone; the loop writes what the ranks agreed in ``signum``. One key for both lost a
     signal that came while the ranks were agreeing (the agreed 0 overwrote it)."""
@@ -168,6 +204,8 @@ def _stop_on_signals():
 
     def handler(signum, frame):
         flag["raised"] = signum
+        if on_signal is not None:
+            on_signal(signum)
 
     for s in previous:
         signal.signal(s, handler)
@@ -183,12 +221,15 @@ def _finite(*modules: torch.nn.Module) -> bool:
 
 
 def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict,
-           live: str | None = None) -> Path:
+           live: str | None = None, rig=None) -> Path:
     """The training proper; ``origin`` is the provenance collected at the start."""
     ranks, main = distributed.world_size(), distributed.is_main()
     seed = distributed.rank_seed(cfg.seed)  # the env's and the sampling's; rank 0 (or one process): cfg.seed
     torch.manual_seed(seed)
-    env = build_env(cfg, device, num_worlds=cfg.env.num_worlds // ranks, seed=seed)
+    if rig is None:
+        env = build_env(cfg, device, num_worlds=cfg.env.num_worlds // ranks, seed=seed)
+    else:  # the rig (one world) in the run's stage; a fresh critic is fitted in a simulation of the policy's world
+        env = rig.stage_env(cfg)
     if main:
         atomic.write_text(run / "config.yaml", config.to_yaml(cfg))
     n_obs = cfg.env.obs.width
@@ -207,6 +248,13 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         load_widened(actor, ck["actor"], src, dst)
         if "critic" in ck:  # a zoo policy holds its actor only: the critic then starts afresh
             load_widened(critic, ck["critic"], src, dst)
+        elif cfg.ppo.critic_warmup_frames and main:  # fitted to the actor first (a sim of its world on the rig)
+            sim = env if rig is None else build_env(cfg, device, num_worlds=cfg.rig.warmup_worlds, seed=seed)
+            state["critic_warmup"] = _warm_critic(cfg, sim, actor, critic, gae, device)
+    if rig is not None:  # the rig's time (periods, homing, episodes) carries over a resume; its info is this one's
+        state["rig"] = {**state.get("rig", {}), "info": rig.info}
+        if rig.before is not None:
+            state["rig"]["before"] = rig.before
     weights = [*actor.parameters(), *critic.parameters()]
     distributed.broadcast_(weights)  # every rank starts from rank 0's weights
     update = make_update(loss_fn, optim, cfg.ppo, device, average_grads=distributed.average_ if ranks > 1 else None)
@@ -220,46 +268,59 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
             save_atomic({"actor": actor.state_dict(), "critic": critic.state_dict(), "optim": optim.state_dict(),
                          "state": state, "config": config.to_container(cfg)}, run / "checkpoints" / name)
 
-    tb = _tensorboard(cfg, run) if main else None
-    mcap = _mcap_logger(cfg, run, env, resume="resume" in start, live=live) if main else None
+    tb = tensorboard(cfg, run) if main else None
+    mcap = mcap_logger(cfg, run, env, resume="resume" in start, live=live, rig=rig) if main else None
     stopped = 0
     closers = [mcap.close if mcap is not None else None, tb.close if tb is not None else None,
-               (lambda: _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
+               (lambda: write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                        live=mcap.live_stats if mcap is not None else None)) if main else None]
     try:
-        with _stop_on_signals() as flag:
-            _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag)
-            stopped = flag["signum"]
+        with _stop_on_signals(rig.request_stop if rig is not None else None) as flag:
+            try:
+                _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig)
+            except RIG_FAULTS as e:  # coils at 0 A already; the weights are the last complete batch's
+                stopped = flag["raised"] or -1
+                fault = e
+            else:
+                stopped, fault = flag["signum"], None
         state["segments"] = mcap.segment_count if mcap is not None else state["segments"]
         checkpoint("latest.pt")
         if not stopped:
             checkpoint("final.pt")
     except BaseException:
-        _close_all(closers, quiet=True)  # the first failure is the one to tell: a full disk fails these again
+        close_all(closers, quiet=True)  # the first failure is the one to tell: a full disk fails these again
         raise
-    _close_all(closers, quiet=False)
-    if stopped:
+    close_all(closers, quiet=False)
+    if stopped > 0:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
                           f"continue with --resume {run}", stopped)
+    if stopped:
+        raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
+                         f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "
+                         f"complete batch; continue with --resume {run}")
     return run
 
 
-def _close_all(closers: list, quiet: bool) -> None:
-    """Call every closer (the MCAP log, the scalars, the summary), each even if one before it failed; then raise
-    the first failure, unless ``quiet`` (another error is on its way)."""
-    first = None
-    for close in closers:
-        try:
-            if close is not None:
-                close()
-        except Exception as e:
-            first = first or e
-    if first is not None and not quiet:
-        raise first
+def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device) -> dict:
+    """Fit a fresh critic to ``actor`` (held fixed) on ``cfg.ppo.critic_warmup_frames`` frames of ``env``; returns
+    the frames and the final mean squared error of the value targets."""
+    frames_per_batch = env.batch_size.numel() * cfg.ppo.rollout_steps
+    optim = torch.optim.Adam(critic.parameters(), lr=cfg.ppo.lr)
+    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=cfg.ppo.critic_warmup_frames,
+                          device=device, storing_device=device, auto_register_policy_transforms=False)
+    frames, mse = 0, float("nan")
+    try:
+        for batch in collector:
+            mse = fit_critic(batch, gae, critic, optim, cfg.ppo)
+            frames += batch.numel()
+    finally:
+        collector.shutdown()
+    return {"frames": frames, "value_mse": mse}
 
 
-def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag) -> None:
-    """Collect-learn iterations until ``ppo.total_frames`` (or a signal sets ``flag``)."""
+def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig=None) -> None:
+    """Collect-learn iterations until ``ppo.total_frames`` (or a signal sets ``flag``). On the rig each batch starts
+    with a reset (homing) and the coils are off while the learner updates."""
     remaining = max(cfg.ppo.total_frames - state["frames"], 0)
     if remaining == 0:
         return
@@ -270,14 +331,19 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
     # each rank's share of the worlds and of every minibatch; ceil(ceil(R / N) / f) = ceil(R / (N f)) batches
     ppo = replace(cfg.ppo, minibatch_size=min(cfg.ppo.minibatch_size, cfg.env.num_worlds * cfg.ppo.rollout_steps)
                   // ranks) if ranks > 1 else cfg.ppo
-    collector = Collector(env, actor, frames_per_batch=cfg.env.num_worlds // ranks * cfg.ppo.rollout_steps,
+    worlds = cfg.env.num_worlds // ranks if rig is None else 1
+    if rig is not None:
+        rig.mark()  # the rig's time from here on is training's
+    collector = Collector(env, actor, frames_per_batch=worlds * cfg.ppo.rollout_steps,
                           total_frames=-(-remaining // ranks), device=device, storing_device=device,
-                          auto_register_policy_transforms=False)
+                          auto_register_policy_transforms=False, reset_at_each_iter=rig is not None)
     bar = tqdm(total=cfg.ppo.total_frames, initial=state["frames"], unit="frames", unit_scale=True,
                disable=not (progress and distributed.is_main()), dynamic_ncols=True)
     t_prev = time.perf_counter()
     try:
         for batch in collector:
+            if rig is not None:
+                rig.after_batch(state["rig"], batch)  # coils off before learning
             t_learn = time.perf_counter()
             lr = annealed_lr(cfg.ppo, state["frames"])
             set_lr(optim, lr)
@@ -291,8 +357,10 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
             state["batches"] += 1
             state["wall_s"] += now - t_prev  # carried over by a resume, so frames/s stays right
             row = _history_row(batch, state, lr, t_learn - t_prev, now - t_learn, metrics, all_sum)
+            if rig is not None:
+                row.update({f"rig_{k}": state["rig"][k] for k in RIG_COUNTERS if k in state["rig"]})
             state["history"].append(row)
-            _log_scalars(tb, row, state["frames"])
+            log_scalars(tb, row, state["frames"])
             if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
                 t_log = time.perf_counter()
                 mcap.log(batch)
@@ -300,7 +368,11 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
             if state["batches"] % cfg.log.checkpoint_every == 0:
                 checkpoint("latest.pt")
             bar.update(batch.numel() * ranks)
-            bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}", fps=f"{state['frames'] / state['wall_s']:.0f}")
+            if rig is not None:
+                bar.set_postfix(rig.postfix(state["rig"], [h["final_distance_um"] for h in state["history"]]))
+            else:
+                bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}",
+                                fps=f"{state['frames'] / state['wall_s']:.0f}")
             t_prev = time.perf_counter()
             flag["signum"] = distributed.agree_max(flag["raised"], "agreeing to stop on a signal")
             if flag["signum"]:  # every rank stops after the same batch
@@ -335,67 +407,3 @@ def _history_row(batch, state: dict, lr: float, collect_s: float, learn_s: float
             "lr": lr, **metrics}
 
 
-def _log_scalars(tb, row: dict, frames: int) -> None:
-    if tb is None:
-        return
-    for k, v in row.items():
-        if k != "frames" and v == v:  # skip NaN
-            tb.add_scalar(f"train/{k}", v, frames)
-
-
-def _tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
-    if not cfg.log.tensorboard:
-        return None
-    try:
-        import torch.utils.tensorboard  # noqa: F401 - optional: tensorboard may be absent
-    except ImportError:
-        warnings.warn("tensorboard is not installed: no TensorBoard scalars", stacklevel=2)
-        return None
-    return Scalars(run / "tb", required=cfg.log.required)
-
-
-def _mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None):
-    """The training log; a resumed run continues in the next free segment and keeps every earlier one; ``live``
-    serves it live too."""
-    if not cfg.log.mcap:
-        return None
-    base = env.base_env
-    try:
-        return RolloutLogger(run / "rollouts" / "train.mcap", mode="train", worlds=cfg.log.mcap_worlds,
-                             control_period_s=cfg.env.control_period, roi=base.roi, floor_z=base.floor_z,
-                             coil_poses=base.field_model.coil_poses(), i_max=cfg.env.i_max,
-                             required=cfg.log.required, overwrite=not resume, resume=resume, live=live)
-    except LoggingError:
-        if cfg.log.required or live is not None:
-            raise
-        warnings.warn(f"MCAP logging disabled: cannot write under {run / 'rollouts'}", stacklevel=2)
-        return None
-
-
-def _write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.device, origin: dict,
-                   interrupted: bool = False, live: dict | None = None) -> None:
-    """summary.json: what the run did, and its provenance (of its first start; a resume adds to ``resumes``)."""
-    hist = state["history"]
-    valid = [h["final_distance_um"] for h in hist if h["final_distance_um"] == h["final_distance_um"]]
-    summary = {
-        "name": cfg.name, "run": str(run), "device": str(device),
-        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
-        "frames": state["frames"], "wall_s": state["wall_s"],
-        "frames_per_s": state["frames"] / state["wall_s"] if state["wall_s"] > 0 else None,
-        "mcap_log_s": state.get("log_s", 0.0),  # training-loop time spent in RolloutLogger.log (main thread)
-        "train_final_distance_um_first": valid[0] if valid else None,
-        "train_final_distance_um_last": valid[-1] if valid else None,
-        "interrupted": interrupted, "ranks": distributed.world_size(),
-        "stage": asdict(cfg.stage), "num_worlds": cfg.env.num_worlds, "history": hist,
-    }
-    if live is not None:
-        summary["live"] = live  # the live view: clients, messages sent and dropped
-    path = run / "summary.json"
-    old = read_json(path)  # keep what evaluation added
-    old = old if isinstance(old, dict) else {}
-    if "provenance" in old:
-        if old["provenance"].get("started") != origin["started"]:
-            summary["resumes"] = [*old.get("resumes", []), {k: origin[k] for k in ("started", "machine", "commit")}]
-    else:
-        summary["provenance"] = origin
-    write_json(path, {**old, **summary})

@@ -8,6 +8,9 @@ from pathlib import Path
 from microbot.apps.chain import train_chain
 from microbot.apps.evaluate import evaluate
 from microbot.apps.learners import train
+from microbot.apps.rig_session import RigSpec
+from microbot.apps.rig_train import train_on_rig
+from microbot.commands.options.rig_flags import rig_spec_kwargs
 from microbot.live_address import from_cli
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import distributed
@@ -29,7 +32,11 @@ def _run(args) -> int:
     kwargs = {"run": target, "resume": bool(args.resume), "progress": not args.quiet, "overwrite": args.overwrite,
               "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}, "on_run_dir": _announce,
               "live": live}
-    if isinstance(cfg, ChainConfig):
+    spec = rig_spec_kwargs(args)
+    if spec is not None:  # on the rig: evaluated there before and after (microbot.apps.rig_train)
+        last = train_on_rig(cfg, RigSpec(**spec), evaluate=not args.no_eval, **kwargs)
+        evaluate_after = True
+    elif isinstance(cfg, ChainConfig):
         last, evaluate_after = train_chain(cfg, **kwargs)[-1], True
     else:
         last, evaluate_after = train(cfg, **kwargs), cfg.eval.after_train

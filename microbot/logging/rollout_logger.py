@@ -21,7 +21,8 @@ Files (``writer``): the first segment is ``path``; past ``max_segment_bytes`` th
 ``<stem>-seg001.mcap`` and so on, each complete on its own. An existing ``path`` is refused unless ``overwrite``
 (replace it) or ``resume`` (keep every existing segment and continue in the next free one).
 Failures: an unwritable path or a failed write (full disk) raises ``LoggingError``; with ``required=False`` it
-warns once and the logger turns itself off so training goes on. Bad input raises ``ValueError`` in both modes.
+warns once and the logger (and its live view) turns itself off so the run goes on. A live view that cannot start
+(``LiveViewError``) and bad input (``ValueError``) raise in both modes; a dead writer process is a ``WriterDied``.
 
 Cost: ``log()`` only slices the logged worlds on the device and starts one small copy to the host; messages are
 built every ``process_every`` steps, by the sink (``sink``): in this process, or with ``background=True``
@@ -51,7 +52,7 @@ from microbot.spec import I_MAX_DEFAULT, ROI
 from . import gather as G
 from . import scene as S
 from .clock import Clock
-from .errors import LoggingError
+from .errors import LiveViewError, LoggingError
 from .images import check_image
 from .recorder import RecorderConfig
 from .sink import Sink, open_sink
@@ -163,7 +164,7 @@ class RolloutLogger:
         self.overwrite, self.resume = overwrite, resume
         self.roi = roi or ROI()
         live_at = parse_address(live) if isinstance(live, (str, int)) else live
-        self.cameras = tuple(cameras)
+        self.cameras, self._live = tuple(cameras), live_at is not None
         self.process_every = int(process_every) if process_every is not None else (1 if live_at else 64)
         self.flush_interval_s = flush_interval_s
         wall = (mode == "rig") if wall_clock is None else bool(wall_clock)
@@ -190,9 +191,7 @@ class RolloutLogger:
         try:
             self._sink = open_sink(cfg, background)
         except LoggingError as e:
-            if live_at is not None:  # a live view was asked for by name: not starting it is an error, always
-                raise
-            self._fail(e)
+            self._fail(e)  # a live view that cannot start raises, whatever ``required`` says
         atexit.register(_close_at_exit, weakref.ref(self))  # a forgotten close() still ends the file properly
 
     # ----------------------------------------------------------------------------------------- public API
@@ -321,10 +320,11 @@ class RolloutLogger:
         self._staged.clear()
         if first and self._sink is not None:
             self._sink.abort()
-        if self.required:
+        if self.required or isinstance(e, LiveViewError):  # a live view asked for by name: an error, always
             raise e
+        live = "; the live view, which serves what the log writes, is off too" if self._live else ""
         if first:
-            warnings.warn(f"rollout logging turned off: {e}; training goes on without it (required=False)",
+            warnings.warn(f"rollout logging turned off: {e}{live}; the run goes on without it (required=False)",
                           RuntimeWarning, stacklevel=3)
 
     def _guarded(self, name: str, *args, t_ns: int | None = None) -> None:

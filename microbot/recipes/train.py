@@ -42,7 +42,7 @@ class EnvConfig(SimEASConfig):
     """The env of a run: the simulated EAS (``SimEASConfig``, ``SimConfig``: coils, camera, physics, MR, flow), how
     many worlds on which device, the ROI, and the policy's observation terms."""
 
-    num_worlds: int = 256
+    num_worlds: int = config.bounded(256, ge=1)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     roi_size: list[float] | None = None  # m, full size of the ROI box (default: the paper's 20 x 20 x 10 mm)
     roi_centre: list[float] | None = None  # m (default: the origin)
@@ -50,8 +50,7 @@ class EnvConfig(SimEASConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.num_worlds < 1:
-            raise ValueError(f"num_worlds must be >= 1, got {self.num_worlds}")
+        config.check_bounds(self)
         if not (self.device in DEVICES or (self.device.startswith("cuda:") and self.device[5:].isdigit())):
             raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
         for name in ("roi_size", "roi_centre"):
@@ -71,37 +70,59 @@ class EnvConfig(SimEASConfig):
 
 @dataclass
 class EvalConfig:
-    n: int = 100  # held-out episodes
+    n: int = config.bounded(100, ge=1)  # held-out episodes
     target: str = "fixed_distance"  # fixed_distance | uniform
-    distance: float = 4e-3  # m, for fixed_distance
-    steps: int = 20  # control steps per evaluation episode (paper step 4: 20)
+    distance: float = config.bounded(4e-3, gt=0)  # m, for fixed_distance
+    steps: int = config.bounded(20, ge=1)  # control steps per evaluation episode (paper step 4: 20)
     seed: int = 12345  # held-out targets: a seed training never uses
     heatmap: bool = True
-    heatmap_steps: int = 100
-    reach_radius: float = 50e-6  # m, "reached" for the time-to-target figure
+    heatmap_steps: int = config.bounded(100, ge=1)
+    reach_radius: float = config.bounded(50e-6, gt=0)  # m, "reached" for the time-to-target figure
     after_train: bool = True
 
     def __post_init__(self) -> None:
-        if self.n < 1 or self.steps < 1 or self.heatmap_steps < 1:
-            raise ValueError("n, steps and heatmap_steps must be >= 1")
+        config.check_bounds(self)
         if self.target not in ("fixed_distance", "uniform"):
             raise ValueError(f"target must be fixed_distance or uniform, got {self.target!r}")
-        if not self.distance > 0 or not self.reach_radius > 0:
-            raise ValueError("distance and reach_radius must be positive (m)")
 
 
 @dataclass
 class LogConfig:
     mcap: bool = True
-    mcap_worlds: int = 4  # worlds sampled per logged batch
-    mcap_every: int = 10  # log one batch in this many
+    mcap_worlds: int = config.bounded(4, ge=1)  # worlds sampled per logged batch
+    mcap_every: int = config.bounded(10, ge=1)  # log one batch in this many
     required: bool = False  # if False, a logging failure warns and training goes on
     tensorboard: bool = True
-    checkpoint_every: int = 10  # batches
+    checkpoint_every: int = config.bounded(10, ge=1)  # batches
 
     def __post_init__(self) -> None:
-        if self.mcap_worlds < 1 or self.mcap_every < 1 or self.checkpoint_every < 1:
-            raise ValueError("mcap_worlds, mcap_every and checkpoint_every must be >= 1")
+        config.check_bounds(self)
+
+
+@dataclass
+class RigTrainConfig:
+    """Training on the rig (``microbot train RECIPE --rig ...``; the recipes in ``recipes/rig/`` set ``enabled``).
+
+    enabled: this recipe (or chain stage) trains on the rig, one world in real time, not in the simulation; the
+    ``env`` section then describes the simulated world a fresh critic is first fitted in (``ppo.critic_warmup_frames``
+    with ``warmup_worlds`` worlds: no rig time). eval_before: evaluate the starting policy on the rig first
+    (``eval.n`` episodes), so the run holds its own before / after figures. start_half: m, half sizes of the start
+    region every episode's homing brings the MR into. recovery_timeout_s: s a homing may take before the operator is
+    asked (``--operator``)."""
+
+    enabled: bool = False
+    eval_before: bool = True
+    warmup_worlds: int = 64
+    start_half: list[float] = field(default_factory=lambda: [0.002, 0.002, 0.003])
+    recovery_timeout_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.warmup_worlds < 1:
+            raise ValueError(f"warmup_worlds must be >= 1, got {self.warmup_worlds}")
+        if len(self.start_half) != 3 or any(not h > 0 for h in self.start_half):
+            raise ValueError(f"start_half must be three positive half sizes (m), got {list(self.start_half)}")
+        if not self.recovery_timeout_s > 0:
+            raise ValueError(f"recovery_timeout_s must be positive (s), got {self.recovery_timeout_s}")
 
 
 @dataclass
@@ -118,6 +139,7 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     log: LogConfig = field(default_factory=LogConfig)
     randomize: RandomizeConfig = field(default_factory=RandomizeConfig)  # per-world ranges drawn at reset
+    rig: RigTrainConfig = field(default_factory=RigTrainConfig)  # training on the rig instead of the sim
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -146,6 +168,16 @@ class TrainConfig:
             raise ValueError(f"randomize.field_gain_nominal has {len(g)} factors for {S.NUM_COILS} coils")
         if not self.env.wall_contacts:
             check_wall_contacts_off(self)
+
+
+def check_rig_stage(cfg: TrainConfig) -> None:
+    """A stage trained on the rig: whole episodes per batch, no randomisation (the rig is what it is). Checked when
+    it trains (``microbot.apps.train``), not for the configs evaluation derives from it."""
+    if cfg.randomize.active:
+        raise ValueError("rig.enabled: randomize does not apply on the rig (its physics is what it is); remove it")
+    if cfg.ppo.rollout_steps % cfg.stage.max_steps:
+        raise ValueError(f"rig.enabled: ppo.rollout_steps ({cfg.ppo.rollout_steps}) must be a multiple of "
+                         f"stage.max_steps ({cfg.stage.max_steps}): a rig batch holds whole episodes")
 
 
 def check_wall_contacts_off(cfg: TrainConfig) -> None:

@@ -50,3 +50,11 @@ def check_live(args: argparse.Namespace) -> None:
             parse_address(args.live)
         except ValueError as e:
             raise UserError(f"--live: {e}") from None
+
+
+def add_with(parser: argparse.ArgumentParser) -> None:
+    """``--with FILE``: a recipe fragment (e.g. ``microbot sysid``'s ``sysid.yaml``) applied as overrides."""
+    parser.add_argument("--with", dest="fragments", metavar="FILE", action="append", default=[],
+                        help="a YAML recipe fragment (sections of recipe keys, e.g. sysid.yaml's randomize:) applied "
+                             "on top of the recipe, before the command line's overrides; repeatable")
+

@@ -1,0 +1,133 @@
+"""Training on the rig end to end (``microbot train RECIPE --rig ...``): the starting policy evaluated on the rig,
+the training (``microbot.apps.train`` with a ``microbot.apps.rig_session.RigSession``), the trained policy evaluated
+there too; ``rig_eval.json`` in the run folder holds both, with the tracker's error and the rig time."""
+from __future__ import annotations
+
+import contextlib
+import shutil
+import tempfile
+from pathlib import Path
+
+from microbot.apps.chain import train_chain
+from microbot.apps.rig_eval import evaluate_on_rig, same_in_sim
+from microbot.apps.rig_session import RigSession, RigSpec, guarded, open_rig_session
+from microbot.apps.train import train
+from microbot.curriculum.delay import DelayCompensation, LoopModel
+from microbot.errors import UserError
+from microbot.jsonio import read_json, write_json
+from microbot.logging import RolloutLogger
+from microbot.recipes import ChainConfig, stage_configs
+from microbot.runs import load_policy
+
+RESTING_HEIGHT = 0.2e-3  # m, the MR's centre above the floor when it lies there (its radius)
+BEFORE_LOG = "rig_before.mcap"  # the starting policy's rig episodes, in the run's rollouts/ (what sysid fits)
+
+
+def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, evaluate: bool = True, **kwargs):
+    """Train ``cfg`` (a rig recipe or a chain with rig stages) on the rig of ``spec``; returns the last stage's run
+    folder. A single rig recipe started from a policy is evaluated on the rig first (``rig.eval_before``) and every
+    run on it afterwards (``eval.n`` held-out 4-mm episodes each): ``rig_eval.json`` in the run folder holds both,
+    with the tracker's error and the rig time (``evaluate=False``: neither). ``kwargs`` go to ``train`` /
+    ``train_chain``."""
+    stages = stage_configs(cfg) if isinstance(cfg, ChainConfig) else [cfg]
+    on_rig = [c for c in stages if c.rig.enabled]
+    if not on_rig:
+        raise UserError(f"recipe {cfg.name!r} has no stage that trains on the rig (rig.enabled): --rig needs a rig "
+                        "recipe (recipes/rig/)")
+    first = on_rig[0]
+    config = {"start_half": tuple(first.rig.start_half), "recovery_timeout_s": first.rig.recovery_timeout_s}
+    with open_rig_session(spec, field_model=first.env.field_model, config=config, seed=first.seed) as session:
+        log(f"rig: {session.info['rig']} ({session.info['clock']} clock) on {session.info['port']}")
+        before, kwargs = None, dict(kwargs)
+        if evaluate and not isinstance(cfg, ChainConfig) and cfg.rig.eval_before and cfg.init_from and not resume:
+            log(f"rig: evaluating the starting policy {cfg.init_from} on {cfg.eval.n} episodes ...")
+            scratch = Path(tempfile.mkdtemp(prefix="microbot-rig-"))
+            with guarded(session, "evaluating the starting policy"):
+                before = rig_evaluation(cfg.init_from, session, cfg, mcap_path=scratch / BEFORE_LOG)
+            session.before = before
+            kwargs["on_run_dir"] = _keeping(scratch, kwargs.get("on_run_dir"))
+        if isinstance(cfg, ChainConfig):
+            last = train_chain(cfg, run=run, resume=resume, rig=session, **kwargs)[-1]
+        else:
+            last = train(cfg, run=run, resume=resume, rig=session, **kwargs)
+        if evaluate:
+            log(f"rig: evaluating the trained policy on {on_rig[-1].eval.n} episodes ...")
+            with guarded(session, f"evaluating {last}"):
+                after = rig_evaluation(last, session, on_rig[-1])
+            write_rig_eval(last, before, after, session)
+            log(f"rig eval: {_line(before, after)}")
+    return last
+
+
+def _keeping(scratch: Path, then=None):
+    """An ``on_run_dir`` that moves the before-training log from ``scratch`` into the new run's rollouts/."""
+
+    def moved(run: Path) -> None:
+        (run / "rollouts").mkdir(parents=True, exist_ok=True)
+        for f in scratch.glob("*.mcap"):
+            shutil.move(str(f), run / "rollouts" / f.name)
+        shutil.rmtree(scratch, ignore_errors=True)
+        if then is not None:
+            then(run)
+
+    return moved
+
+
+def rig_evaluation(policy, session: RigSession, cfg, mcap_path=None, compensate: Path | None = None) -> dict:
+    """``policy`` (a run, checkpoint or zoo:NAME) on the session's rig: ``cfg.eval.n`` episodes of
+    ``cfg.eval.steps`` steps to targets ``cfg.eval.distance`` away, and the same targets in the policy's sim;
+    ``mcap_path`` logs the episodes there (every step; the rig's own time base on a virtual clock). ``compensate``
+    (a ``microbot sysid`` result, ``sysid.json``): the policy sees the position its command will meet, predicted over
+    the fitted loop delay (``microbot.curriculum.delay``)."""
+    source = load_policy(str(policy), "cpu")
+    env = session.env
+    before = [] if compensate is None else [DelayCompensation(LoopModel.from_sysid(read_json(compensate),
+                                                                                   env.cfg.control_period),
+                                                              env.field_model, env.cfg.i_max,
+                                                              lowest_z=env.floor_z + RESTING_HEIGHT)]
+    with _rig_log(session, cfg, mcap_path) as mcap:
+        out = evaluate_on_rig(source, env, n=cfg.eval.n, steps=cfg.eval.steps, distance=cfg.eval.distance,
+                              mcap=mcap, before=before)
+    out["sim_same_targets_um"] = same_in_sim(source, out.pop("starts"), out.pop("targets"), cfg.eval.steps)
+    out["policy"] = str(policy)
+    out["compensated_with"] = None if compensate is None else str(compensate)
+    session.env.pause()
+    return out
+
+
+@contextlib.contextmanager
+def _rig_log(session: RigSession, cfg, path):
+    """A RolloutLogger of the rig's episodes at ``path`` (None: no log)."""
+    if path is None:
+        yield None
+        return
+    env = session.env
+    with RolloutLogger(path, mode="rig", control_period_s=env.cfg.control_period, roi=env.roi,
+                       floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(), i_max=env.cfg.i_max,
+                       wall_clock=session.info["clock"] == "real", overwrite=True, background=True,
+                       process_every=1) as log:
+        yield log
+
+
+def write_rig_eval(run, before: dict | None, after: dict, session: RigSession) -> None:
+    """``rig_eval.json``: the policy on the rig before (if measured here, or kept from the run's start) and after
+    training, and which rig (virtual or real, clock, plant)."""
+    path = Path(run) / "rig_eval.json"
+    old = read_json(path)
+    before = before or (old or {}).get("before") or _kept_before(Path(run))
+    write_json(path, {"rig": session.info, "before": before, "after": after})
+
+
+def _kept_before(run) -> dict | None:
+    summary = read_json(run / "summary.json") or {}
+    return (summary.get("rig") or {}).get("before")
+
+
+def _line(before: dict | None, after: dict) -> str:
+    def one(r: dict) -> str:
+        key = "final_true_um" if r.get("final_true_um") else "final_tracked_um"
+        d = r[key]
+        return f"{d['mean']:.0f} ± {d['std']:.0f} µm ({'true' if key == 'final_true_um' else 'tracked'}, n={d['n']})"
+
+    return (f"before {one(before)} -> after {one(after)}" if before else f"after {one(after)}") + \
+        f"; same targets in the sim: {after['sim_same_targets_um']['mean']:.0f} µm"
