@@ -185,6 +185,15 @@ def test_ppo_s_own_loop_refuses_an_off_policy_recipe(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_an_off_policy_learner_is_refused_on_the_rig_before_anything_is_written(tmp_path):
+    """Its loop has no pause between batches and no homing count: the rig takes PPO only (checked before the rig's
+    session is touched: any object stands for it here)."""
+    cfg = load_recipe("rig/rig_stage4_fixed_distance", ["algo=sac"])
+    with pytest.raises(ConfigError, match="algo: sac does not train on the rig"):
+        train(cfg, run=tmp_path / "r", progress=False, rig=object())
+    assert not (tmp_path / "r").exists()
+
+
 def test_the_memory_estimate_counts_the_replay_buffer():
     small, big = (memory.estimate(tiny("sac", f"offpolicy.buffer_size={n}"), "cpu") for n in (1000, 1_001_000))
     assert big.parts["replay buffer"] - small.parts["replay buffer"] == 1_000_000 * memory.transition_bytes(9)

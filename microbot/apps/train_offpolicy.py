@@ -26,18 +26,8 @@ from tqdm import tqdm
 
 from microbot import atomic, config
 from microbot import spec as S
-from microbot.apps.train import (
-    Interrupted,
-    TrainingDiverged,
-    _close_all,
-    _finite,
-    _history_row,
-    _log_scalars,
-    _mcap_logger,
-    _stop_on_signals,
-    _tensorboard,
-    _write_summary,
-)
+from microbot.apps.train import Interrupted, TrainingDiverged, _finite, _history_row, _stop_on_signals
+from microbot.apps.train_records import close_all, log_scalars, mcap_logger, tensorboard, write_summary
 from microbot.control.offpolicy import (
     exploration_policy,
     make_loss,
@@ -173,11 +163,11 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
         save_atomic({**learner.state_dict(), "state": state, "config": config.to_container(cfg)},
                     run / "checkpoints" / name)
 
-    tb = _tensorboard(cfg, run)
-    mcap = _mcap_logger(cfg, run, env, resume="resume" in start, live=live)
+    tb = tensorboard(cfg, run)
+    mcap = mcap_logger(cfg, run, env, resume="resume" in start, live=live)
     stopped = 0
     closers = [mcap.close if mcap is not None else None, tb.close if tb is not None else None,
-               lambda: _write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
+               lambda: write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                       live=mcap.live_stats if mcap is not None else None)]
     try:
         with _stop_on_signals() as flag:
@@ -190,9 +180,9 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
         else:
             checkpoint("final.pt")
     except BaseException:
-        _close_all(closers, quiet=True)
+        close_all(closers, quiet=True)
         raise
-    _close_all(closers, quiet=False)
+    close_all(closers, quiet=False)
     if stopped:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
                           f"continue with --resume {run}", stopped)
@@ -234,7 +224,7 @@ def _loop(cfg: TrainConfig, env, learner: Learner, state: dict, checkpoint, tb, 
             row = _history_row(batch, state, lr, t_learn - t_prev, now - t_learn,
                                {**metrics, "grad_steps": state["grad_steps"]})
             state["history"].append(row)
-            _log_scalars(tb, row, state["frames"])
+            log_scalars(tb, row, state["frames"])
             if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
                 t_log = time.perf_counter()
                 mcap.log(batch)
