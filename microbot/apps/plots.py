@@ -301,12 +301,31 @@ def _solids(ax, scene, roi_mm, i: int, j: int, k: int, cells: int = 160, depth: 
                      interpolation="nearest", aspect="auto")
 
 
-def bars(path: Path, labels: list[str], values: list[float], ylabel: str, title: str) -> None:
-    """One bar per value (log axis when they span a decade)."""
+def bars(path: Path, labels: list[str], values: list[float], xlabel: str, title: str,
+         reference: list[float] | None = None, reference_label: str = "") -> None:
+    """One horizontal bar per value, its label beside it (wrapped), a log axis when they span a decade;
+    ``reference``: one marker per bar (e.g. the same measurement in the sim), named ``reference_label``."""
+    import textwrap
+
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(4.2, 3.2))
-    ax.bar(labels, values, color=["tab:blue", "tab:orange", "tab:green"][: len(values)])
-    if min(values) > 0 and max(values) / min(values) > 10:
-        ax.set_yscale("log")
-    ax.set_ylabel(ylabel), ax.set_title(title, fontsize=9), fig.tight_layout(), _save(fig, path, dpi=120)
+    n = len(values)
+    fig, ax = plt.subplots(figsize=(6.4, 0.9 + 0.55 * n))
+    y = list(range(n))[::-1]  # the first label on top
+    ax.barh(y, values, color="tab:blue", height=0.6, label=xlabel if reference is not None else None)
+    if reference is not None:
+        ax.plot(reference, y, "D", color="tab:orange", label=reference_label)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.25 if n < 4 else -0.12), ncol=2,
+                  frameon=False)
+    ax.set_yticks(y, ["\n".join(textwrap.wrap(lab, 34)) for lab in labels], fontsize=8)
+    every = [v for v in [*values, *(reference or [])] if v > 0]
+    if every and max(every) / min(every) > 10:
+        from matplotlib.ticker import NullFormatter
+
+        ax.set_xscale("log")
+        nice = [m * 10 ** e for e in range(-3, 7) for m in (1, 2, 5)]
+        ax.set_xticks([t for t in nice if min(every) / 2 <= t <= max(every) * 2], minor=False)
+        ax.xaxis.set_major_formatter(lambda t, _: f"{t:g}")
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel(xlabel), ax.set_title(title, fontsize=9), ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout(), _save(fig, path, dpi=120)
     plt.close(fig)

@@ -304,8 +304,9 @@ def sim2real(ctx: Context):
                         "(no such analysis in the paper)", f"rig {g['true_um']['mean']:.0f} µm vs sim "
                         f"{g['sim_um']['mean']:.0f} µm", f"{n} targets, {label}", cmd))
     path = ctx.figures / "sim2real.png"
-    plots.bars(path, [g["plant"][:28] for g in gap], [g["true_um"]["mean"] for g in gap], "true final error (µm)",
-               f"{label} on virtual rigs, {n} 4-mm targets each")
+    plots.bars(path, [g["plant"] for g in gap], [g["true_um"]["mean"] for g in gap], "rig: true final error (µm)",
+               f"{label} on virtual rigs, {n} 4-mm targets each", reference=[g["sim_um"]["mean"] for g in gap],
+               reference_label="SimEAS, the same targets")
     return rows, [path.name]
 
 
