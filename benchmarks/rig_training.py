@@ -4,6 +4,7 @@ on the rig vs sysid -> sim retrain (``microbot.apps.rig_compare``), per seed fro
 
     python benchmarks/rig_training.py --out bench/rig --seeds 0 1 2          # resumable: a finished step is kept
     python benchmarks/rig_training.py --out bench/rig --gap --n 20
+    python benchmarks/rig_training.py --out bench/rig --compensation-only --seeds 1 2   # path 3 alone, ~10 min a seed
 Writes OUT/results.jsonl (one row per seed) and prints the table (mean ± std across seeds); OUT/gap.json with --gap.
 """
 from __future__ import annotations
@@ -12,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from microbot.apps.rig_compare import compare_seed, gap_rows, table
+from microbot.apps.rig_compare import compare_seed, compensate_seed, gap_rows, table
 
 
 def main() -> None:
@@ -22,6 +23,9 @@ def main() -> None:
     p.add_argument("--policy", default="zoo:chain_fast-s{seed}", help="the starting policy ({seed} is replaced)")
     p.add_argument("--gap", action="store_true", help="only the gap's sources, for the first seed's policy")
     p.add_argument("--n", type=int, default=20, help="--gap: episodes per plant")
+    p.add_argument("--compensation-only", action="store_true",
+                   help="only the delay compensation (its own evaluation before, sysid, the compensated one): "
+                        "OUT/results_compensation.jsonl")
     p.add_argument("overrides", nargs="*", help="overrides of the rig recipe (e.g. ppo.total_frames=640)")
     a = p.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
@@ -29,11 +33,12 @@ def main() -> None:
         rows = gap_rows(a.policy.format(seed=a.seeds[0]), n=a.n)
         (a.out / "gap.json").write_text(json.dumps(rows, indent=1))
         return
-    results = a.out / "results.jsonl"
+    results = a.out / ("results_compensation.jsonl" if a.compensation_only else "results.jsonl")
+    run = compensate_seed if a.compensation_only else compare_seed
     done = {json.loads(x)["seed"] for x in results.read_text().splitlines()} if results.is_file() else set()
     for seed in a.seeds:
         if seed not in done:
-            row = compare_seed(a.out, seed, a.policy.format(seed=seed), a.overrides)
+            row = run(a.out, seed, a.policy.format(seed=seed), a.overrides)
             with open(results, "a") as f:
                 f.write(json.dumps(row) + "\n")
     rows = [json.loads(x) for x in results.read_text().splitlines()]

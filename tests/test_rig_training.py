@@ -220,3 +220,23 @@ def test_eval_on_the_rig_reports_the_true_error_and_logs_the_episodes(rig, tmp_p
                      str(tmp_path / "c")]) == 0
     assert json.loads((tmp_path / "c" / "rig_eval.json").read_text())["compensated_with"] == str(fit)
     assert cli_main(["eval", "zoo:chain_fast-s0", "--compensate", str(fit)]) == 2  # it needs a rig
+
+
+def test_the_compensation_path_alone_reuses_what_it_measured(tmp_path):
+    """benchmarks/rig_training.py --compensation-only: the policy on the rig, sysid on that log, the compensated run;
+    a second call measures nothing again (resumable) and returns the same row."""
+    from microbot.apps.rig_compare import compensate_seed, table
+
+    tiny = ["eval.n=2", "eval.steps=6"]
+    row = compensate_seed(tmp_path, 0, "zoo:chain_fast-s0", tiny)
+    before = tmp_path / "before-s0" / "rig_eval.json"
+    assert before.is_file() and row["before_um"]["n"] == 2 and row["clock"] == "virtual"
+    assert row["rig_trained_um"] is None and row["sysid_retrained_um"] is None
+    fitted = (tmp_path / "sysid-s0" / "sysid.json").is_file()
+    assert fitted != (row["sysid_error"] is not None)  # fitted, or the row says why not
+    assert (row["sysid_compensated_um"] is not None) == fitted
+    stamp = before.stat().st_mtime_ns
+    assert compensate_seed(tmp_path, 0, "zoo:chain_fast-s0", tiny) == row
+    assert before.stat().st_mtime_ns == stamp
+    text = table([row])
+    assert "fine-tuned on the rig | not run" in text and "delay compensation" in text

@@ -9,7 +9,7 @@
 
 ``compare_seed(out, seed, policy)`` runs them for one seed into ``out/rig-s<seed>``, ``sysid-s<seed>``,
 ``sim-s<seed>``, ``simeval-s<seed>`` and ``comp-s<seed>`` (each step skipped when its output exists: resumable) and
-returns one row;
+returns one row; ``compensate_seed`` runs path 3 alone (its own evaluation before, then sysid and the compensation);
 ``table(rows)`` is the side-by-side table (mean ± std across seeds). Also ``gap_rows``: one policy on virtual rigs
 whose plants differ from the sim in one respect each (where the gap comes from).
 """
@@ -51,15 +51,7 @@ def compare_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), l
     if not (rig / "rig_eval.json").is_file():
         cfg = load_recipe("rig/rig_stage4_fixed_distance", start)
         train_on_rig(cfg, VIRTUAL, run=rig, overwrite=True, progress=False, log=log)
-    if not (fitted / "sysid.yaml").is_file() and not (fitted / "failed.json").is_file():
-        fitted.mkdir(parents=True, exist_ok=True)
-        try:
-            result = fit(load_samples([rig / "rollouts" / BEFORE_LOG]), load_field_model("paper"))
-        except ValueError as e:  # too little motion in the log to fit (a tiny run): the row says so
-            write_json(fitted / "failed.json", {"error": str(e)})
-        else:
-            write_json(fitted / "sysid.json", asdict(result))
-            (fitted / "sysid.yaml").write_text(to_recipe_yaml(result))
+    _fit(fitted, rig / "rollouts" / BEFORE_LOG)
     if (fitted / "failed.json").is_file():
         return _row(seed, policy, read_json(rig / "rig_eval.json"), read_json(rig / "summary.json"),
                     read_json(fitted / "failed.json"), None, None)
@@ -75,6 +67,48 @@ def compare_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), l
             write_json(folder / "rig_eval.json", {"rig": s.info, **result})
     return _row(seed, policy, read_json(rig / "rig_eval.json"), read_json(rig / "summary.json"),
                 read_json(fitted / "sysid.json"), read_json(back / "rig_eval.json"), read_json(comp / "rig_eval.json"))
+
+
+def compensate_seed(out: Path, seed: int, policy: str, overrides: list[str] = ()) -> dict:
+    """Path 3 alone for ``seed`` (no rig training): ``policy`` on the rig (``out/before-s<seed>``, its episodes
+    logged), ``microbot sysid`` on that log (``sysid-s<seed>``), the same targets again with the delay compensation
+    (``comp-s<seed>``). Resumable like ``compare_seed``; returns one row of its keys (the training paths None)."""
+    before, fitted, comp = (out / f"{k}-s{seed}" for k in ("before", "sysid", "comp"))
+    evaluation = load_recipe("rig/rig_stage4_fixed_distance", [f"seed={seed}", f"init_from={policy}", *overrides])
+    for folder, compensate in ((before, None), (comp, fitted / "sysid.json")):
+        if folder == comp:
+            _fit(fitted, before / "rig_eval.mcap")
+            if (fitted / "failed.json").is_file():
+                break
+        if not (folder / "rig_eval.json").is_file():
+            with open_rig_session(VIRTUAL, field_model=evaluation.env.field_model, seed=evaluation.eval.seed) as s:
+                result = rig_evaluation(policy, s, evaluation, mcap_path=folder / "rig_eval.mcap",
+                                        compensate=compensate)
+            write_json(folder / "rig_eval.json", {"rig": s.info, **result})
+    r, c = read_json(before / "rig_eval.json"), read_json(comp / "rig_eval.json")
+    fitted_values = read_json(fitted / "sysid.json") or read_json(fitted / "failed.json")
+    return {"seed": seed, "policy": policy, "clock": r["rig"]["clock"], "plant": r["rig"].get("plant"),
+            "before_um": r["final_true_um"], "sim_same_targets_um": r["sim_same_targets_um"],
+            "rig_trained_um": None, "sysid_retrained_um": None,
+            "sysid_compensated_um": c["final_true_um"] if c else None, "sysid_error": fitted_values.get("error"),
+            "sysid_rig_periods": r["rig_periods"],
+            "sysid_fit": {k: fitted_values[k] for k in ("moment", "drag_scale", "field_gain") if k in fitted_values},
+            "sysid_delay_periods": fitted_values.get("extra", {}).get("latency_steps")}
+
+
+def _fit(fitted: Path, log: Path) -> None:
+    """``microbot sysid`` on the rig's ``log`` into ``fitted`` (sysid.json and .yaml, or failed.json saying why)
+    unless done before."""
+    if (fitted / "sysid.yaml").is_file() or (fitted / "failed.json").is_file():
+        return
+    fitted.mkdir(parents=True, exist_ok=True)
+    try:
+        result = fit(load_samples([log]), load_field_model("paper"))
+    except ValueError as e:  # too little motion in the log to fit (a tiny run): the row says so
+        write_json(fitted / "failed.json", {"error": str(e)})
+    else:
+        write_json(fitted / "sysid.json", asdict(result))
+        (fitted / "sysid.yaml").write_text(to_recipe_yaml(result))
 
 
 def _row(seed: int, policy: str, r: dict, summary: dict, fitted: dict, b: dict | None, c: dict | None) -> dict:
@@ -97,12 +131,13 @@ def _row(seed: int, policy: str, r: dict, summary: dict, fitted: dict, b: dict |
 def table(rows: list[dict]) -> str:
     """The side-by-side table (markdown) of ``compare_seed`` rows."""
     def ms(key: str) -> str:
-        v = [r[key]["mean"] for r in rows if r[key] is not None]
+        v = [r[key]["mean"] for r in rows if r.get(key) is not None]
         if not v:
-            return "not fitted"
+            return "not fitted" if key.startswith("sysid") else "not run"
         return f"{statistics.mean(v):.1f} ± {statistics.stdev(v):.1f}" if len(v) > 1 else f"{v[0]:.1f}"
 
-    rig = statistics.mean(r["rig_training_periods"] for r in rows)
+    trained = [r["rig_training_periods"] for r in rows if "rig_training_periods" in r]  # compensate_seed: none
+    rig = statistics.mean(trained) if trained else 0
     sysid = statistics.mean(r["sysid_rig_periods"] for r in rows)
     return "\n".join([
         f"| path (seeds {', '.join(str(r['seed']) for r in rows)}; {rows[0]['clock']} clock) | true final error on the "
