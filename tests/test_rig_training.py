@@ -239,4 +239,4 @@ def test_the_compensation_path_alone_reuses_what_it_measured(tmp_path):
     assert compensate_seed(tmp_path, 0, "zoo:chain_fast-s0", tiny) == row
     assert before.stat().st_mtime_ns == stamp
     text = table([row])
-    assert "fine-tuned on the rig | not run" in text and "delay compensation" in text
+    assert "| fine-tuned on the rig | not run | - |" in text and "delay compensation" in text

@@ -145,7 +145,8 @@ def table(rows: list[dict]) -> str:
         "|---|---|---|",
         f"| before (the policy as trained in the sim) | {ms('before_um')} (same targets in the sim: "
         f"{ms('sim_same_targets_um')}) | - |",
-        f"| fine-tuned on the rig | {ms('rig_trained_um')} | {rig:.0f} periods ({rig * 0.05 / 60:.1f} min) |",
+        f"| fine-tuned on the rig | {ms('rig_trained_um')} | "
+        f"{f'{rig:.0f} periods ({rig * 0.05 / 60:.1f} min)' if trained else '-'} |",
         f"| sysid -> sim retrain | {ms('sysid_retrained_um')} | {sysid:.0f} periods ({sysid * 0.05 / 60:.1f} min) |",
         f"| sysid -> delay compensation (no training) | {ms('sysid_compensated_um')} | the same |",
     ])
