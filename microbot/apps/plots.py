@@ -305,8 +305,6 @@ def bars(path: Path, labels: list[str], values: list[float], xlabel: str, title:
          reference: list[float] | None = None, reference_label: str = "") -> None:
     """One horizontal bar per value, its label beside it (wrapped), a log axis when they span a decade;
     ``reference``: one marker per bar (e.g. the same measurement in the sim), named ``reference_label``."""
-    import textwrap
-
     plt = _pyplot()
     n = len(values)
     fig, ax = plt.subplots(figsize=(6.4, 0.9 + 0.55 * n))
