@@ -1,4 +1,5 @@
-# The paper's curriculum steps 1-4 at CPU scale (about 30 min of 2 CPU cores): each stage starts from the previous
+# The paper's curriculum steps 1-4 at CPU scale (not yet run; precise_cpu's 8.96 M frames took 34-41 min of 2
+# shared CPU cores): each stage starts from the previous
 # stage's final checkpoint, all trained with the quickstart's CPU settings (PPO with 64 x 64 networks, one torch
 # thread, the log-progress reward, the observed target error as an input; see quickstart.yaml) and the camera noise
 # of the stage files. 300 / 300 / 300 / 2 600 iterations of 128 worlds x 20 steps (0.77 / 0.77 / 0.77 / 6.66 M

@@ -1,7 +1,9 @@
 # The paper's step 4 to tens of micrometres on a CPU: the quickstart's PPO (small networks, one torch thread, the
-# log-progress reward; see quickstart.yaml) for 8.96 M frames (3 500 iterations of 128 worlds x 20 steps, under 30 min
-# of 2 CPU cores), with the camera noise of an 800-px camera on (sigma 10 um plus its 25 um pixel), evaluated on 1 000
-# held-out 4-mm targets like stage4_fixed_distance. It is also chain_cpu's step-4-alone ablation at equal frames.
+# log-progress reward; see quickstart.yaml) for 8.96 M frames (3 500 iterations of 128 worlds x 20 steps), with the
+# camera noise of an 800-px camera on (sigma 10 um plus its 25 um pixel), evaluated on 1 000 held-out 4-mm targets
+# like stage4_fixed_distance. Measured (the zoo's precise_cpu-s0/1/2, 2 shared CPU cores beside other jobs: 34-41 min
+# each): 47.2 / 45.2 / 109.6 um mean, medians 26.8 / 27.0 / 25.0 um (BENCHMARKS.md, session 10). It is also
+# chain_cpu's step-4-alone ablation at equal frames.
 #   microbot train precise_cpu
 name: precise_cpu
 seed: 0
