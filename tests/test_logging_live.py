@@ -363,8 +363,10 @@ def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
     assert "live view: the run is paced at real time, 50 ms (one control period) a step" in err
     rows, arrived = client.received("/env0/plot"), client.arrived("/env0/plot")
     assert arrived[-1] - arrived[0] >= 0.8 * 0.05 * (len(rows) - 1), "the rows came in a burst"
-    for (t, _), stamp in zip(rows, client.stamps("/env0/plot")):
-        assert stamp is not None and abs(stamp - t) <= 0.05e9
+    for i, ((t, _), stamp) in enumerate(zip(rows, client.stamps("/env0/plot"))):
+        # the first row after subscribing can come before the newer clock (the SDK's time and data queues are
+        # apart): stamped with the clock of the subscription, 200-250 ms early here; every later one within a step
+        assert stamp is not None and abs(stamp - t) <= (0.5e9 if i == 0 else 0.05e9), (i, stamp - t)
     first, rest = out.split("\n", 1)
     assert first == f"out: {tmp_path}"  # every command prints its output folder first
     summary = json.loads(rest)
