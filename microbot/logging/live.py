@@ -16,8 +16,8 @@ wall time, and the newest once the queue is idle), so a viewer that stamps what 
 (Lichtblick and Foxglove do, for a live connection) plots and logs the run in its own time (the sim clock: the
 run's start + simulated time), as the MCAP file does. The SDK sends time and data on two queues, so a message can
 be stamped one log time off when a client is behind (and a new subscriber's first message a few steps early, with
-the clock of its subscription: 200-250 ms at 50 ms a step, seen in tests/test_logging_live.py); faster than 100 steps a second (training), steps within one
-``TIME_EVERY_S`` share a stamp.
+the clock of its subscription: 200-250 ms at 50 ms a step, seen in tests/test_logging_live.py); faster than 100
+steps a second (training), steps within one ``TIME_EVERY_S`` share a stamp.
 
 Static data (``STATIC_TOPICS``: the scene, ``/tf_static``, obstacles, path): the newest message of each is kept and
 sent again whenever a client subscribes to its topic and every ``static_every_s`` seconds (wall clock) while one
