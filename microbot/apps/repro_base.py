@@ -44,6 +44,12 @@ ABLATION = ["stage.reward=log_progress", "stage.reward_scale=1.0", "stage.reward
             "ppo.total_frames=309329920"]
 # Supp. Fig. 11: a longer MR, aspect ratio 3 (the wall-contact shortcut is tested for the default MR only)
 OTHER_MR = ["env.mr.length=1.2e-3", "env.mr.diameter=4.0e-4", "env.wall_contacts=true"]
+# Fig. 3g: flow_1mm_s's retraining from ours' step 4 at GPU scale (BENCHMARKS.md, "Flow": 20 iterations of 65 536
+# worlds x 20 steps, the log-progress reward of chain_fast's step 4; ~40 s on one H100)
+FLOW = ["env.num_worlds=65536", "ppo.rollout_steps=20", "ppo.minibatch_size=65536", "ppo.epochs=5",
+        "ppo.total_frames=26214400", "stage.reward=log_progress", "stage.reward_scale=1.0",
+        "stage.reward_epsilon=2.0e-5", "ppo.lr=1.0e-3", "ppo.gamma=0.95", "eval.n=1000"]
+FLOW_TERMS = {"flow": "[mr_pos,target_pos,target_error]", "flow_velocity": "[mr_pos,target_pos,velocity,target_error]"}
 # the zoo entries a kind reads (``<name>-s<seed>``), best first
 ZOO_ENTRIES = {"ours": ("chain_fast", "quickstart"), "paper": ("chain",), "ablation": ("ablation",),
                "other_mr": ("other_mr",), "flow": ("flow",), "flow_velocity": ("flow_velocity",)}
@@ -169,11 +175,9 @@ class Context:
             return "stage4_fixed_distance", ABLATION
         if kind == "other_mr":
             return "chain_fast", OTHER_MR
-        if kind in ("flow", "flow_velocity"):
+        if kind in FLOW_TERMS:
             s4 = self.run("ours", seed)
-            terms = "[mr_pos,target_pos,velocity,target_error]" if kind == "flow_velocity" else \
-                "[mr_pos,target_pos,target_error]"
-            return "flow_1mm_s", [f"init_from={s4}", f"env.obs.terms={terms}"]
+            return "flow_1mm_s", [*FLOW, f"init_from={s4}", f"env.obs.terms={FLOW_TERMS[kind]}"]
         raise ValueError(f"unknown run kind {kind!r}")
 
 

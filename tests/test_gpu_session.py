@@ -1,0 +1,33 @@
+"""benchmarks/gpu_session.sh's flow part at tiny sizes on a CPU: the zoo's chain_fast-s0 unpacked as the start,
+flow_1mm_s retrained from its step 4 with the reproduction's overrides (repro_base.FLOW), and a zoo entry that
+``reproduce --zoo`` reads as that kind."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from microbot.apps.repro_base import TINY
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.skipif(not (ROOT / "policies" / "chain_fast-s0" / "card.json").is_file(), reason="no chain_fast-s0")
+def test_the_flow_part_retrains_the_zoo_entry_with_the_velocity_input(tmp_path):
+    env = {**os.environ, "MICROBOT_RUNS": str(tmp_path / "runs"), "EXTRA_OVERRIDES": " ".join(TINY),
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    out = tmp_path / "out"
+    done = subprocess.run(["bash", "benchmarks/gpu_session.sh", str(out), "flow_velocity:0"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
+    log = (out / "flow_velocity-s0.log").read_text()
+    assert done.returncode == 0 and "exit 0" in log and "policies add: exit 0" in log, done.stderr + log
+    card = json.loads((out / "flow_velocity-s0" / "card.json").read_text())
+    assert card["policy"]["observation"] == ["mr_pos", "target_pos", "velocity", "target_error"]
+    assert card["training"]["recipe"] == "flow_1mm_s" and "stage.reward=log_progress" in card["training"]["overrides"]
+    start = tmp_path / "runs" / "ours-s0" / "4-stage4_fixed_distance" / "checkpoints" / "final.pt"
+    assert f"init_from={start}" in card["training"]["overrides"]
+    assert (out / "flow_velocity-s0.tar.gz").is_file()
