@@ -10,7 +10,8 @@ from all of them: paper item | paper value | ours (mean ± std over seeds, n) | 
 
 Policies: ``OUT/runs/<kind>-s<seed>`` (or ``--runs DIR``): ``ours`` (recipes/chain_fast.yaml), ``paper`` (the
 paper-faithful recipes/chain.yaml), ``ablation`` (step 4 alone, chain_fast's settings and frames), ``other_mr``
-(chain_fast with a 1.2 mm MR), ``flow``/``flow_velocity`` (flow_1mm_s from ``ours``); see
+(chain_fast with a 1.2 mm MR), ``flow``/``flow_velocity`` (flow_1mm_s from ``ours``), ``cpu_chain`` (chain_cpu, the
+curriculum at CPU scale) and ``cpu_ablation`` (precise_cpu, its step 4 alone at equal frames); see
 ``microbot.apps.repro_plan``. A missing run is trained once and reused where training can run at that scale
 (``smoke``: tiny sizes on a CPU; ``full``: sized for one H100, trained only on a GPU); otherwise the reproduction
 is refused before any item runs, naming the runs it lacks.
@@ -52,12 +53,25 @@ FLOW = ["env.num_worlds=65536", "ppo.rollout_steps=20", "ppo.minibatch_size=6553
 FLOW_TERMS = {"flow": "[mr_pos,target_pos,target_error]", "flow_velocity": "[mr_pos,target_pos,velocity,target_error]"}
 # the zoo entries a kind reads (``<name>-s<seed>``), best first
 ZOO_ENTRIES = {"ours": ("chain_fast", "quickstart"), "paper": ("chain",), "ablation": ("ablation",),
-               "other_mr": ("other_mr",), "flow": ("flow",), "flow_velocity": ("flow_velocity",)}
+               "other_mr": ("other_mr",), "flow": ("flow",), "flow_velocity": ("flow_velocity",),
+               "cpu_chain": ("chain_cpu",), "cpu_ablation": ("precise_cpu",)}
 # what fills a kind's entries: the part of benchmarks/gpu_session.sh and its device time on one H100 (estimates from
 # BENCHMARKS.md's chain_fast timings: ~183 s of training plus start-up and the zoo's evaluation)
 GPU_PARTS = {"ours": ("ours", "~5 min"), "paper": ("paper", "~5-6 min (not yet measured)"),
              "ablation": ("ablation", "~5 min"), "other_mr": ("other_mr", "~5 min"), "flow": ("flow", "~2 min"),
              "flow_velocity": ("flow_velocity", "~2 min")}
+# what fills the CPU-scale kinds' entries: the recipe and its time on 2 CPU cores (one run a core; BENCHMARKS.md)
+CPU_FILLS = {"cpu_chain": ("chain_cpu", "~30 min"), "cpu_ablation": ("precise_cpu", "~35 min")}
+
+
+def fill_hint(kind: str) -> str:
+    """The command that trains ``kind``'s zoo entry of a seed and adds it to the zoo, with its time."""
+    if kind in CPU_FILLS:
+        recipe, time = CPU_FILLS[kind]
+        return (f"`microbot train {recipe} seed=<seed> --run-dir RUN` then `microbot policies add RUN --name "
+                f"{recipe}-s<seed>` ({time} on 2 CPU cores)")
+    part, time = GPU_PARTS[kind]
+    return f"on one GPU, `bash benchmarks/gpu_session.sh OUT {part}:<seed>` ({time} of device time per seed)"
 
 
 @dataclass
@@ -175,6 +189,8 @@ class Context:
             return "stage4_fixed_distance", ABLATION
         if kind == "other_mr":
             return "chain_fast", OTHER_MR
+        if kind in CPU_FILLS:
+            return CPU_FILLS[kind][0], []
         if kind in FLOW_TERMS:
             s4 = self.run("ours", seed)
             return "flow_1mm_s", [*FLOW, f"init_from={s4}", f"env.obs.terms={FLOW_TERMS[kind]}"]

@@ -17,11 +17,12 @@ from microbot.apps.evaluate import final_distances, heatmap, rollout
 from microbot.apps.follow import run_trajectory
 from microbot.apps.navigate import navigate_recipe
 from microbot.apps.navigate_dynamic import run_recipe
-from microbot.apps.repro_base import GPU_PARTS, ZOO_ENTRIES, Context, Row, mean_std, seeds, stage_folders
+from microbot.apps.repro_base import ZOO_ENTRIES, Context, Row, fill_hint, mean_std, seeds, stage_folders
 from microbot.apps.repro_plan import RUNS
 from microbot.apps.repro_rig import image_map_navigation, tune_stable_pid
 from microbot.apps.rig_compare import compare_seed, gap_rows
 from microbot.curriculum import StageConfig
+from microbot.jsonio import read_json
 from microbot.recipes import load_navigation, load_trajectory
 from microbot.runs import actor_from, checkpoint_config, load_checkpoint
 
@@ -130,19 +131,41 @@ def curriculum_paper(ctx):
     return curriculum(ctx, "paper", "paper-faithful (chain)")
 
 
-def ablation(ctx: Context):
-    alone, chained = [], []
+def curriculum_cpu(ctx):
+    return curriculum(ctx, "cpu_chain", "CPU scale (chain_cpu)")
+
+
+def training_wall_s(folder: Path) -> float:
+    """The training time (s) of a run, or of every stage of a chain, from its summaries."""
+    return sum(read_json(stage / "summary.json").get("wall_s") or 0.0 for stage in stage_folders(folder))
+
+
+def _ablation(ctx: Context, item: str, alone_kind: str, chained_kind: str, label: str):
+    """Step 4 alone (``alone_kind``) vs step 4 after steps 1-3 (``chained_kind``), the same seeds; the mean error on
+    the headline's targets and each side's training time."""
+    sides = {"alone": [], "chained": []}
     for seed in ctx.scale.seeds:
-        a = ctx.run("ablation", seed)
-        c = ctx.run("ours", seed) if a is not None else None  # the chained side alone compares nothing
+        a = ctx.run(alone_kind, seed)
+        c = ctx.run(chained_kind, seed) if a is not None else None  # the chained side alone compares nothing
         if a is not None and c is not None:
-            alone.append(headline(ctx, a, f"ablation-s{seed}")["mean"])
-            chained.append(headline(ctx, c, f"chained-s{seed}")["mean"])
-    ours = f"alone {mean_std(alone)} µm vs chained {mean_std(chained)} µm" if alone else "not run"
-    return [Row("Curriculum ablation: step 4 alone vs after steps 1-3 (same frames and seeds)",
-                "(no ablation in the paper)", ours,
-                seeds(len(alone)), ctx.command("ablation"),
-                "" if alone else "needs the ablation runs: " + _train_hint(ctx, "ablation"))], []
+            for side, folder in (("alone", a), ("chained", c)):
+                sides[side].append((headline(ctx, folder, f"{side}-{chained_kind}-s{seed}")["mean"],
+                                    training_wall_s(folder) / 60))
+    alone, chained = ([m for m, _ in sides[k]] for k in ("alone", "chained"))
+    minutes = {k: mean_std([t for _, t in v]) for k, v in sides.items()}
+    ours = (f"alone {mean_std(alone)} µm vs chained {mean_std(chained)} µm (training {minutes['alone']} vs "
+            f"{minutes['chained']} min)") if alone else "not run"
+    return [Row(f"Curriculum ablation, {label}: step 4 alone vs after steps 1-3 (same frames and seeds)",
+                "(no ablation in the paper)", ours, seeds(len(alone)), ctx.command(item),
+                "" if alone else "needs the ablation runs: " + _train_hint(ctx, alone_kind))], []
+
+
+def ablation(ctx: Context):
+    return _ablation(ctx, "ablation", "ablation", "ours", "GPU scale")
+
+
+def ablation_cpu(ctx: Context):
+    return _ablation(ctx, "ablation_cpu", "cpu_ablation", "cpu_chain", "CPU scale (precise_cpu vs chain_cpu)")
 
 
 def rl_vs_pid(ctx: Context):
@@ -255,7 +278,7 @@ def flow(ctx: Context):
     rows = []
     for kind, label in (("flow", "without"), ("flow_velocity", "with")):
         errs = {1e-3: [], 1.5e-3: []}
-        for seed in ctx.scale.seeds[:1]:
+        for seed in ctx.scale.seeds:
             folder = ctx.run(kind, seed)
             if folder is None:
                 continue
@@ -275,7 +298,7 @@ def flow(ctx: Context):
 
 
 def other_mr(ctx: Context):
-    heads = [headline(ctx, f, f"other_mr-s{s}")["mean"] for s in ctx.scale.seeds[:1]
+    heads = [headline(ctx, f, f"other_mr-s{s}")["mean"] for s in ctx.scale.seeds
              if (f := ctx.run("other_mr", s)) is not None]
     return [Row("Supp. Fig. 11: another MR (1.2 mm x 0.4 mm), retrained, step-4 error on 4-mm targets",
                 "other sizes retrained (qualitative)", f"{mean_std(heads)} µm" if heads else "not run",
@@ -355,17 +378,16 @@ PAPER_RIG = "135 → 29.8 µm (steps 3 → 4, trained on the rig, n = 20; ~4 h p
 def _train_hint(ctx: Context, kind: str, chain: bool = False) -> str:
     """Where the runs of ``kind`` that an item lacks come from; ``chain``: only a curriculum's entries count."""
     if ctx.zoo is not None:
-        part, time = GPU_PARTS[kind]
         entries = ZOO_ENTRIES[kind][:1] if chain else ZOO_ENTRIES[kind]
         names = " or ".join(f"{n}-s<seed>" for n in entries)
-        return (f"not in the zoo ({names}): on one GPU, `bash benchmarks/gpu_session.sh OUT {part}:<seed>` ({time} "
-                "of device time per seed) trains it and adds the entry")
+        return f"not in the zoo ({names}): {fill_hint(kind)} trains it and adds the entry"
     item = next(name for name, runs in RUNS.items() if any(k == kind for k, _ in runs))
     return f"train it on a GPU (microbot reproduce --scale full --only {item}) or pass --runs with {kind}-s<seed>"
 
 
 ITEMS = {
     "curriculum_ours": curriculum_ours, "curriculum_paper": curriculum_paper, "ablation": ablation,
+    "curriculum_cpu": curriculum_cpu, "ablation_cpu": ablation_cpu,
     "rl_vs_pid": rl_vs_pid, "trajectories": trajectories, "navigation": navigation, "flow": flow,
     "other_mr": other_mr, "sim2real": sim2real, "rig_training": rig_training,
 }

@@ -59,13 +59,17 @@ SCALE_HELP = {
 # what each kind of run is: the recipe it is trained from
 KINDS = {"ours": "recipes/chain_fast.yaml", "paper": "the paper-faithful recipes/chain.yaml",
          "ablation": "step 4 alone, chain_fast's settings and frames", "other_mr": "chain_fast with a 1.2 mm MR",
-         "flow": "flow_1mm_s from ours", "flow_velocity": "flow_1mm_s from ours, with the velocity input"}
+         "flow": "flow_1mm_s from ours", "flow_velocity": "flow_1mm_s from ours, with the velocity input",
+         "cpu_chain": "recipes/chain_cpu.yaml, the curriculum at CPU scale",
+         "cpu_ablation": "recipes/precise_cpu.yaml, chain_cpu's step 4 alone at equal frames"}
 # the runs each item trains or reuses: (kind, how many of the scale's seeds; None: all of them), in the report's order
 RUNS: dict[str, tuple[tuple[str, int | None], ...]] = {
     "curriculum_ours": (("ours", None),), "curriculum_paper": (("paper", None),),
-    "ablation": (("ablation", None), ("ours", None)), "rl_vs_pid": (("ours", None),),
-    "trajectories": (("ours", None),), "navigation": (("ours", 1),), "flow": (("flow", 1), ("flow_velocity", 1)),
-    "other_mr": (("other_mr", 1),), "sim2real": (("ours", 1),), "rig_training": (("ours", None),),
+    "ablation": (("ablation", None), ("ours", None)), "curriculum_cpu": (("cpu_chain", None),),
+    "ablation_cpu": (("cpu_ablation", None), ("cpu_chain", None)), "rl_vs_pid": (("ours", None),),
+    "trajectories": (("ours", None),), "navigation": (("ours", 1),),
+    "flow": (("flow", None), ("flow_velocity", None)), "other_mr": (("other_mr", None),),
+    "sim2real": (("ours", 1),), "rig_training": (("ours", None),),
 }
 
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from microbot import atomic
-from microbot.apps.repro_base import GPU_PARTS, ZOO_ENTRIES, Context, trains_here
+from microbot.apps.repro_base import ZOO_ENTRIES, Context, fill_hint, trains_here
 from microbot.apps.repro_items import ITEMS
 from microbot.apps.repro_plan import RUNS, SCALES, Scale, refusal
 from microbot.errors import RunDirError
@@ -97,11 +97,10 @@ def _refuse_missing(scale: Scale, todo: list[str], runs: Path | None, zoo_dir: P
         # the report names what the zoo lacks, row by row (issue 23); refused only when the zoo has none of it
         if wanted and len(missing) == len(wanted):
             kinds = dict.fromkeys(kind for kind, _ in missing)
-            parts = "; ".join(f"`bash benchmarks/gpu_session.sh OUT {GPU_PARTS[k][0]}:<seed>` ({GPU_PARTS[k][1]})"
-                              for k in kinds)
+            fills = "; ".join(fill_hint(k) for k in kinds)
             names = ", ".join(dict.fromkeys(f"{ZOO_ENTRIES[k][0]}-s{s}" for k, s in missing))
-            raise ValueError(f"the zoo ({zoo_dir}) has none of {names}, which these items read; on one GPU {parts} "
-                             "trains it and adds the entry")
+            raise ValueError(f"the zoo ({zoo_dir}) has none of {names}, which these items read; {fills} trains it "
+                             "and adds the entry")
         return
     why = None if trains_here(scale) else refusal(scale.name, todo, scale.seeds, runs)
     if why:
