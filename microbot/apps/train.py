@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from microbot import atomic, config
 from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS, RigStopped
-from microbot.apps.train_records import close_all, log_scalars, mcap_logger, tensorboard, write_summary
+from microbot.apps.train_records import close_all, mcap_logger, record_batch, tensorboard, write_summary
 from microbot.control.ppo import (
     annealed_lr,
     fit_critic,
@@ -359,14 +359,7 @@ def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, prog
             row = _history_row(batch, state, lr, t_learn - t_prev, now - t_learn, metrics, all_sum)
             if rig is not None:
                 row.update({f"rig_{k}": state["rig"][k] for k in RIG_COUNTERS if k in state["rig"]})
-            state["history"].append(row)
-            log_scalars(tb, row, state["frames"])
-            if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
-                t_log = time.perf_counter()
-                mcap.log(batch)
-                state["log_s"] += time.perf_counter() - t_log
-            if state["batches"] % cfg.log.checkpoint_every == 0:
-                checkpoint("latest.pt")
+            record_batch(cfg, state, row, batch, tb, mcap, checkpoint)
             bar.update(batch.numel() * ranks)
             if rig is not None:
                 bar.set_postfix(rig.postfix(state["rig"], [h["final_distance_um"] for h in state["history"]]))

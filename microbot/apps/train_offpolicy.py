@@ -27,7 +27,7 @@ from tqdm import tqdm
 from microbot import atomic, config
 from microbot import spec as S
 from microbot.apps.train import Interrupted, TrainingDiverged, _finite, _history_row, _stop_on_signals
-from microbot.apps.train_records import close_all, log_scalars, mcap_logger, tensorboard, write_summary
+from microbot.apps.train_records import close_all, mcap_logger, record_batch, tensorboard, write_summary
 from microbot.control.offpolicy import (
     exploration_policy,
     make_loss,
@@ -223,14 +223,7 @@ def _loop(cfg: TrainConfig, env, learner: Learner, state: dict, checkpoint, tb, 
             state["wall_s"] += now - t_prev
             row = _history_row(batch, state, lr, t_learn - t_prev, now - t_learn,
                                {**metrics, "grad_steps": state["grad_steps"]})
-            state["history"].append(row)
-            log_scalars(tb, row, state["frames"])
-            if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
-                t_log = time.perf_counter()
-                mcap.log(batch)
-                state["log_s"] += time.perf_counter() - t_log
-            if state["batches"] % cfg.log.checkpoint_every == 0:
-                checkpoint("latest.pt")
+            record_batch(cfg, state, row, batch, tb, mcap, checkpoint)
             bar.update(batch.numel())
             bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}", grads=state["grad_steps"])
             t_prev = time.perf_counter()

@@ -2,6 +2,7 @@
 on the rig), ``summary.json``, and closing them all even when one fails."""
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import asdict
 from pathlib import Path
@@ -35,6 +36,20 @@ def log_scalars(tb, row: dict, frames: int) -> None:
     for k, v in row.items():
         if k != "frames" and v == v:  # skip NaN
             tb.add_scalar(f"train/{k}", v, frames)
+
+
+def record_batch(cfg: TrainConfig, state: dict, row: dict, batch, tb, mcap, checkpoint) -> None:
+    """What every learner keeps of a batch once it has learned from it: its history row and scalars, its rollout
+    every ``log.mcap_every`` batches (the first among them; the time it takes goes into ``state["log_s"]``) and
+    ``latest.pt`` every ``log.checkpoint_every`` batches (``checkpoint(name)`` writes it)."""
+    state["history"].append(row)
+    log_scalars(tb, row, state["frames"])
+    if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
+        t_log = time.perf_counter()
+        mcap.log(batch)
+        state["log_s"] += time.perf_counter() - t_log
+    if state["batches"] % cfg.log.checkpoint_every == 0:
+        checkpoint("latest.pt")
 
 
 def tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
