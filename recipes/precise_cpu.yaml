@@ -2,7 +2,10 @@
 # log-progress reward; see quickstart.yaml) for 8.96 M frames (3 500 iterations of 128 worlds x 20 steps), with the
 # camera noise of an 800-px camera on (sigma 10 um plus its 25 um pixel), evaluated on 1 000 held-out 4-mm targets
 # like stage4_fixed_distance. Measured (the zoo's precise_cpu-s0/1/2, 2 shared CPU cores beside other jobs: 34-41 min
-# each): 47.2 / 45.2 / 109.6 um mean, medians 26.8 / 27.0 / 25.0 um (BENCHMARKS.md, session 10). It is also
+# each): 47.2 / 45.2 / 109.6 um mean, medians 26.8 / 27.0 / 25.0 um (BENCHMARKS.md, session 10). Seed 2's mean is
+# held up by 15 targets in 1 000 that end 1-11 mm off, 12 of them driven out of the ROI at saturated currents from
+# starts in the -x/-y corner (benchmarks/misses.py); training on without ending episodes at an ROI exit
+# (stage.terminate_on_exit=false) did not help (112.7 um mean, median 61.7 um; session 11). It is also
 # chain_cpu's step-4-alone ablation at equal frames.
 #   microbot train precise_cpu
 name: precise_cpu
