@@ -32,6 +32,7 @@ def test_every_item_has_rows_and_the_report_has_them(smoke):
             assert row["ours"] != "not run", (name, row)  # smoke trains every policy it needs
             assert "±" not in row["ours"], row  # one seed: no spread to show
             assert f"--out {smoke}" in row["command"], row  # the command reproduces the row
+            assert f"--only {name} " in row["command"], row  # ... naming its own item
     # a smoke report checks the pipeline: it says so and sets nothing beside the paper
     assert SMOKE_HEADER in report and "| paper item | ours | n | policy | command |" in report
     assert "paper value" not in report and "Why ours differs" not in report and "(rig, n = 20)" not in report

@@ -60,20 +60,23 @@ def headline(ctx: Context, folder: Path, tag: str) -> dict:
             "max": float(d.max()), "within_50um": float((d < 50).float().mean())}
 
 
-def curriculum(ctx: Context, kind: str, label: str) -> tuple[list[Row], list[str]]:
+def curriculum(ctx: Context, kind: str, label: str, item: str | None = None) -> tuple[list[Row], list[str]]:
+    """The curriculum rows of ``kind``'s chains (item ``item``, default ``curriculum_<kind>``): each step at its own
+    task, the headline, heat maps and the training curve of the first seed."""
+    item = item or f"curriculum_{kind}"
     per_seed, heads, figures = [], [], []
     for seed in ctx.scale.seeds:
         folder = ctx.run(kind, seed)
         if folder is None:
             continue
         if len(stage_folders(folder)) < 2:  # a single run given through --runs is no curriculum
-            ctx.left_out(kind, seed, f"{folder} is a single run, not a chain; left out of curriculum_{kind}")
+            ctx.left_out(kind, seed, f"{folder} is a single run, not a chain; left out of {item}")
             continue
         per_seed.append(stage_errors(ctx, folder, seed))
         heads.append(headline(ctx, folder, f"{kind}-s{seed}"))
         if seed == ctx.scale.seeds[0]:
             figures += _heatmaps(ctx, folder, kind) + [_training_curve(ctx, folder, kind)]
-    cmd, n = ctx.command(f"curriculum_{kind}"), seeds(len(per_seed))
+    cmd, n = ctx.command(item), seeds(len(per_seed))
     if not per_seed:
         return [Row(f"Fig. 3b, {label}", "470.6 → 222.4 → 135 → 29.8 µm (rig, n = 20)", "not run", "", cmd,
                     "needs the trained chain: " + _train_hint(ctx, kind, chain=True))], []
@@ -132,7 +135,7 @@ def curriculum_paper(ctx):
 
 
 def curriculum_cpu(ctx):
-    return curriculum(ctx, "cpu_chain", "CPU scale (chain_cpu)")
+    return curriculum(ctx, "cpu_chain", "CPU scale (chain_cpu)", "curriculum_cpu")
 
 
 def training_wall_s(folder: Path) -> float:
