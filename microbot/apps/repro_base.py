@@ -55,10 +55,11 @@ FLOW_TERMS = {"flow": "[mr_pos,target_pos,target_error]", "flow_velocity": "[mr_
 ZOO_ENTRIES = {"ours": ("chain_fast", "quickstart"), "paper": ("chain",), "ablation": ("ablation",),
                "other_mr": ("other_mr",), "flow": ("flow",), "flow_velocity": ("flow_velocity",),
                "cpu_chain": ("chain_cpu",), "cpu_ablation": ("precise_cpu",)}
-# what fills a kind's entries: the part of benchmarks/gpu_session.sh and its device time on one H100 (estimates from
-# BENCHMARKS.md's chain_fast timings: ~183 s of training plus start-up and the zoo's evaluation)
-GPU_PARTS = {"ours": ("ours", "~5 min"), "paper": ("paper", "~5-6 min (not yet measured)"),
-             "ablation": ("ablation", "~5 min"), "other_mr": ("other_mr", "~5 min"), "flow": ("flow", "~2 min"),
+# what fills a kind's entries: the part of benchmarks/gpu_session.sh and its device time on one H100/H200
+# (BENCHMARKS.md, sessions 9 and 11: 178-215 s of training for the 309 M-frame recipes, 21-45 s for flow, plus
+# start-up and the zoo's evaluation)
+GPU_PARTS = {"ours": ("ours", "~5 min"), "paper": ("paper", "~5-6 min"), "ablation": ("ablation", "~5 min"),
+             "other_mr": ("other_mr", "~6 min"), "flow": ("flow", "~2 min"),
              "flow_velocity": ("flow_velocity", "~2 min")}
 # what fills the CPU-scale kinds' entries: the recipe and its time on 2 CPU cores (one run a core; BENCHMARKS.md)
 CPU_FILLS = {"cpu_chain": ("chain_cpu", "~30 min"), "cpu_ablation": ("precise_cpu", "~35 min")}
