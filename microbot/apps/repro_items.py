@@ -139,8 +139,8 @@ def curriculum_cpu(ctx):
 
 
 def training_wall_s(folder: Path) -> float:
-    """The training time (s) of a run, or of every stage of a chain, from its summaries."""
-    return sum(read_json(stage / "summary.json").get("wall_s") or 0.0 for stage in stage_folders(folder))
+    """The training time (s) of a run, or of every stage of a chain, from its summaries (0 for a missing one)."""
+    return sum((read_json(stage / "summary.json") or {}).get("wall_s") or 0.0 for stage in stage_folders(folder))
 
 
 def _ablation(ctx: Context, item: str, alone_kind: str, chained_kind: str, label: str):
