@@ -30,11 +30,6 @@ mkdir -p "$OUT" "$RUNS"
 export MICROBOT_LOGS=$RUNS PYTHONUNBUFFERED=1
 T0=$(date +%s)
 stamp() { echo "elapsed $(( $(date +%s) - T0 )) s: $1"; }
-# chain_fast's settings for step 4 on its own (the ablation), and the chain's total frames: 3 x 26 214 400 + 230 686 720
-CF="stage.reward=log_progress stage.reward_scale=1.0 stage.reward_epsilon=2.0e-5 ppo.lr=1.0e-3 ppo.gamma=0.95
-    ppo.log_std_init=-1.0 ppo.epochs=5 env.num_worlds=131072 ppo.rollout_steps=20 ppo.minibatch_size=131072
-    eval.n=1000 env.obs.terms=[mr_pos,target_pos,target_error] ppo.anneal_lr=true env.wall_contacts=false
-    ppo.total_frames=309329920"
 train() {  # name entry seed timeout recipe overrides...
   local name=$1 entry=$2 seed=$3 limit=$4 recipe=$5; shift 5
   local dir="$RUNS/$name-s$seed"
@@ -67,8 +62,9 @@ for part in "$@"; do
   case $part in
     ours:*) train ours chain_fast "${part#*:}" "${OURS_TIMEOUT_S:-260}" chain_fast ;;
     paper:*) train paper chain "${part#*:}" "${PAPER_TIMEOUT_S:-300}" chain ;;
-    # shellcheck disable=SC2086
-    ablation:*) train ablation ablation "${part#*:}" "${ABLATION_TIMEOUT_S:-260}" stage4_fixed_distance $CF ;;
+    # shellcheck disable=SC2046 - step 4 alone with chain_fast's settings and the chain's frames (repro_base.ABLATION)
+    ablation:*) train ablation ablation "${part#*:}" "${ABLATION_TIMEOUT_S:-260}" stage4_fixed_distance \
+      $(overrides r.ABLATION) ;;
     flow:*) flow flow "${part#*:}" ;;
     flow_velocity:*) flow flow_velocity "${part#*:}" ;;
     # shellcheck disable=SC2046

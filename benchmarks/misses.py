@@ -33,9 +33,8 @@ def misses(policy: str, miss_um: float, device: str = "cpu") -> dict:
     r = rollout(cfg, actor, eval_stage(cfg), cfg.eval.n, cfg.eval.steps, cfg.eval.seed, torch.device(device))
     d = r["next", "distance"][..., 0].double() * 1e6  # (n, steps) µm
     start, target = r["mr_pos"][:, 0].double(), r["target_pos"][:, 0].double()
-    half = torch.tensor(cfg.env.roi.size, dtype=torch.float64) / 2
-    centre = torch.tensor(cfg.env.roi.centre, dtype=torch.float64)
-    margin = (half - (start - centre).abs()).min(dim=1).values * 1e3  # mm to the nearest face
+    roi = cfg.env.roi
+    margin = (roi.half().double() - (start - roi.centre_t().double()).abs()).min(dim=1).values * 1e3  # mm to a face
     left = r["next", "out_of_roi"][..., 0].any(dim=1)
     bad = (d[:, -1] > miss_um).nonzero().flatten()
     rows = [{"episode": int(i), "start_mm": _mm(start[i]), "target_mm": _mm(target[i]),

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from microbot.apps.repro_base import TINY
+from microbot.apps.repro_base import ABLATION, TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,3 +31,16 @@ def test_the_flow_part_retrains_the_zoo_entry_with_the_velocity_input(tmp_path):
     start = tmp_path / "runs" / "ours-s0" / "4-stage4_fixed_distance" / "checkpoints" / "final.pt"
     assert f"init_from={start}" in card["training"]["overrides"]
     assert (out / "flow_velocity-s0.tar.gz").is_file()
+
+
+def test_the_ablation_part_trains_step_4_with_the_reproductions_overrides(tmp_path):
+    env = {**os.environ, "MICROBOT_RUNS": str(tmp_path / "runs"), "EXTRA_OVERRIDES": " ".join(TINY),
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    out = tmp_path / "out"
+    done = subprocess.run(["bash", "benchmarks/gpu_session.sh", str(out), "ablation:0"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
+    log = (out / "ablation-s0.log").read_text()
+    assert done.returncode == 0 and "exit 0" in log and "policies add: exit 0" in log, done.stderr + log
+    card = json.loads((out / "ablation-s0" / "card.json").read_text())
+    assert card["training"]["recipe"] == "stage4_fixed_distance"
+    assert card["training"]["overrides"][1:1 + len(ABLATION)] == ABLATION  # after seed=, before the tiny sizes
