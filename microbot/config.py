@@ -108,6 +108,19 @@ def to_container(obj: Any) -> dict:
     return OmegaConf.to_container(OmegaConf.structured(obj), resolve=True)
 
 
+def changes(old: Any, new: Any) -> list[str]:
+    """The dotted keys whose values differ between two config dataclasses (a key only one of them has counts)."""
+    a, b = _flat(to_container(old)), _flat(to_container(new))
+    return sorted(k for k in a.keys() | b.keys() if a.get(k, MISSING) != b.get(k, MISSING))
+
+
+def _flat(data: Mapping, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, Mapping) and v else {f"{prefix}{k}": v})
+    return out
+
+
 _KINDS = ((BooleanNode, "bool"), (IntegerNode, "int"), (FloatNode, "float"), (StringNode, "str"), (ListConfig, "list"),
           (DictConfig, "dict"))
 

@@ -116,7 +116,7 @@ def test_training_on_a_disk_that_fills_up_and_resume(tmp_path, monkeypatch, caps
     disk = FakeDisk(monkeypatch, room=3, code=code)  # config.yaml and two checkpoints fit
     err = _one_line(capsys, cli(_train(run, "ppo.total_frames=128")), f"{run / 'checkpoints' / 'latest.pt'}: {cause}",
                     f"kept {run / 'checkpoints' / 'latest.pt'} ({2 * FRAMES_PER_BATCH} frames)",
-                    f"continue with --resume {run}")
+                    f"continue with microbot train --resume {run}")
     assert err.startswith("microbot train: cannot write") and disk.failures >= 1
     _no_temporaries(run)
     ck = load_checkpoint(run / "checkpoints" / "latest.pt")
@@ -163,7 +163,7 @@ def test_a_chain_says_to_resume_the_chain(tmp_path, monkeypatch, capsys):
     disk = FakeDisk(monkeypatch, room=8)
     _one_line(capsys, cli(["train", str(chain), *TINY, "--run-dir", str(run), "--no-eval", "--quiet"]),
               f"cannot write {run / '2-quickstart' / 'checkpoints' / 'latest.pt'}", f"({FRAMES_PER_BATCH} frames)",
-              f"continue with --resume {run}")
+              f"continue with microbot train {chain} --resume {run}")
     disk.free()
     assert cli(["train", str(chain), *TINY, "--resume", str(run), "--no-eval", "--quiet"]) == 0
     assert (run / "2-quickstart" / "checkpoints" / "final.pt").is_file()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -187,6 +188,27 @@ def test_a_finished_run_refuses_resume_and_changes_nothing(tmp_path, capsys):
     assert cli(["train", "quickstart", "--resume", str(run), *TINY, "ppo.total_frames=64", "--no-eval",
                 "--quiet"]) == 0
     assert json.loads((run / "summary.json").read_text())["frames"] == 64
+
+
+def test_resume_without_a_recipe_goes_on_with_the_runs_own_settings(tmp_path):
+    run, other = tmp_path / "r", tmp_path / "other"
+    assert cli(["train", "quickstart", *TINY, "seed=3", "ppo.lr=3e-4", "ppo.total_frames=64", "--run-dir", str(run),
+                "--no-eval", "--quiet"]) == 0
+    shutil.copytree(run, other)
+    assert cli(["train", "--resume", str(run), "ppo.total_frames=96", "--no-eval", "--quiet"]) == 0
+    cfg = load_checkpoint(run / "checkpoints" / "final.pt")["config"]
+    assert (cfg["seed"], cfg["ppo"]["lr"], cfg["ppo"]["total_frames"]) == (3, 3e-4, 96)
+    assert json.loads((run / "summary.json").read_text())["frames"] == 96
+    with pytest.warns(UserWarning, match=r"changes ppo\.lr, ppo\.total_frames, seed from the run's own config"):
+        train(load_recipe("quickstart", [*TINY, "ppo.total_frames=96"]), run=other, resume=True, progress=False)
+
+
+def test_train_without_a_recipe_needs_resume_and_a_run_with_its_config(tmp_path, capsys):
+    assert cli(["train", "--no-eval"]) == 2
+    assert "train needs a recipe" in capsys.readouterr().err
+    (tmp_path / "chain" / "checkpoints").mkdir(parents=True)
+    assert cli(["train", "--resume", str(tmp_path / "chain")]) == 2
+    assert "no config.yaml there" in capsys.readouterr().err and not (tmp_path / "chain" / "config.yaml").exists()
 
 
 def test_resume_keeps_every_log_segment_and_the_wall_time(tmp_path):

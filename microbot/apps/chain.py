@@ -45,7 +45,8 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
                       origin=origin or {"recipe": chain.name, "overrides": None}, live=live,
                       rig=rig if cfg.rig.enabled else None)
             except WriteError as e:  # the chain folder is what --resume continues
-                raise e.but(hint=space.resume_hint(stage_dir, chain=root)) from None
+                raise e.but(hint=space.resume_hint(stage_dir, chain=root,
+                                                   recipe=(origin or {}).get("recipe") or chain.name)) from None
         runs.append(stage_dir)
         previous = stage_dir
     return runs

@@ -25,6 +25,7 @@ import math
 import signal
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import replace
@@ -165,11 +166,13 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
         if run is None:
             raise UserError("--resume needs the run folder to continue")
         ck = load_checkpoint(Path(run) / "checkpoints" / "latest.pt", map_location=device)
-        was, now = checkpoint_config(ck, str(run)).env.obs.layout(), cfg.env.obs.layout()
+        own = checkpoint_config(ck, str(run))
+        was, now = own.env.obs.layout(), cfg.env.obs.layout()
         if was != now:
             raise UserError(f"--resume {run}: the run's policy observation is {was}, this recipe's is {now} "
                             "(check env.obs.terms)")
         _refuse_finished(run, int(ck["state"]["frames"]), cfg.ppo.total_frames)
+        _warn_changes(own, cfg, run)
         return {"resume": ck}
     if cfg.init_from:
         ck = load_checkpoint(cfg.init_from, map_location=device)
@@ -178,6 +181,15 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
                      src, cfg.env.obs.layout())  # a mismatch is an error now, not after the run folder exists
         return {"init": ck}
     return {}
+
+
+def _warn_changes(own: TrainConfig, cfg: TrainConfig, run: Path) -> None:
+    """A resume that trains on with other settings than the run's own says which (``microbot train --resume RUN``
+    with no recipe keeps them all)."""
+    changed = config.changes(own, cfg)
+    if changed:
+        warnings.warn(f"--resume {run}: this recipe changes {', '.join(changed)} from the run's own config; "
+                      f"microbot train --resume {run} (no recipe) keeps the run's settings", stacklevel=3)
 
 
 def _refuse_finished(run: Path, frames: int, total_frames: int) -> None:
@@ -293,7 +305,7 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
     close_all(closers, quiet=False)
     if stopped > 0:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
-                          f"continue with --resume {run}", stopped)
+                          f"continue with microbot train --resume {run}", stopped)
     if stopped:
         raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
                          f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "

@@ -185,7 +185,7 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
     close_all(closers, quiet=False)
     if stopped:
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
-                          f"continue with --resume {run}", stopped)
+                          f"continue with microbot train --resume {run}", stopped)
     return run
 
 

@@ -27,14 +27,14 @@ def kept(run: Path, frames: int | None) -> str:
     return f"kept {Path(run) / 'checkpoints' / 'latest.pt'} ({frames} frames) and every finished file"
 
 
-def resume_hint(run: Path, frames: int | None = None, chain: Path | None = None) -> str:
+def resume_hint(run: Path, frames: int | None = None, chain: Path | None = None, recipe: str = "CHAIN") -> str:
     """How to go on once the cause is gone (``WriteError.remedy`` says what to do first): ``--resume`` of the run
-    (of its ``chain`` folder: a chain resumes its first unfinished stage), or, without a complete checkpoint
-    (``frames`` None), start again."""
+    (of its ``chain`` folder, named with the chain's ``recipe``: a chain resumes its first unfinished stage), or,
+    without a complete checkpoint (``frames`` None), start again."""
     if chain is not None:
-        return f"continue with --resume {chain}"
+        return f"continue with microbot train {recipe} --resume {chain}"
     if frames is not None:
-        return f"continue with --resume {run}"
+        return f"continue with microbot train --resume {run}"
     return f"start again (--overwrite for --run-dir {run}: it holds no checkpoint to resume)"
 
 
