@@ -45,11 +45,12 @@ ROOT = Path(__file__).resolve().parents[1]
 # name -> (recipe, overrides): the learners compared, each on precise_cpu's task (step 4 with the camera noise on)
 # and run past the longest time (the benchmark stops it); the off-policy ones with the settings that learned most in
 # 300 s of CPU on 2 shared cores (BENCHMARKS.md, "CPU learners"): 32 worlds, 10 steps a batch, one gradient step per
-# frame, 128 x 128 critics, the log-progress reward x 10
+# frame, 128 x 128 critics, the log-progress reward x 10; PPO at precise_cpu's constant-rate settings of sessions 9-11
+# (its annealing to 0 over a fixed number of frames has no meaning in a run the clock stops)
 OFF_POLICY = ["env.num_worlds=32", "stage.reward_scale=10", "offpolicy.critic_hidden=[128,128]",
               "offpolicy.steps_per_batch=10", "offpolicy.total_frames=1000000000"]
 LEARNERS = {
-    "ppo": ("precise_cpu", ["ppo.total_frames=1000000000"]),
+    "ppo": ("precise_cpu", ["ppo.total_frames=1000000000", "ppo.anneal_lr=false"]),
     "sac": ("precise_cpu", ["algo=sac", *OFF_POLICY]),
     "td3": ("precise_cpu", ["algo=td3", *OFF_POLICY, "offpolicy.policy_delay=2"]),
     "crossq": ("precise_cpu", ["algo=crossq", *OFF_POLICY, "offpolicy.policy_delay=3"]),

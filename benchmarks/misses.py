@@ -5,7 +5,7 @@ start lay to the ROI's faces, and how its distance went (the largest it reached,
 A mean over 1 000 targets can be held up by a handful of millimetre misses while the median sits at ~25 µm; this
 says which episodes those are (e.g. starts in one corner driven out of the ROI at saturated currents).
 
-    python benchmarks/misses.py zoo:precise_cpu-s0 zoo:precise_cpu-s2 --json misses.jsonl
+    python benchmarks/misses.py zoo:ablation_cpu-s0 zoo:ablation_cpu-s2 --json misses.jsonl
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 # thread, the log-progress reward, the observed target error as an input; see quickstart.yaml) and the camera noise
 # of the stage files. 300 / 300 / 300 / 2 600 iterations of 128 worlds x 20 steps (0.77 / 0.77 / 0.77 / 6.66 M
 # frames, 8.96 M in all), most of them for step 4, the task that is evaluated (1 000 held-out 4-mm targets).
-# Its step-4-alone ablation at equal frames is precise_cpu.yaml (8.96 M frames of step 4).
+# Its step-4-alone ablation at equal frames is ablation_cpu.yaml (8.96 M frames of step 4).
 # Measured (the zoo's chain_cpu-s0/1/2; 2 CPU cores, two runs at a time, one core each): 59.2 / 37.0 / 48.3 um mean
 # (48.2 +- 11.1 across seeds; medians 31.9 / 24.1 / 31.1 um) in 1 774 / 1 725 / 1 760 s (BENCHMARKS.md, session 11).
 #   microbot train chain_cpu

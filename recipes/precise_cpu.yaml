@@ -1,12 +1,13 @@
 # The paper's step 4 to tens of micrometres on a CPU: the quickstart's PPO (small networks, one torch thread, the
-# log-progress reward; see quickstart.yaml) for 8.96 M frames (3 500 iterations of 128 worlds x 20 steps), with the
-# camera noise of an 800-px camera on (sigma 10 um plus its 25 um pixel), evaluated on 1 000 held-out 4-mm targets
-# like stage4_fixed_distance. Measured (the zoo's precise_cpu-s0/1/2, 2 shared CPU cores beside other jobs: 34-41 min
-# each): 47.2 / 45.2 / 109.6 um mean, medians 26.8 / 27.0 / 25.0 um (BENCHMARKS.md, session 10). Seed 2's mean is
-# held up by 15 targets in 1 000 that end 1-11 mm off, 12 of them driven out of the ROI at saturated currents from
-# starts in the -x/-y corner (benchmarks/misses.py); training on without ending episodes at an ROI exit
-# (stage.terminate_on_exit=false) did not help (112.7 um mean, median 61.7 um; session 11). It is also
-# chain_cpu's step-4-alone ablation at equal frames.
+# log-progress reward; see quickstart.yaml) for 4.48 M frames (1 750 iterations of 128 worlds x 20 steps) with the
+# learning rate annealed linearly from 1e-3 to 0, the camera noise of an 800-px camera on (sigma 10 um plus its
+# 25 um pixel), evaluated on 1 000 held-out 4-mm targets like stage4_fixed_distance. Measured (the zoo's
+# precise_cpu-s0/1/2, BENCHMARKS.md session 12; 2 CPU cores, two runs at a time, one core each): 42.9 / 35.1 / 33.9 um
+# mean (37.3 +- 4.9 across seeds), medians 33.5 / 25.7 / 24.8 um, no target ending 1 mm off, in 875-950 s each.
+# Why annealing: at a constant 1e-3 the training error stops falling after ~2 M frames and wanders (seed 2 ended
+# at 225 um of training error after 47 um at 2.7 M frames); 8.96 M frames at a constant rate (now ablation_cpu.yaml)
+# gave 47.2 / 45.2 / 109.6 um, seed 2 with 15 misses of 1-11 mm. A larger exit penalty (stage.exit_penalty=50 with
+# the annealing) made it worse: 112.7 um on seed 2.
 #   microbot train precise_cpu
 name: precise_cpu
 seed: 0
@@ -36,7 +37,8 @@ ppo:
   rollout_steps: 20
   minibatch_size: 640
   epochs: 10
-  total_frames: 8960000
+  anneal_lr: true
+  total_frames: 4480000
 eval:
   n: 1000
   target: fixed_distance

@@ -11,7 +11,7 @@ from all of them: paper item | paper value | ours (mean ± std over seeds, n) | 
 Policies: ``OUT/runs/<kind>-s<seed>`` (or ``--runs DIR``): ``ours`` (recipes/chain_fast.yaml), ``paper`` (the
 paper-faithful recipes/chain.yaml), ``ablation`` (step 4 alone, chain_fast's settings and frames), ``other_mr``
 (chain_fast with a 1.2 mm MR), ``flow``/``flow_velocity`` (flow_1mm_s from ``ours``), ``cpu_chain`` (chain_cpu, the
-curriculum at CPU scale) and ``cpu_ablation`` (precise_cpu, its step 4 alone at equal frames); see
+curriculum at CPU scale) and ``cpu_ablation`` (ablation_cpu, its step 4 alone at equal frames); see
 ``microbot.apps.repro_plan``. A missing run is trained once and reused where training can run at that scale
 (``smoke``: tiny sizes on a CPU; ``full``: sized for one H100, trained only on a GPU); otherwise the reproduction
 is refused before any item runs, naming the runs it lacks.
@@ -54,7 +54,7 @@ FLOW_TERMS = {"flow": "[mr_pos,target_pos,target_error]", "flow_velocity": "[mr_
 # the zoo entries a kind reads (``<name>-s<seed>``), best first
 ZOO_ENTRIES = {"ours": ("chain_fast", "quickstart"), "paper": ("chain",), "ablation": ("ablation",),
                "other_mr": ("other_mr",), "flow": ("flow",), "flow_velocity": ("flow_velocity",),
-               "cpu_chain": ("chain_cpu",), "cpu_ablation": ("precise_cpu",)}
+               "cpu_chain": ("chain_cpu",), "cpu_ablation": ("ablation_cpu",)}
 # what fills a kind's entries: the part of benchmarks/gpu_session.sh and its device time on one H100/H200
 # (BENCHMARKS.md, sessions 9 and 11: 178-215 s of training for the 309 M-frame recipes, 21-45 s for flow, plus
 # start-up and the zoo's evaluation)
@@ -62,7 +62,7 @@ GPU_PARTS = {"ours": ("ours", "~5 min"), "paper": ("paper", "~5-6 min"), "ablati
              "other_mr": ("other_mr", "~6 min"), "flow": ("flow", "~2 min"),
              "flow_velocity": ("flow_velocity", "~2 min")}
 # what fills the CPU-scale kinds' entries: the recipe and its time on 2 CPU cores (one run a core; BENCHMARKS.md)
-CPU_FILLS = {"cpu_chain": ("chain_cpu", "~30 min"), "cpu_ablation": ("precise_cpu", "~35 min")}
+CPU_FILLS = {"cpu_chain": ("chain_cpu", "~30 min"), "cpu_ablation": ("ablation_cpu", "~35 min")}
 
 
 def fill_hint(kind: str) -> str:

@@ -168,7 +168,7 @@ def ablation(ctx: Context):
 
 
 def ablation_cpu(ctx: Context):
-    return _ablation(ctx, "ablation_cpu", "cpu_ablation", "cpu_chain", "CPU scale (precise_cpu vs chain_cpu)")
+    return _ablation(ctx, "ablation_cpu", "cpu_ablation", "cpu_chain", "CPU scale (ablation_cpu vs chain_cpu)")
 
 
 def rl_vs_pid(ctx: Context):

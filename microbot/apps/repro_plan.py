@@ -61,7 +61,7 @@ KINDS = {"ours": "recipes/chain_fast.yaml", "paper": "the paper-faithful recipes
          "ablation": "step 4 alone, chain_fast's settings and frames", "other_mr": "chain_fast with a 1.2 mm MR",
          "flow": "flow_1mm_s from ours", "flow_velocity": "flow_1mm_s from ours, with the velocity input",
          "cpu_chain": "recipes/chain_cpu.yaml, the curriculum at CPU scale",
-         "cpu_ablation": "recipes/precise_cpu.yaml, chain_cpu's step 4 alone at equal frames"}
+         "cpu_ablation": "recipes/ablation_cpu.yaml, chain_cpu's step 4 alone at equal frames"}
 # the runs each item trains or reuses: (kind, how many of the scale's seeds; None: all of them), in the report's order
 RUNS: dict[str, tuple[tuple[str, int | None], ...]] = {
     "curriculum_ours": (("ours", None),), "curriculum_paper": (("paper", None),),
