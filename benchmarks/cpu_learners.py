@@ -190,7 +190,8 @@ def done_rows(results: Path) -> set[tuple[str, int, str]]:
 
 
 def figure(results: Path, out: Path) -> None:
-    """Mean error over the seeds against training time, one line per learner; the band spans the seeds."""
+    """Mean error over the seeds against training time, one line per learner; the band spans the seeds, and a point
+    averaged over fewer seeds than the learner's others has an open marker."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -203,14 +204,20 @@ def figure(results: Path, out: Path) -> None:
     for name in dict.fromkeys(r["learner"] for r in rows):
         mine = [r for r in rows if r["learner"] == name]
         ts = sorted({r["at_s"] for r in mine})
-        means, lo, hi = [], [], []
+        means, lo, hi, counts = [], [], [], []
         for t in ts:
             e = [r["error_um_mean"] for r in mine if r["at_s"] == t]
             means.append(sum(e) / len(e))
             lo.append(min(e))
             hi.append(max(e))
-        seeds = len({r["seed"] for r in mine})
-        (line,) = ax.plot(ts, means, marker="o", label=f"{name} ({seeds} seed{'s' * (seeds > 1)})")
+            counts.append(len(e))
+        seeds = max(counts)
+        fewer = [k for k, n in enumerate(counts) if n < seeds]
+        label = f"{name} ({seeds} seed{'s' * (seeds > 1)}" + ("; open: fewer seeds" if fewer else "") + ")"
+        (line,) = ax.plot(ts, means, marker="o", markevery=[k for k in range(len(ts)) if k not in fewer], label=label)
+        if fewer:  # a mean over fewer seeds than the rest of the line: an open marker, so no one reads a trend in it
+            ax.plot([ts[k] for k in fewer], [means[k] for k in fewer], linestyle="none", marker="o",
+                    markerfacecolor="white", color=line.get_color())
         ax.fill_between(ts, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
     ax.set_xscale("log")
     ax.set_yscale("log")
