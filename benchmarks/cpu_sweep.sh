@@ -23,8 +23,9 @@ start() {
     read -r name recipe rest <<< "$spec"
     [[ -n ${name:-} && -n ${recipe:-} ]] || { echo "a run spec needs 'NAME RECIPE [key=value ...]', got '$spec'" >&2; exit 2; }
     [[ ! -e $dir/$name ]] || { echo "$dir/$name exists: pick another NAME" >&2; exit 2; }
+    PIN=(); command -v taskset > /dev/null && PIN=(taskset -c "$core")  # unpinned where util-linux lacks taskset
     # shellcheck disable=SC2086 - the overrides are words on purpose
-    MICROBOT_MUJOCO_THREADS=1 setsid taskset -c "$core" "$PY" -m microbot train "$recipe" ${rest:-} \
+    MICROBOT_MUJOCO_THREADS=1 setsid "${PIN[@]}" "$PY" -m microbot train "$recipe" ${rest:-} \
       --run-dir "$dir/$name" > "$dir/$name.log" 2>&1 < /dev/null &
     echo "$!" > "$dir/$name.pid"
     echo "started $name on core $core: $recipe ${rest:-}"
