@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Many CPU training runs at once on a many-core machine (a GPU host's 16 cores, say), each pinned to one core with
-# one torch thread and one MuJoCo thread, as a 2-core laptop would run one of them. The runs outlive the call that
+# one MuJoCo thread (and the recipe's torch threads: the CPU recipes set 1), as a 2-core laptop would run one of them. The runs outlive the call that
 # starts them (setsid), so a device call can start them and later calls can watch them; `pack` waits for them up to
 # a deadline, stops the unfinished ones with SIGTERM (they write checkpoints/latest.pt after their current batch and
 # can go on here with `microbot train --resume RUN`) and packs each run's small files (config, summary, eval,
@@ -18,14 +18,14 @@ PY=${PYTHON:-python3}
 start() {
   local dir=$1 core=$2; shift 2
   mkdir -p "$dir"
-  local spec name recipe
+  local spec name recipe rest pin
   for spec in "$@"; do
     read -r name recipe rest <<< "$spec"
     [[ -n ${name:-} && -n ${recipe:-} ]] || { echo "a run spec needs 'NAME RECIPE [key=value ...]', got '$spec'" >&2; exit 2; }
     [[ ! -e $dir/$name ]] || { echo "$dir/$name exists: pick another NAME" >&2; exit 2; }
-    PIN=(); command -v taskset > /dev/null && PIN=(taskset -c "$core")  # unpinned where util-linux lacks taskset
+    pin=(); command -v taskset > /dev/null && pin=(taskset -c "$core")  # unpinned where util-linux lacks taskset
     # shellcheck disable=SC2086 - the overrides are words on purpose
-    MICROBOT_MUJOCO_THREADS=1 setsid "${PIN[@]}" "$PY" -m microbot train "$recipe" ${rest:-} \
+    MICROBOT_MUJOCO_THREADS=1 setsid "${pin[@]}" "$PY" -m microbot train "$recipe" ${rest:-} \
       --run-dir "$dir/$name" > "$dir/$name.log" 2>&1 < /dev/null &
     echo "$!" > "$dir/$name.pid"
     echo "started $name on core $core: $recipe ${rest:-}"

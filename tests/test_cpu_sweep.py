@@ -3,7 +3,9 @@ stopped by ``pack`` (SIGTERM: it keeps ``latest.pt`` and can be resumed), and a 
 files and no rollouts."""
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
 import sys
 import tarfile
@@ -30,14 +32,29 @@ def _wait_for(predicate, what: str, timeout_s: float = 300) -> None:
         time.sleep(0.5)
 
 
+def _stop_all(sweep: Path) -> None:
+    """Stop whatever a failed test left running: the runs outlive the script that started them."""
+    for pid_file in sweep.glob("*.pid"):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(int(pid_file.read_text()), signal.SIGKILL)
+
+
 def test_a_sweep_packs_a_finished_and_a_stopped_run(tmp_path):
     sweep = tmp_path / "sweep"
+    try:
+        _sweep_and_pack(tmp_path, sweep)
+    finally:
+        _stop_all(sweep)
+
+
+def _sweep_and_pack(tmp_path: Path, sweep: Path) -> None:
     tiny = " ".join(TINY)
     started = _sweep("start", str(sweep), "0", f"a quickstart {tiny} --no-eval",
                      f"b quickstart {tiny} ppo.total_frames=100000000 log.checkpoint_every=1 log.mcap=true --no-eval")
     assert "started a on core 0" in started and "started b on core 1" in started
     _wait_for(lambda: "a: done" in _sweep("status", str(sweep)), "run a to finish")
     _wait_for(lambda: (sweep / "b" / "checkpoints" / "latest.pt").is_file(), "run b's first checkpoint")
+    assert (sweep / "b" / "rollouts" / "train.mcap").is_file()  # there, and left out of the tarball below
     packed = _sweep("pack", str(sweep), str(tmp_path / "sweep.tar.xz"), "0")
     assert "a: done" in packed and "b: ended without final.pt" in packed and "stopped by SIGTERM" in packed
     with tarfile.open(tmp_path / "sweep.tar.xz") as tar:

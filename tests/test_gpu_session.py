@@ -16,16 +16,22 @@ from microbot.apps.repro_base import ABLATION, TINY
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.skipif(not (ROOT / "policies" / "chain_fast-s0" / "card.json").is_file(), reason="no chain_fast-s0")
-def test_the_flow_part_retrains_the_zoo_entry_with_the_velocity_input(tmp_path):
+def _run_part(tmp_path: Path, part: str) -> tuple[Path, dict]:
+    """``gpu_session.sh OUT <part>:0`` at tiny sizes, runs under ``tmp_path``; its output folder and the entry's card
+    (the part and its zoo entry both said exit 0)."""
     env = {**os.environ, "MICROBOT_RUNS": str(tmp_path / "runs"), "EXTRA_OVERRIDES": " ".join(TINY),
            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
     out = tmp_path / "out"
-    done = subprocess.run(["bash", "benchmarks/gpu_session.sh", str(out), "flow_velocity:0"], cwd=ROOT, env=env,
+    done = subprocess.run(["bash", "benchmarks/gpu_session.sh", str(out), f"{part}:0"], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=600)
-    log = (out / "flow_velocity-s0.log").read_text()
+    log = (out / f"{part}-s0.log").read_text()
     assert done.returncode == 0 and "exit 0" in log and "policies add: exit 0" in log, done.stderr + log
-    card = json.loads((out / "flow_velocity-s0" / "card.json").read_text())
+    return out, json.loads((out / f"{part}-s0" / "card.json").read_text())
+
+
+@pytest.mark.skipif(not (ROOT / "policies" / "chain_fast-s0" / "card.json").is_file(), reason="no chain_fast-s0")
+def test_the_flow_part_retrains_the_zoo_entry_with_the_velocity_input(tmp_path):
+    out, card = _run_part(tmp_path, "flow_velocity")
     assert card["policy"]["observation"] == ["mr_pos", "target_pos", "velocity", "target_error"]
     assert card["training"]["recipe"] == "flow_1mm_s" and "stage.reward=log_progress" in card["training"]["overrides"]
     start = tmp_path / "runs" / "ours-s0" / "4-stage4_fixed_distance" / "checkpoints" / "final.pt"
@@ -34,13 +40,6 @@ def test_the_flow_part_retrains_the_zoo_entry_with_the_velocity_input(tmp_path):
 
 
 def test_the_ablation_part_trains_step_4_with_the_reproductions_overrides(tmp_path):
-    env = {**os.environ, "MICROBOT_RUNS": str(tmp_path / "runs"), "EXTRA_OVERRIDES": " ".join(TINY),
-           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    out = tmp_path / "out"
-    done = subprocess.run(["bash", "benchmarks/gpu_session.sh", str(out), "ablation:0"], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=600)
-    log = (out / "ablation-s0.log").read_text()
-    assert done.returncode == 0 and "exit 0" in log and "policies add: exit 0" in log, done.stderr + log
-    card = json.loads((out / "ablation-s0" / "card.json").read_text())
+    _, card = _run_part(tmp_path, "ablation")
     assert card["training"]["recipe"] == "stage4_fixed_distance"
     assert card["training"]["overrides"][1:1 + len(ABLATION)] == ABLATION  # after seed=, before the tiny sizes
