@@ -1,0 +1,1 @@
+"""Evaluating trained policies: held-out evaluation, comparison with the PID, robustness."""

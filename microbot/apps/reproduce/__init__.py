@@ -1,0 +1,1 @@
+"""The reproduction report (``microbot reproduce``): its plan, the zoo-backed base, the items and the rig items."""
