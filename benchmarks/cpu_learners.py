@@ -37,7 +37,7 @@ from pathlib import Path
 
 import torch
 
-from microbot.apps.evaluate import final_distances
+from microbot.apps.evaluation.evaluate import final_distances
 from microbot.control.deploy import deterministic_actor
 from microbot.runs import actor_from, checkpoint_config, load_checkpoint
 

@@ -48,8 +48,8 @@ train() {  # name entry seed timeout recipe overrides...
   echo "policies add: exit $?" >> "$OUT/$name-s$seed.log"
   stamp "$entry-s$seed in the zoo"
 }
-# the reproduction's own override lists (microbot/apps/repro_base.py), so a zoo entry made here is the run it names
-overrides() { python3 -c "import microbot.apps.repro_base as r; print(' '.join($1))"; }
+# the reproduction's own override lists (microbot/apps/reproduce/base.py), so a zoo entry made here is the run it names
+overrides() { python3 -c "import microbot.apps.reproduce.base as r; print(' '.join($1))"; }
 flow() {  # kind seed: the flow retraining from the zoo's chain_fast-s<seed>, unpacked as $RUNS/ours-s<seed>
   local kind=$1 seed=$2 start="$RUNS/ours-s$2"
   [ -d "$start" ] || python3 -c "from pathlib import Path; from microbot.runs import zoo

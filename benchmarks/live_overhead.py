@@ -115,11 +115,11 @@ def _stalled_viewer(url: str, stop: list) -> int:
 def rig_part(steps: int, episode: int, repeats: int, out_dir: Path, max_frame_age_s: float = 0.25) -> dict:
     import torch
 
-    from microbot.apps.rig_link import VirtualRigProcess
     from microbot.envs.real_eas import RealEASConfig, RigSafeStop
-    from microbot.logging import RolloutLogger
+    from microbot.recording import RolloutLogger
     from microbot.runs import make_pid
     from microbot.task import open_rig
+    from microbot.virtual_rig.link import VirtualRigProcess
 
     torch.set_num_threads(1)
     rig = VirtualRigProcess()
@@ -195,7 +195,7 @@ def _rig_variant(env, policy, variant: str, steps: int, episode: int, out: Path,
 
 # ----------------------------------------------------------------------------------------------------- train
 def train_part(recipe: str, overrides: list[str], repeats: int) -> dict:
-    from microbot.apps.train import train
+    from microbot.apps.training.train import train
     from microbot.recipes import load_recipe
 
     base = [*overrides, "eval.after_train=false", "log.tensorboard=false", "log.mcap=true", "log.mcap_every=1"]

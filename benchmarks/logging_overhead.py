@@ -113,7 +113,7 @@ def _step_mdp(td):
 
 
 def measure(args) -> dict:
-    from microbot.logging import RolloutLogger
+    from microbot.recording import RolloutLogger
 
     name, factory = (args.env, load_factory(args.env)) if args.env else default_factory()
     env = make_env(factory, args.worlds, args.device, json.loads(args.env_kwargs))

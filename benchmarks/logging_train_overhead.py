@@ -16,7 +16,7 @@ import statistics
 
 import torch
 
-from microbot.apps.train import train
+from microbot.apps.training.train import train
 from microbot.recipes import load_recipe
 
 

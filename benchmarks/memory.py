@@ -29,7 +29,7 @@ def _status(key: str) -> int:
 
 
 def child(size: str) -> None:
-    from microbot.apps.train import train
+    from microbot.apps.training.train import train
     from microbot.recipes import load_recipe
     from microbot.task import memory
 

@@ -14,7 +14,7 @@ import json
 
 import torch
 
-from microbot.apps.evaluate import rollout
+from microbot.apps.evaluation.evaluate import rollout
 from microbot.runs import actor_from, checkpoint_config, load_checkpoint
 from microbot.task import eval_stage
 

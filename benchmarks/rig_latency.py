@@ -60,10 +60,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from microbot.apps.rig_link import VirtualRigProcess
     from microbot.envs.real_eas import RealEASConfig
     from microbot.runs import make_pid
     from microbot.task import open_rig
+    from microbot.virtual_rig.link import VirtualRigProcess
 
     torch.set_num_threads(1)
     rig = None

@@ -1,5 +1,5 @@
 """Closing the sim-to-rig gap two ways on the virtual rig (realistic mismatch, virtual clock), side by side: fine-tuning
-on the rig vs sysid -> sim retrain (``microbot.apps.rig_compare``), per seed from ``zoo:chain_fast-s<seed>``; and, with
+on the rig vs sysid -> sim retrain (``microbot.apps.rig.compare``), per seed from ``zoo:chain_fast-s<seed>``; and, with
 ``--gap``, where the gap comes from (one policy on plants that differ from the sim in one respect each).
 
     python benchmarks/rig_training.py --out bench/rig --seeds 0 1 2          # resumable: a finished step is kept
@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from microbot.apps.rig_compare import compare_seed, compensate_seed, gap_rows, table
+from microbot.apps.rig.compare import compare_seed, compensate_seed, gap_rows, table
 
 
 def main() -> None:

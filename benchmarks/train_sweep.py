@@ -13,8 +13,8 @@ import argparse
 import json
 import time
 
-from microbot.apps.evaluate import evaluate
-from microbot.apps.train import train
+from microbot.apps.evaluation.evaluate import evaluate
+from microbot.apps.training.train import train
 from microbot.recipes import load_recipe
 
 

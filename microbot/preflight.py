@@ -20,9 +20,10 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from microbot import config, field_files, folders
+from microbot import config
 from microbot.errors import CheckpointError, ConfigError, UserError
-from microbot.resources import data_dir, find_named
+from microbot.files import field_files, folders
+from microbot.files.resources import data_dir, find_named
 
 KEYS_FILE = Path(__file__).with_name("config_keys.json")
 # where each kind of recipe lives in the packaged recipes, and what it is called in an error

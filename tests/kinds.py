@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from microbot.logging import RolloutLogger
 from microbot.logging.contract_env import ContractEnv, synthetic_rollout
+from microbot.recording import RolloutLogger
 
 OBSTACLES = [{"type": "sphere", "center": (0.002, 0.0, 0.0), "radius": 0.001},
              {"type": "box", "center": (-0.004, 0.003, 0.0), "size": (0.002, 0.001, 0.004)},

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from microbot.apps.train import train
+from microbot.apps.training.train import train
 from microbot.commands import main as cli
 from microbot.recipes import load_recipe
 from microbot.runs import load_policy

@@ -6,8 +6,8 @@ import json
 import pytest
 import torch
 
-from microbot.apps.compare import compare, first_time_below
-from microbot.apps.train import train
+from microbot.apps.evaluation.compare import compare, first_time_below
+from microbot.apps.training.train import train
 from microbot.recipes import load_recipe
 
 TINY = ["env.field_model=paper_centre", "env.num_worlds=8", "ppo.rollout_steps=4", "ppo.minibatch_size=16",
@@ -36,7 +36,7 @@ def test_first_time_below_closed_form():
 
 
 def test_json_structure(result, out):
-    from microbot.jsonio import strict
+    from microbot.files.jsonio import strict
 
     def no_nan(name):
         raise AssertionError(f"compare.json holds a bare {name}: not strict JSON")
@@ -59,7 +59,7 @@ def test_json_structure(result, out):
 
 
 def test_a_ratio_needs_enough_episodes_on_both_sides():
-    from microbot.apps.compare import ratios
+    from microbot.apps.evaluation.compare import ratios
 
     def side(t, count):
         return {"rise_time_s_mean": t, "rise_reached": {"count": count}, "half_time_s_mean": t,

@@ -12,7 +12,7 @@ import tarfile
 import time
 from pathlib import Path
 
-from microbot.apps.repro_base import TINY
+from microbot.apps.reproduce.base import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -2,7 +2,7 @@
 one line that names the file and the cause (exit 74), leave no ``*.tmp``, keep the last complete checkpoint and
 every finished file, and ``--resume`` (or running again) continues once there is space.
 
-Everywhere: a patched writer (``microbot.atomic``'s and the MCAP segment file's writes fail once the fake disk is
+Everywhere: a patched writer (``microbot.files.atomic``'s and the MCAP segment file's writes fail once the fake disk is
 full, after half of their bytes reached it). Where the machine lets an unprivileged user mount (``unshare``), the
 same on a real tmpfs that a filler file fills up mid-run.
 """
@@ -18,10 +18,10 @@ from pathlib import Path
 
 import pytest
 
-from microbot import atomic
-from microbot.apps.scalars import Scalars
+from microbot.apps.training.scalars import Scalars
 from microbot.commands import main as cli
 from microbot.errors import WriteError
+from microbot.files import atomic
 from microbot.logging.writer import SegmentFile
 from microbot.runs import load_checkpoint
 
@@ -32,7 +32,7 @@ FRAMES_PER_BATCH = 16  # env.num_worlds x ppo.rollout_steps
 
 
 class FakeDisk:
-    """Room for ``room`` more files of ``microbot.atomic``; then every write (those files and MCAP segments) fails
+    """Room for ``room`` more files of ``microbot.files.atomic``; then every write (those files and MCAP segments) fails
     with ``code`` after half of its bytes were written, as on a real full disk. ``free()`` makes room again."""
 
     def __init__(self, monkeypatch, room: int, code: int = errno.ENOSPC):
@@ -139,7 +139,7 @@ def test_a_full_disk_before_the_first_checkpoint(tmp_path, monkeypatch, capsys):
 
 
 def test_a_run_folder_that_vanishes_mid_run(tmp_path, monkeypatch, capsys):
-    import microbot.apps.train as app
+    import microbot.apps.training.train as app
 
     run, real, calls = tmp_path / "r", app.save_atomic, {"n": 0}
 

@@ -111,7 +111,7 @@ def test_the_sharded_update_equals_the_whole_minibatch_update(tmp_path):
 
 # --- training end to end --------------------------------------------------------------------------------------------
 def _train_worker(rank: int, port: int, out: str) -> None:
-    import microbot.apps.train as app
+    import microbot.apps.training.train as app
     from microbot.recipes import load_recipe
 
     _join(rank, 2, port)
@@ -219,7 +219,7 @@ def test_reproduce_trains_its_runs_on_every_rank_then_rank_0_runs_the_items(tmp_
 # --- failures and signals ---------------------------------------------------------------------------------------
 FAULTY = """
 import os, sys, time
-import microbot.apps.train as app
+import microbot.apps.training.train as app
 from microbot.commands import main
 real, calls = app.learn, [0]
 def learn(*a, **k):
@@ -289,7 +289,7 @@ def test_a_signal_to_one_rank_stops_every_rank_after_the_same_batch(tmp_path):
 
 # --- checks that need no second process ---------------------------------------------------------------------------
 def test_ranks_must_split_the_worlds_and_the_minibatch(monkeypatch):
-    from microbot.apps.train import _check_ranks
+    from microbot.apps.training.train import _check_ranks
     from microbot.recipes import load_recipe
 
     monkeypatch.setattr(distributed, "world_size", lambda: 3)

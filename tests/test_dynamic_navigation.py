@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from microbot.apps.navigate_dynamic import _clearance, _entered, navigate_dynamic
+from microbot.apps.navigation.dynamic import _clearance, _entered, navigate_dynamic
 from microbot.commands import main as cli_main
 from microbot.errors import ConfigError
 from microbot.planning import lookahead_point

@@ -12,7 +12,7 @@ from torchrl.data import Binary, Composite
 from torchrl.envs import EnvBase
 
 from microbot import spec as S
-from microbot.apps.follow import follow
+from microbot.apps.navigation.follow import follow
 from microbot.errors import ConfigError
 from microbot.planning.trajectories import check_inside, s_curve, spiral
 from microbot.recipes import TrajectoryConfig, load_trajectory, trajectories_dir
@@ -218,7 +218,7 @@ def test_pid_follows_a_spiral_in_sim():
 def test_run_trajectory_recipe_logs_the_path(tmp_path):
     from dataclasses import replace
 
-    from microbot.apps.follow import run_trajectory
+    from microbot.apps.navigation.follow import run_trajectory
 
     cfg = replace(load_trajectory("traj_scurve"), n=4, reach_radius_um=1600.0, max_steps=30)
     r = run_trajectory(cfg, mcap=str(tmp_path / "t.mcap"))

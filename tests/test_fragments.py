@@ -8,7 +8,7 @@ import pytest
 
 from microbot.commands import main as cli
 from microbot.errors import ConfigError
-from microbot.fragments import fragment_overrides
+from microbot.files.fragments import fragment_overrides
 from microbot.recipes import load_recipe
 
 

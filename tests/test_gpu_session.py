@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from microbot.apps.repro_base import ABLATION, TINY
+from microbot.apps.reproduce.base import ABLATION, TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 

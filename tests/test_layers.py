@@ -11,24 +11,33 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "microbot"
 
-# bottom to top (DESIGN.md, "Layers"); a module belongs to the first entry that is a prefix of its name
+# bottom to top (DESIGN.md, "Layers"); a module belongs to the longest entry that is a prefix of its name
 LAYERS: list[tuple[str, ...]] = [
-    ("microbot", "microbot.spec", "microbot.errors", "microbot.resources", "microbot.config", "microbot.jsonio",
+    ("microbot", "microbot.spec", "microbot.errors", "microbot.config", "microbot.preflight", "microbot.files",
      "microbot._data"),
     ("microbot.magnetics",),
-    ("microbot.sim", "microbot.planning", "microbot.hw", "microbot.vision", "microbot.logging"),
+    ("microbot.sim", "microbot.planning", "microbot.hw", "microbot.vision", "microbot.logging", "microbot.live",
+     "microbot.recording"),
     ("microbot.envs", "microbot.curriculum"),
     ("microbot.control",),
     ("microbot.recipes",),
     ("microbot.task", "microbot.runs"),
-    ("microbot.apps",),
+    ("microbot.virtual_rig",),  # a device beside hw/, standing on sim, hw, vision, the live view and envs' clock
+    ("microbot.apps",),  # what several app groups share: figures, result helpers, choices, the rig session
+    ("microbot.apps.training", "microbot.apps.evaluation", "microbot.apps.navigation"),
+    ("microbot.apps.rig",),  # trains and evaluates on the rig: stands on training
+    ("microbot.apps.reproduce",),  # the report: stands on every app group
+    ("microbot.apps.zoo",),  # `policies add` evaluates a run as the report's base says
     ("microbot.commands", "microbot.__main__"),
 ]
 # imports between different packages of one layer that are allowed (importer, imported); every other sibling pair is
-# independent: curriculum knows nothing of sim vs rig, the logger nothing of the planner, ...
+# independent: curriculum knows nothing of sim vs rig, the logger nothing of the planner, the recorded MCAP code
+# nothing of the live view, training nothing of evaluation or navigation ...
 SIBLINGS = {
     ("microbot.envs", "microbot.sim"), ("microbot.envs", "microbot.hw"), ("microbot.envs", "microbot.vision"),
-    ("microbot.vision", "microbot.sim"), ("microbot.task", "microbot.runs"), ("microbot.__main__", "microbot.commands"),
+    ("microbot.vision", "microbot.sim"), ("microbot.live", "microbot.logging"),
+    ("microbot.recording", "microbot.logging"), ("microbot.recording", "microbot.live"),
+    ("microbot.task", "microbot.runs"), ("microbot.__main__", "microbot.commands"),
 }
 # the only modules a function may import (optional or slow, kept out of the sim and training import path)
 LAZY = ("cv2", "serial", "matplotlib", "pypylon", "torch.utils.tensorboard", "jsonschema", "mcap_protobuf",
@@ -154,7 +163,7 @@ def test_imports_are_at_the_top_except_optional_heavy_ones():
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("module", ["microbot.envs", "microbot.apps.train", "microbot.task"])
+@pytest.mark.parametrize("module", ["microbot.envs", "microbot.apps.training.train", "microbot.task"])
 def test_the_sim_and_training_path_import_no_optional_package(module):
     import subprocess
     import sys

@@ -18,15 +18,16 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
 
-from microbot.logging import LiveViewError, LoggingError, RolloutLogger, WriterDied
+from microbot.logging import LiveViewError, LoggingError, WriterDied
 from microbot.logging.contract_env import synthetic_rollout
 from microbot.logging.replay import summarize
+from microbot.recording import RolloutLogger
 
 ROOT = Path(__file__).resolve().parents[1]
 
 WRITER = r"""
 import sys
-from microbot.logging import RolloutLogger
+from microbot.recording import RolloutLogger
 from microbot.logging.contract_env import ContractEnv
 env = ContractEnv(num_worlds=8, max_steps=15, seed=0)
 lg = RolloutLogger(sys.argv[1], chunk_size=16 * 1024, flush_interval_s=0.1, process_every=8)
@@ -40,7 +41,8 @@ while True:
 
 FSIZE = r"""
 import resource, signal, sys
-from microbot.logging import LiveViewError, LoggingError, RolloutLogger, WriterDied
+from microbot.logging import LiveViewError, LoggingError, WriterDied
+from microbot.recording import RolloutLogger
 from microbot.logging.contract_env import ContractEnv
 env = ContractEnv(num_worlds=4, max_steps=15, seed=0)
 td = env.reset()

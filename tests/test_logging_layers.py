@@ -13,7 +13,7 @@ import pytest
 from mcap.reader import make_reader
 
 from microbot.commands import main as cli_main
-from microbot.logging import LoggingError, RolloutLogger
+from microbot.logging import LoggingError
 from microbot.logging.check import check_file
 from microbot.logging.clock import Clock
 from microbot.logging.contract_env import ContractEnv, synthetic_rollout
@@ -21,6 +21,7 @@ from microbot.logging.episodes import EpisodeTracker, episode_starts, previous_s
 from microbot.logging.replay import run_start_ns
 from microbot.logging.scene import default_coil_poses
 from microbot.logging.writer import existing_segments, next_free_segment, segment_path
+from microbot.recording import RolloutLogger
 
 DT_NS = 50_000_000
 

@@ -19,12 +19,13 @@ import pytest
 from mcap.reader import make_reader
 
 from microbot.errors import UserError
-from microbot.live_address import LiveAddress, from_cli, parse_address
-from microbot.logging import LoggingError, RolloutLogger
+from microbot.live.address import LiveAddress, from_cli, parse_address
+from microbot.live.server import STATIC_EVERY_S, TIME_EVERY_S, LiveServer
+from microbot.logging import LoggingError
 from microbot.logging.check import check_file, check_seek
 from microbot.logging.contract_env import ContractEnv
-from microbot.logging.live import STATIC_EVERY_S, TIME_EVERY_S, LiveServer
 from microbot.logging.schemas import TOPIC_LOG, TOPIC_SCENE_STATIC, TOPIC_TF, TOPIC_TF_STATIC
+from microbot.recording import RolloutLogger
 from tests.live.client import SUBPROTOCOLS, FoxgloveClient, Panel
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -396,7 +397,7 @@ def connect_with_retries(url: str, proc, timeout: float = 300.0) -> FoxgloveClie
 def test_the_virtual_rig_streams_its_true_state_and_both_cameras(tmp_path):
     """``microbot rig virtual --live``: the MR's pose, the currents and both camera views, placed in the display
     frame by the newest message of each transform topic; no target (the rig has none)."""
-    from microbot.apps.rig_link import VirtualRigProcess
+    from microbot.virtual_rig.link import VirtualRigProcess
 
     port = free_port()
     with VirtualRigProcess(["--live", f"127.0.0.1:{port}"]) as rig:

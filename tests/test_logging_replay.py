@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from microbot.commands import main as cli_main
-from microbot.logging import RolloutLogger
 from microbot.logging.check import check_file
 from microbot.logging.contract_env import ContractEnv, synthetic_rollout
 from microbot.logging.layout import ASSET, RIG_ASSET, RIG_CAMERAS, build_layout, layout_topics, render
 from microbot.logging.replay import summarize, write_plots
 from microbot.logging.schemas import STEP_PLOT_SCHEMA
+from microbot.recording import RolloutLogger
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -8,10 +8,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from microbot.logging import RolloutLogger
 from microbot.logging.check import check_file
 from microbot.logging.contract_env import ContractEnv, synthetic_rollout
 from microbot.logging.schemas import plot_topic
+from microbot.recording import RolloutLogger
 
 DT_NS = 50_000_000  # default control period 0.05 s
 

@@ -9,10 +9,10 @@ import pytest
 from foxglove.channels import SceneUpdateChannel
 from foxglove.messages import SceneEntity, SceneUpdate, Timestamp
 
-from microbot.logging import RolloutLogger
 from microbot.logging.check import CheckError, check_file
 from microbot.logging.contract_env import ContractEnv, synthetic_rollout
 from microbot.logging.scene import MR_DIAMETER, MR_LENGTH, quat_z_to
+from microbot.recording import RolloutLogger
 
 
 def rot_z(q) -> np.ndarray:

@@ -160,7 +160,7 @@ def test_available_memory_reads_the_cgroup_limit(tmp_path):
 # the peak from VmHWM, not ru_maxrss: Linux carries the parent's peak over exec into the child's ru_maxrss
 CHILD = """
 import json, sys
-from microbot.apps.train import train
+from microbot.apps.training.train import train
 from microbot.recipes import load_recipe
 from microbot.task import memory
 def status(key):

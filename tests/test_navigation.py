@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from microbot.apps.navigate import navigate
+from microbot.apps.navigation.static import navigate
 from microbot.errors import ConfigError
 from microbot.planning import clearance, load_scene_spec, plan_route, resample_path
 from microbot.recipes import NavConfig, load_navigation
@@ -91,7 +91,7 @@ def test_pid_astar_navigates_two_cylinders(tmp_path):
 
 
 def test_checkpoint_policy_drives_on_its_own_field_model(tmp_path):
-    from microbot.apps.train import train
+    from microbot.apps.training.train import train
     from microbot.recipes import load_recipe
 
     tiny = ["env.field_model=paper_centre", "env.num_worlds=4", "ppo.rollout_steps=4", "ppo.minibatch_size=16",
@@ -103,9 +103,9 @@ def test_checkpoint_policy_drives_on_its_own_field_model(tmp_path):
     assert r["steps"] <= 2 * r["waypoints"] and r["follower"]["finished"]["fraction"] == 1.0
 
 
-# --- the 2D map from a top-camera image (paper Fig. 6d-f; microbot.apps.repro_rig) -------------------------------
+# --- the 2D map from a top-camera image (paper Fig. 6d-f; microbot.apps.reproduce.rig) -------------------------------
 def _image_map_crop():
-    from microbot.apps.repro_rig import painted_top_view, roi_crop
+    from microbot.apps.reproduce.rig import painted_top_view, roi_crop
     from microbot.vision.calibration import RigCalibration
 
     calibration = RigCalibration.ideal()
@@ -116,7 +116,7 @@ def test_the_image_map_route_keeps_the_followers_allowance_from_the_dilated_map(
     """The route is planned with a tracking allowance beyond the map it is checked against (as the navigation
     recipes plan with more margin than they check), so it never threads the 0.5-mm gap between the two dilated
     discs, where the quickstart policy's ~0.25 mm of error entered 221 occupied cells."""
-    from microbot.apps.repro_rig import image_map_route
+    from microbot.apps.reproduce.rig import image_map_route
 
     grid, wps = image_map_route(_image_map_crop(), margin_m=1.0e-3, tracking_m=0.5e-3)
     frame = grid.frame
@@ -128,9 +128,9 @@ def test_the_image_map_route_keeps_the_followers_allowance_from_the_dilated_map(
 
 
 def test_a_policy_with_a_quarter_millimetre_error_enters_no_occupied_cell_of_the_image_map(tmp_path):
-    from microbot.apps.repro_base import Context
-    from microbot.apps.repro_plan import SCALES
-    from microbot.apps.repro_rig import image_map_navigation
+    from microbot.apps.reproduce.base import Context
+    from microbot.apps.reproduce.plan import SCALES
+    from microbot.apps.reproduce.rig import image_map_navigation
 
     ctx = Context(scale=SCALES["cpu"], out=tmp_path, runs=tmp_path / "runs", log=lambda _: None)
     ctx.figures.mkdir(parents=True)

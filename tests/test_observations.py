@@ -182,7 +182,7 @@ def test_widening_maps_observation_terms_by_name():
 
 
 def test_resume_refuses_a_different_observation_layout(tmp_path):
-    from microbot.apps.train import train
+    from microbot.apps.training.train import train
     from microbot.errors import UserError
 
     tiny = ["env.field_model=paper_centre", "env.num_worlds=4", "ppo.total_frames=80", "ppo.minibatch_size=80",

@@ -15,10 +15,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from microbot.apps.evaluate import evaluate
-from microbot.apps.learners import train
-from microbot.apps.train import train as train_ppo
-from microbot.apps.train_offpolicy import REPLAY_FILE, Learner
+from microbot.apps.evaluation.evaluate import evaluate
+from microbot.apps.training.learners import train
+from microbot.apps.training.offpolicy import REPLAY_FILE, Learner
+from microbot.apps.training.train import train as train_ppo
 from microbot.commands import main as cli
 from microbot.control.ppo import make_actor
 from microbot.errors import ConfigError
@@ -180,7 +180,7 @@ def test_a_bad_algo_is_one_line_naming_the_key(capsys):
 
 
 def test_ppo_s_own_loop_refuses_an_off_policy_recipe(tmp_path):
-    with pytest.raises(ConfigError, match="algo: sac trains through microbot.apps.learners.train"):
+    with pytest.raises(ConfigError, match="algo: sac trains through microbot.apps.training.learners.train"):
         train_ppo(tiny("sac"), run=tmp_path / "r", progress=False)
     assert not (tmp_path / "r").exists()
 
@@ -201,7 +201,7 @@ def test_the_memory_estimate_counts_the_replay_buffer():
 
 
 def test_threads_hold_while_training_and_are_restored(tmp_path, monkeypatch):
-    import microbot.apps.train_offpolicy as app
+    import microbot.apps.training.offpolicy as app
 
     seen, real = [], app.Learner.learn
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from microbot.apps.evaluate import evaluate
-from microbot.apps.train import train
+from microbot.apps.evaluation.evaluate import evaluate
+from microbot.apps.training.train import train
 from microbot.commands import main as cli
 from microbot.recipes import load_recipe
 

@@ -70,7 +70,7 @@ def test_installed_wheel_trains_and_evaluates_from_another_folder(wheel, tmp_pat
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "MICROBOT_LOGS")}
     py = str(venv / "bin" / "python")
-    where = subprocess.run([py, "-c", "import microbot, microbot.resources as r; print(microbot.__file__); "
+    where = subprocess.run([py, "-c", "import microbot, microbot.files.resources as r; print(microbot.__file__); "
                             "print(r.data_dir('recipes'))"], cwd=work, env=env, capture_output=True, text=True)
     assert where.returncode == 0, where.stderr[-3000:]
     mod, recipes = where.stdout.split()

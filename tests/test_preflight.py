@@ -16,7 +16,7 @@ import torch
 
 from microbot import preflight
 from microbot.errors import ConfigError
-from microbot.resources import data_dir
+from microbot.files.resources import data_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -7,8 +7,8 @@ import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
-from microbot.apps.robustness import robustness_curve
-from microbot.apps.train import train
+from microbot.apps.evaluation.robustness import robustness_curve
+from microbot.apps.training.train import train
 from microbot.curriculum import DomainRandomization, RandomizeConfig
 from microbot.envs import SimEAS, SimEASConfig
 from microbot.errors import ConfigError as RecipeError

@@ -16,7 +16,7 @@ import pytest
 import torch
 from mcap.reader import make_reader
 
-from microbot.apps.train import TrainingDiverged, train
+from microbot.apps.training.train import TrainingDiverged, train
 from microbot.commands import main as cli
 from microbot.recipes import load_recipe
 from microbot.runs import load_checkpoint
@@ -255,7 +255,7 @@ def test_a_signal_checkpoints_closes_the_log_and_resume_continues(tmp_path):
 
 
 def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
-    import microbot.apps.train as app
+    import microbot.apps.training.train as app
 
     real, calls = app.learn, {"n": 0}
 

@@ -9,9 +9,9 @@ import shutil
 
 import pytest
 
-from microbot.apps.repro_items import ITEMS
-from microbot.apps.repro_plan import RUNS
-from microbot.apps.reproduce import SMOKE_HEADER
+from microbot.apps.reproduce.items import ITEMS
+from microbot.apps.reproduce.plan import RUNS
+from microbot.apps.reproduce.report import SMOKE_HEADER
 from microbot.commands import main as cli
 
 

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from microbot.apps.rig_link import VirtualRigProcess
 from microbot.commands import main as cli_main
 from microbot.envs.real_eas import RealEASConfig, RecoveryFailed, RigSafeStop
 from microbot.runs import make_pid
 from microbot.task import open_rig, with_observation
+from microbot.virtual_rig.link import VirtualRigProcess
 from microbot.vision.calibration import RigCalibration
 
 FLOOR_Z = -0.0048  # MR lying on the floor (-5 mm) with its 0.2 mm radius
@@ -207,9 +207,9 @@ def test_camera_loss_is_a_safe_stop(rig, calibration):
 
 def test_curriculum_stage_and_rollout_logger_with_camera_frames(rig, calibration, tmp_path):
     from microbot.curriculum import StageConfig, make_stage
-    from microbot.logging import RolloutLogger
     from microbot.logging.check import check_file
     from microbot.logging.schemas import camera_topic
+    from microbot.recording import RolloutLogger
 
     e = open_rig(rig.port, rig.cameras, calibration, seed=2, pixels=True, config=CFG)
     try:
@@ -243,8 +243,8 @@ def test_latency_percentiles_are_measured(env, rig):
 def test_a_target_error_and_velocity_policy_drives_the_rig(env, rig, tmp_path):
     """A trained policy with extra observation terms runs on the rig unchanged: the observation builder makes its
     9 + 3 inputs from the rig's tracked position, as in sim."""
-    from microbot.apps.follow import follow
-    from microbot.apps.train import train
+    from microbot.apps.navigation.follow import follow
+    from microbot.apps.training.train import train
     from microbot.recipes import load_recipe
     from microbot.runs import load_policy
 

@@ -21,11 +21,11 @@ import numpy as np
 import pytest
 import torch
 
-from microbot.apps.rig_link import VirtualRigProcess
-from microbot.apps.rig_plant import IDEAL, CoilLag, PlantConfig, load_plant
 from microbot.commands import main as cli_main
 from microbot.logging.replay import summarize
 from microbot.runs import load_checkpoint, load_policy
+from microbot.virtual_rig.link import VirtualRigProcess
+from microbot.virtual_rig.plant import IDEAL, CoilLag, PlantConfig, load_plant
 
 FLOOR_Z = -0.0048
 TINY = ["stage.max_steps=5", "ppo.rollout_steps=10", "ppo.minibatch_size=10", "ppo.epochs=1", "ppo.total_frames=60",
@@ -188,8 +188,8 @@ def test_plant_settings_are_checked_and_the_ideal_plant_is_the_training_sim(tmp_
 
 
 def test_the_plants_coil_geometry_moves_the_field_by_what_its_tolerance_allows():
-    from microbot.apps.rig_plant import plant_field_model
     from microbot.magnetics import load_field_model
+    from microbot.virtual_rig.plant import plant_field_model
 
     pts = torch.tensor([[0.0, 0.0, 0.0], [0.005, -0.004, -0.002]])
     nominal = load_field_model("paper").field(pts)
@@ -225,7 +225,7 @@ def test_eval_on_the_rig_reports_the_true_error_and_logs_the_episodes(rig, tmp_p
 def test_the_compensation_path_alone_reuses_what_it_measured(tmp_path):
     """benchmarks/rig_training.py --compensation-only: the policy on the rig, sysid on that log, the compensated run;
     a second call measures nothing again (resumable) and returns the same row."""
-    from microbot.apps.rig_compare import compensate_seed, table
+    from microbot.apps.rig.compare import compensate_seed, table
 
     tiny = ["eval.n=2", "eval.steps=6"]
     row = compensate_seed(tmp_path, 0, "zoo:chain_fast-s0", tiny)

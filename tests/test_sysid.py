@@ -7,7 +7,7 @@ import pytest
 import torch
 import yaml
 
-from microbot.apps.sysid import fit, load_samples, samples_from_rollout, to_recipe_yaml
+from microbot.apps.rig.sysid import fit, load_samples, samples_from_rollout, to_recipe_yaml
 from microbot.commands import main as cli_main
 from microbot.envs import SimEAS, SimEASConfig
 from microbot.recipes import load_recipe
@@ -87,7 +87,7 @@ def test_wrong_anchor_scales_everything_and_residual_flags_model_error(hidden):
 
 
 def test_mcap_round_trip_and_cli_writes_a_usable_recipe_fragment(hidden, tmp_path, monkeypatch):
-    from microbot.logging import RolloutLogger
+    from microbot.recording import RolloutLogger
 
     env, td = hidden
     path = tmp_path / "rig.mcap"

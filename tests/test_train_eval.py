@@ -6,9 +6,9 @@ import json
 import pytest
 import torch
 
-from microbot.apps.chain import train_chain
-from microbot.apps.evaluate import evaluate
-from microbot.apps.train import train
+from microbot.apps.evaluation.evaluate import evaluate
+from microbot.apps.training.chain import train_chain
+from microbot.apps.training.train import train
 from microbot.errors import CheckpointError, RunDirError
 from microbot.recipes import load_recipe
 from microbot.runs import load_checkpoint

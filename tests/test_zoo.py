@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from microbot.apps.chain import train_chain
-from microbot.apps.evaluate import final_distances
-from microbot.apps.train import train
+from microbot.apps.evaluation.evaluate import final_distances
+from microbot.apps.training.chain import train_chain
+from microbot.apps.training.train import train
 from microbot.apps.zoo import add
 from microbot.commands import main as cli
 from microbot.errors import CheckpointError, RunDirError

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from microbot import atomic
+from microbot.files import atomic
 
 HEIGHT_LABELS_MM = (-2.5, 0.0, 2.5)
 
@@ -24,7 +24,8 @@ def _pyplot():
 
 
 def _save(fig, path: Path, **kwargs) -> None:
-    """``fig`` as a PNG (or ``path``'s format) drawn in memory, then written atomically (``microbot.atomic``): a full
+    """``fig`` as a PNG (or ``path``'s format) drawn in memory, then written atomically (``microbot.files.atomic``): a
+    full
     disk leaves the previous figure, not half of a new one, and is a ``WriteError`` naming the file."""
     buffer = io.BytesIO()
     fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", **kwargs)

@@ -1,11 +1,11 @@
-"""The rig a run trains on (the paper's steps 2-4 on the EAS itself), and what ``microbot.apps.train`` does
-differently there (``microbot.apps.rig_train`` runs the whole thing: evaluations before and after, training).
+"""The rig a run trains on (the paper's steps 2-4 on the EAS itself), and what ``microbot.apps.training.train`` does
+differently there (``microbot.apps.rig.train`` runs the whole thing: evaluations before and after, training).
 
 ``open_rig_session(spec)`` opens the rig of ``--rig``: ``virtual`` starts a virtual rig for the run (its plant and
 clock from the spec: by default the realistic mismatch on a virtual clock), ``PORT`` with ``--cameras TOP SIDE``
 a real one (always real time), and ``--rig-control HOST:PORT`` attaches to a virtual rig started elsewhere. Every
 rig homes with the paper's PID before each episode; ``--operator stdin`` asks a person once when homing fails
-(``none``: a safe stop). ``RigSession`` is what ``microbot.apps.train`` needs of it:
+(``none``: a safe stop). ``RigSession`` is what ``microbot.apps.training.train`` needs of it:
 
 - the env its curriculum stage wraps (one world, ``RealEAS``, the same transforms as in the sim);
 - between batches the coils are off while the learner updates (``pause``): learning never runs inside the 50 ms
@@ -23,11 +23,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from microbot.apps.rig_link import RigControl, VirtualRigProcess
 from microbot.curriculum import make_stage
 from microbot.envs import RealEAS, RealEASConfig, RecoveryFailed, RigInterrupted, RigSafeStop
 from microbot.errors import UserError
 from microbot.task import open_rig
+from microbot.virtual_rig.link import RigControl, VirtualRigProcess
 
 # what ends a rig training run early, always with the coils at 0 A: a lost camera or driver, a failed homing, a signal
 RIG_FAULTS = (RigSafeStop, RecoveryFailed)

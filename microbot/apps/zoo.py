@@ -20,11 +20,11 @@ from pathlib import Path
 
 import torch
 
-from microbot.apps.evaluate import final_distances, time_to_target
-from microbot.apps.repro_base import final_folder, stage_folders
+from microbot.apps.evaluation.evaluate import final_distances, time_to_target
+from microbot.apps.reproduce.base import final_folder, stage_folders
 from microbot.control import make_actor
 from microbot.errors import CheckpointError, RunDirError
-from microbot.jsonio import read_json, write_json
+from microbot.files.jsonio import read_json, write_json
 from microbot.recipes import TrainConfig
 from microbot.runs import actor_from, checkpoint_config, load_checkpoint, provenance, zoo
 from microbot.task import resolve_device

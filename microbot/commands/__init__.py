@@ -8,7 +8,7 @@ and a bad argument answer in well under a second and a machine without the optio
 matplotlib) can still run the others. A user's error (a bad recipe, a
 missing checkpoint, a device that is not there) is one line on stderr and exit status 2; a failed write (a full
 disk) 74; training stopped by a signal exits 128 + signal. A command that writes prints the folder it writes into
-as its first line, ``out: DIR`` (``microbot.folders``).
+as its first line, ``out: DIR`` (``microbot.files.folders``).
 Under ``torchrun`` (several processes) only the commands in ``SPREAD`` run, in one process group
 (``microbot.runs.distributed.session``); the others refuse, as every process would do the same work.
 """

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from microbot.apps.compare import OUTPUTS, compare
+from microbot.apps.evaluation.compare import OUTPUTS, compare
 from microbot.errors import UserError
-from microbot.jsonio import strict
+from microbot.files.jsonio import strict
 from microbot.runs import load_checkpoint, output_dir, source_label
 from microbot.task import resolve_device
 

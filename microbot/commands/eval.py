@@ -6,13 +6,13 @@ import json
 from pathlib import Path
 
 from microbot import config
-from microbot.apps.evaluate import OUTPUTS, check_fits, evaluate
+from microbot.apps.evaluation.evaluate import OUTPUTS, check_fits, evaluate
+from microbot.apps.rig.train import rig_evaluation
 from microbot.apps.rig_session import RigSpec, guarded, open_rig_session
-from microbot.apps.rig_train import rig_evaluation
 from microbot.commands.options.eval import RIG_EVAL_N
 from microbot.commands.options.rig_flags import rig_spec_kwargs
-from microbot.jsonio import strict, write_json
-from microbot.live_address import from_cli
+from microbot.files.jsonio import strict, write_json
+from microbot.live.address import from_cli
 from microbot.recipes import TrainConfig
 from microbot.runs import checkpoint_config, distributed, load_checkpoint, migrate_config, output_dir, source_label
 

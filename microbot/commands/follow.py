@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 
-from microbot.apps.follow import follow_recipe, outputs
+from microbot.apps.navigation.follow import follow_recipe, outputs
 from microbot.commands.policy_run import open_policy_run
 from microbot.errors import UserError
-from microbot.jsonio import strict
+from microbot.files.jsonio import strict
 from microbot.recipes import load_trajectory
 
 

@@ -6,12 +6,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from microbot.apps.navigate import SUMMARY_KEYS, navigate_recipe, outputs
-from microbot.apps.navigate_dynamic import SUMMARY_KEYS as DYNAMIC_KEYS
-from microbot.apps.navigate_dynamic import run_recipe
+from microbot.apps.navigation.dynamic import SUMMARY_KEYS as DYNAMIC_KEYS
+from microbot.apps.navigation.dynamic import run_recipe
+from microbot.apps.navigation.static import SUMMARY_KEYS, navigate_recipe, outputs
 from microbot.commands.policy_run import open_policy_run
 from microbot.errors import UserError
-from microbot.jsonio import strict
+from microbot.files.jsonio import strict
 from microbot.planning.scene_mjcf import write_scenes
 from microbot.recipes import DynamicNavConfig, load_navigation
 

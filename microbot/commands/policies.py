@@ -7,8 +7,8 @@ import importlib
 import json
 from pathlib import Path
 
-from microbot import zoo_cards as zoo
 from microbot.errors import CheckpointError
+from microbot.files import zoo_cards as zoo
 
 
 def add_arguments(parser) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from microbot.live_address import from_cli
+from microbot.live.address import from_cli
 from microbot.runs import load_policy, output_dir, source_label
 from microbot.task import resolve_device
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from microbot.apps.reproduce import reproduce
+from microbot.apps.reproduce.report import reproduce
 from microbot.errors import UserError
 from microbot.runs import distributed, zoo
 

@@ -6,8 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from microbot.apps.rig import VirtualRigConfig
-from microbot.apps.rig_serve import calibrate, config_from_args, serve
+from microbot.virtual_rig.device import VirtualRigConfig
+from microbot.virtual_rig.serve import calibrate, config_from_args, serve
 
 
 def with_rig_defaults(args):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from microbot.apps.robustness import OUTPUTS, robustness_curve
+from microbot.apps.evaluation.robustness import OUTPUTS, robustness_curve
 from microbot.errors import UserError
-from microbot.jsonio import strict
+from microbot.files.jsonio import strict
 from microbot.runs import load_checkpoint, output_dir, source_label
 from microbot.task import resolve_device
 

@@ -8,9 +8,9 @@ import math
 from dataclasses import asdict
 from pathlib import Path
 
-from microbot.apps.sysid import fit, load_samples, to_recipe_yaml
+from microbot.apps.rig.sysid import fit, load_samples, to_recipe_yaml
 from microbot.errors import UserError
-from microbot.jsonio import strict, write_json
+from microbot.files.jsonio import strict, write_json
 from microbot.logging.replay import NotMcapError
 from microbot.magnetics import load_field_model
 from microbot.runs import output_dir

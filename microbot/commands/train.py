@@ -5,13 +5,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from microbot.apps.chain import train_chain
-from microbot.apps.evaluate import evaluate
-from microbot.apps.learners import train
+from microbot.apps.evaluation.evaluate import evaluate
+from microbot.apps.rig.train import train_on_rig
 from microbot.apps.rig_session import RigSpec
-from microbot.apps.rig_train import train_on_rig
+from microbot.apps.training.chain import train_chain
+from microbot.apps.training.learners import train
 from microbot.commands.options.rig_flags import rig_spec_kwargs
-from microbot.live_address import from_cli
+from microbot.live.address import from_cli
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import distributed
 
@@ -33,7 +33,7 @@ def _run(args) -> int:
               "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}, "on_run_dir": _announce,
               "live": live}
     spec = rig_spec_kwargs(args)
-    if spec is not None:  # on the rig: evaluated there before and after (microbot.apps.rig_train)
+    if spec is not None:  # on the rig: evaluated there before and after (microbot.apps.rig.train)
         last = train_on_rig(cfg, RigSpec(**spec), evaluate=not args.no_eval, **kwargs)
         evaluate_after = True
     elif isinstance(cfg, ChainConfig):

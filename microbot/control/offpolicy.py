@@ -1,6 +1,6 @@
 """Off-policy learners for the microbot spec with TorchRL's own pieces: ``SACLoss``, ``TD3Loss``, ``CrossQLoss``,
 ``REDQLoss`` and ``SoftUpdate`` (the replay buffer and the collector are the training app's,
-``microbot.apps.train_offpolicy``).
+``microbot.apps.training.offpolicy``).
 
 Every learner trains the project's one actor (:func:`microbot.control.ppo.make_actor`: an MLP of ``ppo.hidden`` giving
 the mean of a TanhNormal with a state-independent log-std), so what it ends in is loaded, deployed and evaluated as a

@@ -15,7 +15,7 @@ nominal values (MRParams, gain 1), the others absolute:
 every reset, multiplied by the ``field_gain`` draw when that is set too.
 
 ``DomainRandomization`` applies them through ``SimEAS.set_params`` for the worlds being reset
-(``microbot.apps.robustness`` measures a trained policy's error against a parameter mismatch).
+(``microbot.apps.evaluation.robustness`` measures a trained policy's error against a parameter mismatch).
 """
 from __future__ import annotations
 

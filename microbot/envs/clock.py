@@ -53,7 +53,7 @@ class Truth:
 
 class VirtualClock:
     """A virtual rig's time, advanced in lock-step: ``advance(seconds) -> reply`` (the rig's ``advance`` command;
-    ``microbot.apps.rig_link.RigLink.advance``) moves the rig's world on and returns its state as a dict (``t``,
+    ``microbot.virtual_rig.link.RigLink.advance``) moves the rig's world on and returns its state as a dict (``t``,
     ``position``, ``axis``, ``frames``: see :class:`Truth`). ``latest()``, if given, returns the rig's latest such
     reply (also after commands other than ``advance``, e.g. a ``place``); else the clock keeps its own."""
 

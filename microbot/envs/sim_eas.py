@@ -14,7 +14,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from microbot import spec as S
-from microbot.field_files import check_i_max
+from microbot.files.field_files import check_i_max
 from microbot.magnetics import FieldModel, load_field_model
 from microbot.sim import SimConfig, make_batched_sim
 

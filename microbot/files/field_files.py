@@ -7,7 +7,7 @@ from pathlib import Path
 
 import yaml
 
-from microbot.resources import data_dir
+from microbot.files.resources import data_dir
 
 DEFAULT_MAX_CURRENT = 8.0  # A: the project's coil driver (hw/, Pololu G2 24v21) and the paper's EAS
 NAMED_MODELS = {

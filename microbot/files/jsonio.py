@@ -1,4 +1,5 @@
-"""JSON results as strict JSON (a non-finite number is written as null), written atomically (``microbot.atomic``)."""
+"""JSON results as strict JSON (a non-finite number is written as null), written atomically
+(``microbot.files.atomic``)."""
 from __future__ import annotations
 
 import json
@@ -6,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from microbot import atomic
+from microbot.files import atomic
 
 
 def strict(obj: Any) -> Any:

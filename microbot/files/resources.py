@@ -27,7 +27,7 @@ def data_dir(kind: str) -> Path:
         for location in spec.submodule_search_locations:
             if Path(location).is_dir():
                 return Path(location)
-    source = Path(__file__).resolve().parent.parent / kind  # a source checkout
+    source = Path(__file__).resolve().parents[2] / kind  # a source checkout
     if source.is_dir():
         return source
     raise FileNotFoundError(f"microbot's {kind} data is missing: neither installed (microbot._data.{kind}) nor in a "

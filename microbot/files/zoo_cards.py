@@ -10,7 +10,7 @@ import re
 from pathlib import Path
 
 from microbot.errors import CheckpointError
-from microbot.resources import data_dir
+from microbot.files.resources import data_dir
 
 PREFIX = "zoo:"
 CARD = "card.json"

@@ -1,5 +1,5 @@
 """The ``--live [HOST:]PORT`` address of a live view (standard library only, so a command checks it before its
-heavy imports). The server itself is ``microbot.logging.live``."""
+heavy imports). The server itself is ``microbot.live.server``."""
 from __future__ import annotations
 
 import socket

@@ -43,11 +43,17 @@ from collections import deque
 import foxglove
 from foxglove.websocket import Capability
 
-from microbot.live_address import LiveAddress, parse_address
+from microbot.logging.channels import open_channel
+from microbot.logging.errors import LiveViewError
+from microbot.logging.schemas import (
+    TOPIC_LOG,
+    TOPIC_SCENE_OBSTACLES,
+    TOPIC_SCENE_PATH,
+    TOPIC_SCENE_STATIC,
+    TOPIC_TF_STATIC,
+)
 
-from .channels import open_channel
-from .errors import LiveViewError
-from .schemas import TOPIC_LOG, TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH, TOPIC_SCENE_STATIC, TOPIC_TF_STATIC
+from .address import LiveAddress, parse_address
 
 __all__ = ["LiveAddress", "LiveServer", "STATIC_TOPICS", "parse_address"]
 

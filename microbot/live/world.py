@@ -14,14 +14,22 @@ import time
 import numpy as np
 from foxglove.messages import CompressedImage, FrameTransform, FrameTransforms, Quaternion, Vector3
 
-from microbot.live_address import LiveAddress
+from microbot.logging import scene as S
+from microbot.logging.rows import compact, finite_or_none
+from microbot.logging.schemas import (
+    DISPLAY_FRAME,
+    TOPIC_SCENE_STATIC,
+    TOPIC_TF,
+    TOPIC_TF_STATIC,
+    camera_topic,
+    env_frame,
+    mr_frame,
+)
+from microbot.logging.schemas import plot_topic as _plot_topic
 from microbot.spec import ROI
 
-from . import scene as S
-from .live import LiveServer
-from .rows import compact, finite_or_none
-from .schemas import DISPLAY_FRAME, TOPIC_SCENE_STATIC, TOPIC_TF, TOPIC_TF_STATIC, camera_topic, env_frame, mr_frame
-from .schemas import plot_topic as _plot_topic
+from .address import LiveAddress
+from .server import LiveServer
 
 try:
     from orjson import dumps as _dumps

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from microbot.field_files import DEFAULT_MAX_CURRENT, NAMED_MODELS, field_model_path, fields_dir, max_current
-from microbot.field_files import read_field_file as _read
+from microbot.files.field_files import DEFAULT_MAX_CURRENT, NAMED_MODELS, field_model_path, fields_dir, max_current
+from microbot.files.field_files import read_field_file as _read
 from microbot.magnetics.base import FieldModel
 from microbot.magnetics.coils import CoilSystem
 from microbot.magnetics.constant import ConstantActuation

@@ -37,9 +37,9 @@ import numpy as np
 import torch
 from scipy.optimize import least_squares
 
+from microbot.files.resources import data_dir
 from microbot.magnetics.coils import Coil, CoilSystem
 from microbot.magnetics.constant import ConstantActuation
-from microbot.resources import data_dir
 
 DEFAULT_TABLE = data_dir("assets") / "fields" / "paper_centre.yaml"
 DEFAULT_OUT = data_dir("assets") / "fields" / "paper_coils.yaml"

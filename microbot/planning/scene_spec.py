@@ -16,8 +16,8 @@ import numpy as np
 
 from microbot import config
 from microbot.errors import ConfigError
+from microbot.files.resources import data_dir, find_named
 from microbot.planning.scene import Cylinder, Scene, Tube, scene_from_dict
-from microbot.resources import data_dir, find_named
 
 FLOOR_Z, SURFACE_Z, HALF_XY = -0.005, 0.008, 0.0125  # container of workspace.xml (m)
 

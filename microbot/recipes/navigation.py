@@ -14,10 +14,10 @@ import numpy as np
 
 from microbot import config
 from microbot.errors import ConfigError
+from microbot.files.resources import data_dir, find_named
 from microbot.planning.dynamic import DYNAMIC_SCENES, DynamicScene
 from microbot.planning.grid import GridFrame
 from microbot.planning.scene_spec import SceneSpec, load_scene_spec
-from microbot.resources import data_dir, find_named
 
 
 @dataclass

@@ -28,7 +28,7 @@ from microbot.curriculum.randomize import RandomizeConfig
 from microbot.curriculum.stage import StageConfig
 from microbot.envs.sim_eas import SimEASConfig
 from microbot.errors import ConfigError
-from microbot.resources import data_dir, find_named
+from microbot.files.resources import data_dir, find_named
 
 DEVICES = ("auto", "cpu", "cuda")
 
@@ -172,7 +172,7 @@ class TrainConfig:
 
 def check_rig_stage(cfg: TrainConfig) -> None:
     """A stage trained on the rig: whole episodes per batch, no randomisation (the rig is what it is). Checked when
-    it trains (``microbot.apps.train``), not for the configs evaluation derives from it."""
+    it trains (``microbot.apps.training.train``), not for the configs evaluation derives from it."""
     if cfg.randomize.active:
         raise ValueError("rig.enabled: randomize does not apply on the rig (its physics is what it is); remove it")
     if cfg.ppo.rollout_steps % cfg.stage.max_steps:

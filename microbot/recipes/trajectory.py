@@ -13,8 +13,8 @@ import numpy as np
 from microbot import config
 from microbot import spec as S
 from microbot.errors import ConfigError
+from microbot.files.resources import data_dir, find_named
 from microbot.planning.trajectories import circle, s_curve, spiral
-from microbot.resources import data_dir, find_named
 
 KINDS = ("spiral", "s_curve", "circle")
 

@@ -27,16 +27,14 @@ import numpy as np
 from foxglove.messages import CompressedImage, FrameTransform, FrameTransforms, Log, LogLevel, Quaternion, Vector3
 
 import microbot
-from microbot.live_address import check_free
-from microbot.spec import ROI
-
-from . import rows as R
-from . import scene as S
-from .episodes import EpisodeTracker
-from .errors import LiveViewError
-from .images import encode_jpeg
-from .live import LiveAddress, LiveServer
-from .schemas import (
+from microbot.live.address import check_free
+from microbot.live.server import LiveAddress, LiveServer
+from microbot.logging import rows as R
+from microbot.logging import scene as S
+from microbot.logging.episodes import EpisodeTracker
+from microbot.logging.errors import LiveViewError
+from microbot.logging.images import encode_jpeg
+from microbot.logging.schemas import (
     DISPLAY_FRAME,
     TOPIC_EPISODES,
     TOPIC_LOG,
@@ -51,7 +49,8 @@ from .schemas import (
     plot_topic,
     target_frame,
 )
-from .writer import McapWriter
+from microbot.logging.writer import McapWriter
+from microbot.spec import ROI
 
 try:  # orjson encodes a plot message ~20x faster than the standard library (the hot path's biggest cost)
     from orjson import dumps as _dumps

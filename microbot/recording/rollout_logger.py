@@ -9,7 +9,7 @@ Usage::
     td = env.rollout(200, policy)        # [W, T]
     log.log(td)                          # or a [W] step tensordict each step
 
-What goes where: see ``microbot.logging.recorder`` (messages) and ``schemas`` (topics). The logger reads only the
+What goes where: see ``microbot.recording.recorder`` (messages) and ``schemas`` (topics). The logger reads only the
 env contract's SI keys (``mr_pos``, ``target_pos``, ``currents``, ``distance``, ``next/reward``, ``next/done``;
 optionally ``mr_axis``, ``field``, ``mr_pos_observed``, ``out_of_roi``, ``terminated``, ``truncated``,
 ``step_count``, ``action`` and camera keys); it never needs ``observation``.
@@ -46,17 +46,17 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from microbot.live_address import LiveAddress, parse_address
+from microbot.live.address import LiveAddress, parse_address
+from microbot.logging import gather as G
+from microbot.logging import scene as S
+from microbot.logging.clock import Clock
+from microbot.logging.errors import LiveViewError, LoggingError
+from microbot.logging.images import check_image
+from microbot.logging.writer import existing_segments, segment_path  # noqa: F401 - segment_path: public here since the start
 from microbot.spec import I_MAX_DEFAULT, ROI
 
-from . import gather as G
-from . import scene as S
-from .clock import Clock
-from .errors import LiveViewError, LoggingError
-from .images import check_image
 from .recorder import RecorderConfig
 from .sink import Sink, open_sink
-from .writer import existing_segments, segment_path  # noqa: F401 - segment_path: public here since the start
 
 _log = logging.getLogger("microbot.logging")
 
@@ -117,7 +117,7 @@ class RolloutLogger:
             logs every n-th step's frames.
         process_every: steps staged before they become messages (numpy work amortised over the block; default
             64, or 1 with ``live`` so a viewer sees every step as it is logged).
-        background: build messages and write in a writer process (``microbot.logging.worker``); ``paths`` is
+        background: build messages and write in a writer process (``microbot.recording.worker``); ``paths`` is
             final after ``close()``. Starting the process takes a few seconds.
         live: also serve the messages to Foxglove/Lichtblick on ``"[HOST:]PORT"`` (host 127.0.0.1 unless given;
             a ``LiveAddress`` too); ``live_stats`` counts what was sent and dropped.

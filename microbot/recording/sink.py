@@ -2,7 +2,7 @@
 
 ``RolloutLogger`` gathers the logged worlds, stamps them with log times and hands them to a sink; the sink's
 ``Recorder`` turns them into MCAP messages. ``InlineSink`` runs the recorder in this process; ``BackgroundSink``
-(``microbot.logging.worker``) runs it in a writer process. Both have the same methods:
+(``microbot.recording.worker``) runs it in a writer process. Both have the same methods:
 
 ``send(name, *args)``: call ``Recorder.<name>(*args)`` (``setup``, ``block``, ``set_obstacles``, ``set_path``,
 ``image``, ``message``, ``end_episodes``), in order; ``check()``: raise a failure reported so far; ``flush()``:
@@ -15,10 +15,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Protocol
 
-from .errors import LoggingError
+from microbot.logging.errors import LoggingError
+from microbot.logging.writer import SegmentFile  # noqa: F401 - kept importable from here, where it used to live
+
 from .recorder import Recorder, RecorderConfig
 from .worker import BackgroundSink
-from .writer import SegmentFile  # noqa: F401 - kept importable from here, where it used to live
 
 __all__ = ["BACKGROUND_CALLS", "InlineSink", "LoggingError", "Sink", "open_sink"]
 

@@ -1,6 +1,6 @@
 """The background MCAP writer: ``BackgroundSink`` (this side) and the process it talks to.
 
-``RolloutLogger(background=True)`` starts ``python -m microbot.logging.worker FD`` with one end of a socketpair as
+``RolloutLogger(background=True)`` starts ``python -m microbot.recording.worker FD`` with one end of a socketpair as
 file descriptor FD: a fresh interpreter (not a fork: the parent may hold CUDA and thread pools; and unlike
 multiprocessing's spawn it does not re-import the caller's ``__main__``). The process owns the MCAP file and a
 ``Recorder``; the training process only gathers and copies the logged worlds. If the training process dies, even by
@@ -25,8 +25,8 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 
 import microbot
+from microbot.logging.errors import LiveViewError, LoggingError, WriterDied
 
-from .errors import LiveViewError, LoggingError, WriterDied
 from .recorder import Recorder, RecorderConfig
 
 START_TIMEOUT_S = 300.0
@@ -69,7 +69,7 @@ class BackgroundSink:
         root = str(Path(microbot.__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         # -c, not -m: the package imports this module, and runpy warns when it then runs it a second time as __main__
-        code = "from microbot.logging.worker import main; main()"
+        code = "from microbot.recording.worker import main; main()"
         self.proc = subprocess.Popen([sys.executable, "-c", code, str(fd)], pass_fds=(fd,), stdin=subprocess.DEVNULL,
                                      env=env)
         child.close()
@@ -202,7 +202,7 @@ def _apply(rec: Recorder, msg: tuple, last_t: int) -> int:
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1 or not argv[0].isdigit():
-        raise SystemExit("usage: python -m microbot.logging.worker FD  (started by RolloutLogger(background=True))")
+        raise SystemExit("usage: python -m microbot.recording.worker FD  (started by RolloutLogger(background=True))")
     serve(Connection(int(argv[0])))
 
 

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import torch
 
-from microbot import atomic, config
+from microbot import config
 from microbot.errors import CheckpointError, ConfigError
-from microbot.folders import run_checkpoint
+from microbot.files import atomic
+from microbot.files.folders import run_checkpoint
 from microbot.recipes import TrainConfig
 from microbot.runs import zoo
 
@@ -30,7 +31,7 @@ _OLD_OBS_KEYS = ("obs_extension", "obs_history", "obs_velocity_scale", "obs_targ
 
 
 def save_atomic(obj: dict, path: Path) -> None:
-    """torch.save into memory, then ``microbot.atomic.write_bytes``: a crash or a full disk never leaves a
+    """torch.save into memory, then ``microbot.files.atomic.write_bytes``: a crash or a full disk never leaves a
     half-written checkpoint, and the last complete one stays. ``path``'s folder is created, its parent is not (a run
     folder that vanished is a ``WriteError``, not a new folder on another disk)."""
     buffer = io.BytesIO()

@@ -1,4 +1,5 @@
-"""Run folders: where runs go (``./logs`` of the working directory, or ``MICROBOT_LOGS``; ``microbot.folders``), new
+"""Run folders: where runs go (``./logs`` of the working directory, or ``MICROBOT_LOGS``; ``microbot.files.folders``),
+new
 folders, the rule that a finished run is never silently overwritten, and where the apps that read a run write.
 
 A run folder holds ``config.yaml`` (resolved), ``checkpoints/`` (``latest.pt``, ``final.pt``), ``tb/``
@@ -11,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from microbot.errors import RunDirError
-from microbot.folders import LOGS_ENV, check_run_dir, has_run, logs_root, new_folder, prepare_out
+from microbot.files.folders import LOGS_ENV, check_run_dir, has_run, logs_root, new_folder, prepare_out
 from microbot.runs import zoo
 
 __all__ = ["LOGS_ENV", "RUN_OUTPUTS", "has_run", "logs_root", "new_run_dir", "output_dir", "prepare_run_dir",
@@ -30,7 +31,7 @@ def prepare_run_dir(path: Path | None, name: str, *, resume: bool = False, overw
     """The folder a run writes to: ``path`` (created if missing), or a new one under :func:`logs_root`.
 
     A folder that already holds a run is refused unless ``resume`` (continue it) or ``overwrite`` (remove its
-    outputs first); ``resume`` needs a folder with a checkpoint (``microbot.folders.check_run_dir``). Nothing is
+    outputs first); ``resume`` needs a folder with a checkpoint (``microbot.files.folders.check_run_dir``). Nothing is
     written before these checks pass.
     """
     check_run_dir(path, resume=resume, overwrite=overwrite)

@@ -1,7 +1,7 @@
 """A run folder after a failed write (a full disk, a read-only or vanished folder): what it keeps, how to go on,
 and the temporary files a killed process left behind.
 
-Every file of a run is written whole or not at all (``microbot.atomic``), so after a failure the folder holds the
+Every file of a run is written whole or not at all (``microbot.files.atomic``), so after a failure the folder holds the
 last complete checkpoint and every file finished before; :func:`kept` says which, read back from the disk.
 """
 from __future__ import annotations
@@ -11,8 +11,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
 
-from microbot.atomic import TMP_SUFFIX
 from microbot.errors import CheckpointError, WriteError, WriterLost
+from microbot.files.atomic import TMP_SUFFIX
 from microbot.logging import LoggingError, WriterDied
 from microbot.runs.checkpoints import load_checkpoint
 
@@ -50,7 +50,8 @@ def latest_frames(run: Path) -> int | None:
 
 
 def remove_temporaries(run: Path) -> list[Path]:
-    """Remove the ``*.tmp`` files of ``microbot.atomic`` that a killed process left in ``run`` (its checkpoints and
+    """Remove the ``*.tmp`` files of ``microbot.files.atomic`` that a killed process left in ``run`` (its checkpoints
+    and
     results, not its logs); returns them. Called before a run continues, so the folder holds finished files only."""
     run = Path(run)
     found = [p for folder in (run, run / "checkpoints") if folder.is_dir()

@@ -19,10 +19,11 @@ from pathlib import Path
 
 import torch
 
-from microbot import atomic, config
+from microbot import config
 from microbot.errors import CheckpointError
-from microbot.jsonio import write_json
-from microbot.zoo_cards import (
+from microbot.files import atomic
+from microbot.files.jsonio import write_json
+from microbot.files.zoo_cards import (
     CARD,
     FORMAT,
     MAX_BYTES,

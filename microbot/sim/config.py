@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from microbot.resources import data_dir
+from microbot.files.resources import data_dir
 from microbot.sim.flow import FlowConfig
 from microbot.sim.physics import MRParams
 

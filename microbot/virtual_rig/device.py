@@ -2,7 +2,7 @@
 
 The virtual rig is the coil-driver firmware emulator on a pseudo-terminal and two MJPEG cameras on loopback, both
 driven by one world of microbot's own simulation (MuJoCo's C engine on the CPU, the physics path of SimEAS) whose
-plant differs from the training sim the way a real rig does (``microbot.apps.rig_plant``: MR moment and drag, coil
+plant differs from the training sim the way a real rig does (``microbot.virtual_rig.plant``: MR moment and drag, coil
 gains, lag and geometry, command and camera delays, camera noise; default the documented realistic mismatch).
 ``microbot rig virtual`` prints one JSON line first::
 
@@ -10,7 +10,7 @@ gains, lag and geometry, command and camera delays, camera noise; default the do
      "clock": "real", "plant": {...}}
 
 (with ``--live [HOST:]PORT`` also ``"live": "ws://HOST:PORT"``: the true MR pose, the coil currents, |B| and both
-camera views served to Foxglove/Lichtblick, ``microbot.logging.live_world``; with ``--control HOST:PORT`` also
+camera views served to Foxglove/Lichtblick, ``microbot.live.world``; with ``--control HOST:PORT`` also
 ``"control": "HOST:PORT"``, where the commands below are taken over TCP too)
 then steps the simulation with the currents the emulated firmware drives (read every physics step from the
 emulator process's shared memory, through the plant's coil lag), renders both cameras at ``fps`` and serves them,
@@ -30,7 +30,7 @@ background job, a service):
 ``quit``                           stop (also on EOF)
 
 ``rig calibrate`` fits each camera's pixel -> metre map from the ROI's corner marks and saves it (JSON or YAML).
-The clients that start or attach to a virtual rig are in ``microbot.apps.rig_link``.
+The clients that start or attach to a virtual rig are in ``microbot.virtual_rig.link``.
 """
 from __future__ import annotations
 
@@ -44,12 +44,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from microbot.apps.rig_plant import CoilLag, PlantConfig, plant_field_model
 from microbot.hw.emulator import EmulatorProcess
-from microbot.live_address import LiveAddress
-from microbot.logging.live_world import LiveWorld
+from microbot.live.address import LiveAddress
+from microbot.live.world import LiveWorld
 from microbot.sim import SimConfig, make_batched_sim
 from microbot.spec import ROI
+from microbot.virtual_rig.plant import CoilLag, PlantConfig, plant_field_model
 from microbot.vision.calibration import RigCalibration
 from microbot.vision.mjpeg import FrameSlot, MJPEGServer
 from microbot.vision.render import RenderConfig, rig_renderers
@@ -62,7 +62,7 @@ HISTORY_S = 0.5  # s of true poses kept for delayed camera frames (camera_delay_
 @dataclass
 class VirtualRigConfig:
     """Settings (SI). ``start``: the MR's initial pose (position m, axis) - lying on the floor by default.
-    ``plant``: how the rig's world differs from the training sim (``microbot.apps.rig_plant``; default the
+    ``plant``: how the rig's world differs from the training sim (``microbot.virtual_rig.plant``; default the
     realistic mismatch). ``clock``: ``real`` (the world runs in real time, as hardware does) or ``virtual``
     (lock-step: the world stands still until the host's ``advance`` command moves it on; for tests and
     benchmarks, at whatever speed the machine allows)."""

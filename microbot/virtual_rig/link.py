@@ -1,4 +1,5 @@
-"""Clients of a virtual rig's command channel (``microbot.apps.rig``): ``VirtualRigProcess`` starts one as a child
+"""Clients of a virtual rig's command channel (``microbot.virtual_rig.device``): ``VirtualRigProcess`` starts one as a
+child
 process and talks to it over its stdin/stdout; ``RigControl`` attaches to one that runs elsewhere through its TCP
 control address (``microbot rig virtual --control HOST:PORT``). Both take the rig's commands (``state``,
 ``advance``, ``place``, ``camera``, ``mr``) and keep the latest truth the rig reported (``latest``), which a

@@ -12,10 +12,10 @@ import sys
 import threading
 from pathlib import Path
 
-from microbot.apps.rig import VirtualRig, VirtualRigConfig
-from microbot.apps.rig_plant import PLANT_FLAGS, PlantConfig, load_plant
 from microbot.errors import UserError
-from microbot.live_address import from_cli
+from microbot.live.address import from_cli
+from microbot.virtual_rig.device import VirtualRig, VirtualRigConfig
+from microbot.virtual_rig.plant import PLANT_FLAGS, PlantConfig, load_plant
 from microbot.vision.calibration import RigCalibration, calibrate_view
 from microbot.vision.sources import CameraError, open_camera
 

@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from microbot.apps import plots, results
 from microbot.control import reset_policy_state
 from microbot.curriculum import StageConfig
-from microbot.jsonio import write_json
+from microbot.files.jsonio import write_json
 from microbot.recipes import TrainConfig
 from microbot.runs import load_policy, make_pid, output_dir, source_label
 from microbot.task import build_env, evaluation_config, resolve_device

@@ -24,9 +24,9 @@ from microbot import spec as S
 from microbot.apps import plots, results
 from microbot.control import make_actor
 from microbot.curriculum import FixedTargets, StageConfig
-from microbot.jsonio import read_json, write_json
-from microbot.logging import RolloutLogger
+from microbot.files.jsonio import read_json, write_json
 from microbot.recipes import TrainConfig
+from microbot.recording import RolloutLogger
 from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir, source_label, space
 from microbot.task import build_env, eval_stage, evaluation_config, memory, resolve_device
 

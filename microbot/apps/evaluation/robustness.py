@@ -11,7 +11,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from microbot.apps import plots, results
 from microbot.apps.choices import FACTORS, PARAMETERS
 from microbot.curriculum import RandomizeConfig
-from microbot.jsonio import write_json
+from microbot.files.jsonio import write_json
 from microbot.runs import load_policy, output_dir, source_label
 from microbot.task import build_env, evaluation_config, resolve_device
 

@@ -28,14 +28,14 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from microbot.apps import plots, results
-from microbot.apps.follow import start_at
-from microbot.apps.run_log import RealTime, check_live_log, open_run_log
+from microbot.apps.navigation.follow import start_at
+from microbot.apps.navigation.run_log import RealTime, check_live_log, open_run_log
 from microbot.control import reset_policy_state
 from microbot.curriculum import PlannedTargets
-from microbot.jsonio import write_json
-from microbot.logging import RolloutLogger
+from microbot.files.jsonio import write_json
 from microbot.planning import DynamicScene, GridFrame, OnlineTargets, StaticTargets, obstacle_dicts
 from microbot.recipes import DynamicNavConfig
+from microbot.recording import RolloutLogger
 from microbot.runs import PolicySource, load_policy, output_dir, source_label
 from microbot.task import sim_for, with_observation
 

@@ -22,10 +22,10 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from microbot.apps import results
-from microbot.apps.run_log import check_live_log, open_run_log, step_logger
+from microbot.apps.navigation.run_log import check_live_log, open_run_log, step_logger
 from microbot.control import reset_policy_state
 from microbot.curriculum import ObservationConfig, WaypointTargets
-from microbot.jsonio import write_json
+from microbot.files.jsonio import write_json
 from microbot.recipes import TrajectoryConfig, load_trajectory
 from microbot.runs import PolicySource, load_policy, output_dir, source_label
 from microbot.task import sim_for, with_observation

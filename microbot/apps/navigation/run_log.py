@@ -12,7 +12,7 @@ from pathlib import Path
 
 from tensordict import TensorDictBase
 
-from microbot.logging import RolloutLogger
+from microbot.recording import RolloutLogger
 
 
 def check_live_log(live: str | None, mcap: str | Path | None) -> None:

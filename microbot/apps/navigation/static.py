@@ -2,7 +2,7 @@
 
 The scene description gives both the planner's occupancy and the simulator's MJCF (``assets/scenes/<name>``);
 the path is planned on the grid dilated by the *planning* margin, shortcut by line of sight, resampled into
-waypoints every ``spacing`` and followed (:func:`microbot.apps.follow.follow`) by the policy from a run, a
+waypoints every ``spacing`` and followed (:func:`microbot.apps.navigation.follow.follow`) by the policy from a run, a
 checkpoint or ``pid``, in the policy's own world (field model, camera, observation terms). Results: success, time,
 clearance, cells entered, and a rollout MCAP with the obstacles and the planned path. SI inside (m, s); ``*_mm`` /
 ``*_um`` only at the edges.
@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from microbot.apps import plots, results
-from microbot.apps.follow import follow
-from microbot.apps.run_log import check_live_log, open_run_log, step_logger
-from microbot.jsonio import write_json
+from microbot.apps.navigation.follow import follow
+from microbot.apps.navigation.run_log import check_live_log, open_run_log, step_logger
+from microbot.files.jsonio import write_json
 from microbot.planning import SceneSpec, clearance, obstacle_dicts, plan_route
 from microbot.recipes import NavConfig
 from microbot.runs import PolicySource, load_policy, output_dir, source_label

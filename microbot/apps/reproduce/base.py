@@ -1,9 +1,9 @@
 """What every reproduction item shares: its scale (sizes), the report's row, and the context that finds or trains the
-policies it needs. ``microbot.apps.reproduce`` runs the items of ``microbot.apps.repro_items``.
+policies it needs. ``microbot.apps.reproduce.report`` runs the items of ``microbot.apps.reproduce.items``.
 
 ``microbot reproduce``: the paper's figures, item by item, with the RL policy, side by side with the paper.
 
-Each item (``microbot.apps.repro_items``) writes ``OUT/items/<item>.json`` (its table rows and figures) and is
+Each item (``microbot.apps.reproduce.items``) writes ``OUT/items/<item>.json`` (its table rows and figures) and is
 skipped when that file exists, so a run taken back mid-way resumes item by item; ``OUT/report.md`` is rebuilt
 from all of them: paper item | paper value | ours (mean ± std over seeds, n) | command. Figures go to
 ``OUT/figures/``, every rollout's MCAP to ``OUT/mcap/``.
@@ -12,7 +12,7 @@ Policies: ``OUT/runs/<kind>-s<seed>`` (or ``--runs DIR``): ``ours`` (recipes/cha
 paper-faithful recipes/chain.yaml), ``ablation`` (step 4 alone, chain_fast's settings and frames), ``other_mr``
 (chain_fast with a 1.2 mm MR), ``flow``/``flow_velocity`` (flow_1mm_s from ``ours``), ``cpu_chain`` (chain_cpu, the
 curriculum at CPU scale) and ``cpu_ablation`` (ablation_cpu, its step 4 alone at equal frames); see
-``microbot.apps.repro_plan``. A missing run is trained once and reused where training can run at that scale
+``microbot.apps.reproduce.plan``. A missing run is trained once and reused where training can run at that scale
 (``smoke``: tiny sizes on a CPU; ``full``: sized for one H100, trained only on a GPU); otherwise the reproduction
 is refused before any item runs, naming the runs it lacks.
 
@@ -29,9 +29,9 @@ from pathlib import Path
 
 import torch
 
-from microbot.apps.chain import train_chain
-from microbot.apps.learners import train
-from microbot.apps.repro_plan import Scale, final_folder
+from microbot.apps.reproduce.plan import Scale, final_folder
+from microbot.apps.training.chain import train_chain
+from microbot.apps.training.learners import train
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import has_run, zoo
 

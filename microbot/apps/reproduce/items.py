@@ -10,19 +10,19 @@ from pathlib import Path
 
 import numpy as np
 
-from microbot import atomic
 from microbot.apps import plots
-from microbot.apps.compare import compare
-from microbot.apps.evaluate import final_distances, heatmap, rollout
-from microbot.apps.follow import run_trajectory
-from microbot.apps.navigate import navigate_recipe
-from microbot.apps.navigate_dynamic import run_recipe
-from microbot.apps.repro_base import ZOO_ENTRIES, Context, Row, fill_hint, mean_std, seeds, stage_folders
-from microbot.apps.repro_plan import RUNS
-from microbot.apps.repro_rig import image_map_navigation, tune_stable_pid
-from microbot.apps.rig_compare import compare_seed, gap_rows
+from microbot.apps.evaluation.compare import compare
+from microbot.apps.evaluation.evaluate import final_distances, heatmap, rollout
+from microbot.apps.navigation.dynamic import run_recipe
+from microbot.apps.navigation.follow import run_trajectory
+from microbot.apps.navigation.static import navigate_recipe
+from microbot.apps.reproduce.base import ZOO_ENTRIES, Context, Row, fill_hint, mean_std, seeds, stage_folders
+from microbot.apps.reproduce.plan import RUNS
+from microbot.apps.reproduce.rig import image_map_navigation, tune_stable_pid
+from microbot.apps.rig.compare import compare_seed, gap_rows
 from microbot.curriculum import StageConfig
-from microbot.jsonio import read_json
+from microbot.files import atomic
+from microbot.files.jsonio import read_json
 from microbot.recipes import load_navigation, load_trajectory
 from microbot.runs import actor_from, checkpoint_config, load_checkpoint
 
@@ -338,7 +338,7 @@ def sim2real(ctx: Context):
 
 def rig_training(ctx: Context):
     """The paper's other half: training on the rig. Step 4 fine-tuned on the virtual rig (realistic mismatch) from
-    the sim curriculum's policy, beside the sysid -> sim retrain path, per seed (``microbot.apps.rig_compare``)."""
+    the sim curriculum's policy, beside the sysid -> sim retrain path, per seed (``microbot.apps.rig.compare``)."""
     got = []
     for seed in ctx.scale.seeds:
         folder = ctx.run("ours", seed)

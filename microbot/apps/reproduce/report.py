@@ -1,5 +1,5 @@
-"""``microbot reproduce``: every item of the paper reproduced with the RL policy (``microbot.apps.repro_items``),
-resumable item by item, and ``OUT/report.md`` side by side with the paper (see ``microbot.apps.repro_base``; a
+"""``microbot reproduce``: every item of the paper reproduced with the RL policy (``microbot.apps.reproduce.items``),
+resumable item by item, and ``OUT/report.md`` side by side with the paper (see ``microbot.apps.reproduce.base``; a
 smoke report checks the pipeline only and sets nothing beside the paper).
 
 Under ``torchrun`` the runs the items need (``RUNS``) are trained first on every rank; then the process group is
@@ -12,12 +12,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from microbot import atomic
-from microbot.apps.repro_base import ZOO_ENTRIES, Context, fill_hint, trains_here
-from microbot.apps.repro_items import ITEMS
-from microbot.apps.repro_plan import RUNS, SCALES, Scale, refusal
+from microbot.apps.reproduce.base import ZOO_ENTRIES, Context, fill_hint, trains_here
+from microbot.apps.reproduce.items import ITEMS
+from microbot.apps.reproduce.plan import RUNS, SCALES, Scale, refusal
 from microbot.errors import RunDirError
-from microbot.jsonio import read_json, write_json
+from microbot.files import atomic
+from microbot.files.jsonio import read_json, write_json
 from microbot.runs import distributed, new_run_dir, space, zoo
 
 SMOKE_HEADER = ("Scale smoke checks that every item's pipeline runs end to end, with policies trained for a few dozen "

@@ -1,6 +1,6 @@
 """Reproduction items that need more than a recipe: a PID tuned to be stable at this control period and navigation
 on a map taken from a rendered top-camera image (paper Fig. 6d-f). (The policy on the virtual rig, and training
-there: ``microbot.apps.rig_compare``.)"""
+there: ``microbot.apps.rig.compare``.)"""
 from __future__ import annotations
 
 import itertools
@@ -9,8 +9,8 @@ import numpy as np
 import torch
 
 from microbot.apps import plots
-from microbot.apps.follow import follow
-from microbot.apps.repro_base import Context
+from microbot.apps.navigation.follow import follow
+from microbot.apps.reproduce.base import Context
 from microbot.curriculum import StageConfig
 from microbot.planning import astar, occupancy_from_image, shortcut
 from microbot.planning.scene import Cylinder, Scene

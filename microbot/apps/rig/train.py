@@ -1,5 +1,6 @@
 """Training on the rig end to end (``microbot train RECIPE --rig ...``): the starting policy evaluated on the rig,
-the training (``microbot.apps.train`` with a ``microbot.apps.rig_session.RigSession``), the trained policy evaluated
+the training (``microbot.apps.training.train`` with a ``microbot.apps.rig_session.RigSession``), the trained policy
+evaluated
 there too; ``rig_eval.json`` in the run folder holds both, with the tracker's error and the rig time."""
 from __future__ import annotations
 
@@ -8,15 +9,15 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from microbot.apps.chain import train_chain
-from microbot.apps.rig_eval import evaluate_on_rig, same_in_sim
+from microbot.apps.rig.evaluate import evaluate_on_rig, same_in_sim
 from microbot.apps.rig_session import RigSession, RigSpec, guarded, open_rig_session
-from microbot.apps.train import train
+from microbot.apps.training.chain import train_chain
+from microbot.apps.training.train import train
 from microbot.curriculum.delay import DelayCompensation, LoopModel
 from microbot.errors import UserError
-from microbot.jsonio import read_json, write_json
-from microbot.logging import RolloutLogger
+from microbot.files.jsonio import read_json, write_json
 from microbot.recipes import ChainConfig, stage_configs
+from microbot.recording import RolloutLogger
 from microbot.runs import load_policy
 
 RESTING_HEIGHT = 0.2e-3  # m, the MR's centre above the floor when it lies there (its radius)

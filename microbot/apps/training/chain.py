@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
-from microbot.apps.learners import train
+from microbot.apps.training.learners import train
 from microbot.errors import RunDirError, WriteError
 from microbot.recipes import ChainConfig, stage_configs
 from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir, space
@@ -28,7 +28,7 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
     """Train a chain's stages in order; returns the stage run folders. Under ``torchrun`` rank 0 reads the folders
     and decides what is left to train, and every rank trains it. ``origin`` (the chain's ``recipe`` and
     ``overrides``) goes into each stage's provenance; ``on_run_dir`` is told the chain folder once it is made;
-    ``live`` serves each stage's log live in turn; ``rig`` (``microbot.apps.rig_train.RigSession``) is where the
+    ``live`` serves each stage's log live in turn; ``rig`` (``microbot.apps.rig.train.RigSession``) is where the
     stages with ``rig.enabled`` train (the others in the simulation)."""
     configs = stage_configs(chain)  # every stage checked before anything is written
     for cfg in configs:  # and whether it fits in memory

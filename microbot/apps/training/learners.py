@@ -1,5 +1,7 @@
-"""``train(cfg, ...)`` with the learner ``cfg.algo`` names: PPO (``microbot.apps.train``) or an off-policy learner
-(``microbot.apps.train_offpolicy``: sac, td3, crossq, redq). Both write the same run folder and end in the same actor,
+"""``train(cfg, ...)`` with the learner ``cfg.algo`` names: PPO (``microbot.apps.training.train``) or an off-policy
+learner
+(``microbot.apps.training.offpolicy``: sac, td3, crossq, redq). Both write the same run folder and end in the same
+actor,
 so chains, evaluation, the zoo and every app take either. The commands, chains and the reproduction train through
 here."""
 from __future__ import annotations
@@ -10,8 +12,8 @@ from pathlib import Path
 
 import torch
 
-from microbot.apps import train_offpolicy
-from microbot.apps.train import train as train_ppo
+from microbot.apps.training import offpolicy
+from microbot.apps.training.train import train as train_ppo
 from microbot.errors import ConfigError
 from microbot.recipes import TrainConfig
 from microbot.runs import distributed
@@ -20,16 +22,17 @@ from microbot.runs import distributed
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
           overwrite: bool = False, origin: dict | None = None,
           on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None) -> Path:
-    """Train ``cfg`` with its ``algo`` and ``threads``; the arguments are ``microbot.apps.train.train``'s. A resumed
+    """Train ``cfg`` with its ``algo`` and ``threads``; the arguments are ``microbot.apps.training.train.train``'s. A
+    resumed
     run continues with the algorithm that made it; an off-policy learner runs in one process (torchrun: PPO only)
     and not on the rig (``rig``: PPO only)."""
     kwargs = {"run": run, "resume": resume, "progress": progress, "overwrite": overwrite, "origin": origin,
               "on_run_dir": on_run_dir, "live": live, "rig": rig}
     if resume and run is not None:
-        train_offpolicy.check_resumable(cfg, Path(run))
+        offpolicy.check_resumable(cfg, Path(run))
     if cfg.algo != "ppo" and distributed.world_size() > 1:
         raise ConfigError(f"algo: {cfg.algo} trains in one process; under torchrun only ppo runs")
-    learner = None if cfg.algo == "ppo" else train_offpolicy.learn
+    learner = None if cfg.algo == "ppo" else offpolicy.learn
     with torch_threads(cfg.threads):
         return train_ppo(cfg, **kwargs, learner=learner)
 

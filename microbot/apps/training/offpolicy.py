@@ -3,7 +3,8 @@
 frame earns ``offpolicy.utd`` gradient steps of the algorithm's TorchRL loss (``microbot.control.offpolicy``).
 
 The run folder, checkpoints, signals, summary.json, TensorBoard scalars and the MCAP log are PPO's
-(``microbot.apps.train``, whose ``train`` calls :func:`learn` as its learner): the same files with the same keys; a
+(``microbot.apps.training.train``, whose ``train`` calls :func:`learn` as its learner): the same files with the same
+keys; a
 history row adds ``grad_steps`` and the learner's losses. A checkpoint holds the actor (the same module and weights
 layout as PPO's, which is all the zoo and the apps read), the loss module's state (critics, target critics, the
 entropy coefficient) under ``learner``, and the optimiser. On SIGTERM or SIGINT the replay buffer is written too
@@ -24,10 +25,10 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import MultiStepTransform
 from tqdm import tqdm
 
-from microbot import atomic, config
+from microbot import config
 from microbot import spec as S
-from microbot.apps.train import Interrupted, TrainingDiverged, _finite, _history_row, _stop_on_signals
-from microbot.apps.train_records import close_all, mcap_logger, record_batch, tensorboard, write_summary
+from microbot.apps.training.records import close_all, mcap_logger, record_batch, tensorboard, write_summary
+from microbot.apps.training.train import Interrupted, TrainingDiverged, _finite, _history_row, _stop_on_signals
 from microbot.control.offpolicy import (
     exploration_policy,
     make_loss,
@@ -40,6 +41,7 @@ from microbot.control.offpolicy import (
 )
 from microbot.control.ppo import make_actor
 from microbot.errors import ConfigError
+from microbot.files import atomic
 from microbot.recipes import TrainConfig
 from microbot.runs import checkpoint_config, load_checkpoint, load_widened, save_atomic
 from microbot.task import build_env
@@ -139,7 +141,8 @@ class Learner:
 
 def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict,
           live: str | None = None) -> Path:
-    """The off-policy training proper (``microbot.apps.train.train``'s learner): the same run folder, checkpoints,
+    """The off-policy training proper (``microbot.apps.training.train.train``'s learner): the same run folder,
+    checkpoints,
     summary and logs as PPO's ``_train``."""
     torch.manual_seed(cfg.seed)
     env = build_env(cfg, device, num_worlds=cfg.env.num_worlds, seed=cfg.seed)

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import torch
 
-from microbot.apps.scalars import Scalars
-from microbot.jsonio import read_json, write_json
-from microbot.logging import LoggingError, RolloutLogger
+from microbot.apps.training.scalars import Scalars
+from microbot.files.jsonio import read_json, write_json
+from microbot.logging import LoggingError
 from microbot.recipes import TrainConfig
+from microbot.recording import RolloutLogger
 from microbot.runs import distributed
 
 

@@ -11,8 +11,8 @@ import threading
 import warnings
 from pathlib import Path
 
-from microbot.atomic import reason
 from microbot.errors import WriteError
+from microbot.files.atomic import reason
 
 
 class Scalars:

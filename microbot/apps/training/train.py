@@ -11,7 +11,7 @@ non-finite loss or weight stops training (:class:`TrainingDiverged`) without ove
 A run that would not fit in the device's memory is refused before anything is allocated or written
 (``microbot.task.memory``). A write that fails (a full disk, a read-only or vanished folder) stops training with one
 ``WriteError`` that names the file, the cause, the last complete checkpoint kept and the ``--resume`` that continues
-from it; every file is written whole or not at all (``microbot.atomic``).
+from it; every file is written whole or not at all (``microbot.files.atomic``).
 
 Under ``torchrun`` (``microbot.runs.distributed``) each of N ranks simulates ``env.num_worlds / N`` worlds on its own
 device with the seed ``seed + rank``, and each minibatch is N shards of ``ppo.minibatch_size / N`` frames, one per
@@ -36,9 +36,9 @@ import torch
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from microbot import atomic, config
+from microbot import config
 from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS, RigStopped
-from microbot.apps.train_records import close_all, mcap_logger, record_batch, tensorboard, write_summary
+from microbot.apps.training.records import close_all, mcap_logger, record_batch, tensorboard, write_summary
 from microbot.control.ppo import (
     annealed_lr,
     fit_critic,
@@ -52,6 +52,7 @@ from microbot.control.ppo import (
     set_lr,
 )
 from microbot.errors import ConfigError, RunDirError, UserError, WriteError
+from microbot.files import atomic
 from microbot.logging import LoggingError
 from microbot.recipes import TrainConfig
 from microbot.recipes.train import check_rig_stage
@@ -84,17 +85,18 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
           overwrite: bool = False, origin: dict | None = None,
           on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None,
           learner: Callable[..., Path] | None = None) -> Path:
-    """Train PPO as ``cfg`` says (or ``learner``, ``_train``'s stand-in: ``microbot.apps.learners``); returns the run
+    """Train PPO as ``cfg`` says (or ``learner``, ``_train``'s stand-in: ``microbot.apps.training.learners``); returns
+    the run
     folder. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards. ``origin`` (``recipe``, ``overrides``)
     goes into summary.json's provenance (``microbot.runs.provenance``). ``on_run_dir`` is told the run folder as
     soon as it is made (rank 0), before training starts. ``live`` (``"[HOST:]PORT"``) serves the sampled worlds'
-    log live (rank 0), its counts in summary.json's ``live``. ``rig`` (a ``microbot.apps.rig_train.RigSession``)
-    trains on the rig instead of the sim (``cfg.rig.enabled``): see ``microbot.apps.rig_train``."""
+    log live (rank 0), its counts in summary.json's ``live``. ``rig`` (a ``microbot.apps.rig.train.RigSession``)
+    trains on the rig instead of the sim (``cfg.rig.enabled``): see ``microbot.apps.rig.train``."""
     if live is not None and not cfg.log.mcap:
         raise ConfigError("--live serves what the MCAP log writes: it needs log.mcap=true")
     if (learner is None) != (cfg.algo == "ppo"):
-        raise ConfigError(f"algo: {cfg.algo} trains through microbot.apps.learners.train")
+        raise ConfigError(f"algo: {cfg.algo} trains through microbot.apps.training.learners.train")
     _check_rig(cfg, rig)
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
@@ -204,7 +206,7 @@ def _refuse_finished(run: Path, frames: int, total_frames: int) -> None:
 @contextmanager
 def _stop_on_signals(on_signal: Callable[[int], None] | None = None):
     """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch (on the rig,
-    ``on_signal(signum)`` stops the rig's loop at once, see ``microbot.apps.rig_train``).
+    ``on_signal(signum)`` stops the rig's loop at once, see ``microbot.apps.rig.train``).
 
     The handler writes ``raised`` alone; the loop writes what the ranks agreed in ``signum``. One key for both lost a
     signal that came while the ranks were agreeing (the agreed 0 overwrote it)."""

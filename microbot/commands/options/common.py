@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import argparse
 
-from microbot import folders, preflight
+from microbot import preflight
 from microbot.errors import UserError
-from microbot.live_address import LIVE_HELP, parse_address
+from microbot.files import folders
+from microbot.live.address import LIVE_HELP, parse_address
 
 
 def add_out(parser: argparse.ArgumentParser, writes: str) -> None:
@@ -38,13 +39,13 @@ def check_out_and_device(args: argparse.Namespace) -> None:
 
 
 def add_live(parser: argparse.ArgumentParser) -> None:
-    """``--live [HOST:]PORT``: also serve the command's log live (``microbot.logging.live``)."""
+    """``--live [HOST:]PORT``: also serve the command's log live (``microbot.live.server``)."""
     parser.add_argument("--live", metavar="[HOST:]PORT", help=LIVE_HELP)
 
 
 def check_live(args: argparse.Namespace) -> None:
     """A ``--live`` address that does not parse is refused before the heavy imports (a taken port is refused when
-    the command starts, ``microbot.live_address.from_cli``)."""
+    the command starts, ``microbot.live.address.from_cli``)."""
     if getattr(args, "live", None) is not None:
         try:
             parse_address(args.live)

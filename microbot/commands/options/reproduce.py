@@ -5,9 +5,9 @@ import argparse
 import textwrap
 from pathlib import Path
 
-from microbot import folders
-from microbot.apps.repro_plan import KINDS, RUNS, SCALE_HELP, SCALES, refusal
+from microbot.apps.reproduce.plan import KINDS, RUNS, SCALE_HELP, SCALES, refusal
 from microbot.errors import UserError
+from microbot.files import folders
 
 EPILOG = ("scales:\n" + "\n".join(textwrap.fill(text, 100, initial_indent=f"  {name:<7}", subsequent_indent=" " * 9)
                                   for name, text in SCALE_HELP.items())

@@ -1,5 +1,6 @@
 """``microbot rig``'s arguments and checks (see ``microbot.commands.rig``). The virtual rig's settings default to
-its own (``microbot.apps.rig.VirtualRigConfig``), filled in when the command runs: ``--help`` imports nothing heavy."""
+its own (``microbot.virtual_rig.device.VirtualRigConfig``), filled in when the command runs: ``--help`` imports nothing
+heavy."""
 from __future__ import annotations
 
 import argparse

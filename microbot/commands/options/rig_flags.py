@@ -1,5 +1,5 @@
 """The rig flags that ``microbot rig virtual`` and ``microbot train --rig`` share (light: no torch here): the
-virtual rig's plant (``microbot.apps.rig_plant``) and, for training, which rig to train on."""
+virtual rig's plant (``microbot.virtual_rig.plant``) and, for training, which rig to train on."""
 from __future__ import annotations
 
 import argparse
@@ -24,7 +24,7 @@ PLANT_FLAGS = {
 def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     """The virtual rig's plant: a name or YAML file, then single values (default: the realistic mismatch)."""
     g = parser.add_argument_group("virtual rig plant (how it differs from the training sim; default: the realistic "
-                                  "mismatch, microbot.apps.rig_plant)")
+                                  "mismatch, microbot.virtual_rig.plant)")
     g.add_argument("--plant", metavar="NAME|FILE", help="realistic (default), ideal (the training sim itself), or a "
                                                         "YAML file of plant keys")
     g.add_argument("--field-model", default=None, help="the plant's field model (name or YAML; default: paper)")
@@ -80,7 +80,7 @@ def check_rig_arguments(args: argparse.Namespace) -> None:
 
 
 def rig_spec_kwargs(args: argparse.Namespace) -> dict | None:
-    """``microbot.apps.rig_train.RigSpec`` keywords of the arguments (None: no --rig)."""
+    """``microbot.apps.rig.train.RigSpec`` keywords of the arguments (None: no --rig)."""
     if getattr(args, "rig", None) is None:
         return None
     virtual = ["--clock", args.rig_clock, *plant_argv(args)]

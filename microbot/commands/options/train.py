@@ -4,11 +4,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from microbot import folders, preflight
+from microbot import preflight
 from microbot.commands.options.common import add_live, add_with, check_live
 from microbot.commands.options.rig_flags import add_rig_arguments, check_rig_arguments
 from microbot.errors import RunDirError, UserError
-from microbot.fragments import fragment_overrides
+from microbot.files import folders
+from microbot.files.fragments import fragment_overrides
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
