@@ -1,10 +1,11 @@
-# 40 more iterations of chain_precise's stage 4, resumed with its optimiser state (--resume keeps Adam's moments):
-# the same settings, the learning rate now annealed linearly to 0 over the run's 160 iterations (so it restarts
-# at a quarter of 1e-3 where the chain stopped, at iteration 120, and falls to 0).
-# Measured on 1x H100 (BENCHMARKS.md): 55.2 -> 28.8 +- 82.5 um (median 20.6 um) on 1 000 held-out 4-mm targets.
-#   microbot train chain_precise --run-dir logs/precise
-#   cp -r logs/precise/4-stage4_fixed_distance logs/precise-polish    # keep the chain's own result
-#   microbot train stage4_polish --resume logs/precise-polish
+# 40 more iterations of a stage 4 on 131 072 worlds, resumed with its optimiser state (--resume keeps Adam's moments):
+# the same settings, the learning rate annealed linearly to 0 over the run's 160 iterations (so it restarts at a
+# quarter of 1e-3 at iteration 120 and falls to 0). Made for the earlier chain_precise (constant learning rate,
+# 120 iterations; BENCHMARKS.md session 4: 55.2 -> 28.8 +- 82.5 um, median 20.6 um, 1x H100), which the one-command
+# chain_precise.yaml has replaced; kept for those rows. It resumes a run whose policy sees
+# [mr_pos, target_pos, target_error] (chain_fast's inputs):
+#   cp -r logs/fast/4-stage4_fixed_distance logs/polish    # keep the chain's own result
+#   microbot train stage4_polish --resume logs/polish
 name: stage4_polish
 env:
   num_worlds: 131072

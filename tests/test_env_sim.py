@@ -183,3 +183,23 @@ def test_world_params_change_the_physics():
     td["action"] = torch.full((3, 8), 0.3)
     env.step(td)
     assert sim.force[2].norm().item() == pytest.approx(2 * sim.force[0].norm().item(), rel=0.05)
+
+
+def test_corner_starts_lie_in_the_roi_corner_cubes_and_evaluation_starts_uniform():
+    from microbot.recipes import load_recipe
+    from microbot.task import evaluation_config
+
+    env = SimEAS(512, seed=1, config=SimEASConfig(start_corner_fraction=1.0, start_corner_size=2e-3))
+    pos = env.reset()["mr_pos"]
+    lo, hi = env.roi.low(), env.roi.high()
+    near = torch.minimum(pos - lo, hi - pos)  # (W, 3) m to the nearer face, per axis
+    assert ((near >= 0) & (near <= 2e-3 + 1e-7)).all()  # every coordinate within 2 mm of a face: a corner cube
+    corners = {tuple(c) for c in (pos > env.roi.centre_t()).int().tolist()}
+    assert len(corners) == 8  # all eight corners are drawn
+    half = SimEAS(4096, seed=1, config=SimEASConfig(start_corner_fraction=0.5)).reset()["mr_pos"]
+    in_corner = (torch.minimum(half - lo, hi - half) <= 2e-3).all(-1).float().mean()
+    assert 0.45 < in_corner < 0.56  # half drawn there, and the uniform half's 1.6 %
+    cfg = load_recipe("quickstart", ["env.start_corner_fraction=0.3"])
+    assert cfg.env.start_corner_fraction == 0.3 and evaluation_config(cfg).env.start_corner_fraction == 0.0
+    with pytest.raises(ValueError, match="start_corner_fraction"):
+        SimEASConfig(start_corner_fraction=1.5)

@@ -67,6 +67,27 @@ def test_history_stacks_previous_observed_positions():
         prev.append(obs[:, :3].clone())
 
 
+def test_actions_term_holds_the_last_actions_sent_newest_first():
+    obs = ObservationConfig(terms=["mr_pos", "actions"], action_history=2)
+    env = with_observation(SimEAS(4, seed=3), obs)
+    assert env.observation_spec["observation"].shape == (4, 3 + 16)
+    check_env_specs(env)
+    td = env.reset()
+    assert td["observation"][:, 3:].abs().max() == 0  # an episode starts with the coils off
+    sent = []
+    for k in range(3):
+        a = torch.full((4, 8), 0.25 * (k + 1))
+        a[0, 0] = float("nan") if k == 1 else 3.0  # NaN is 0 and a command past the bound is clamped, as the env does
+        td = env.step(td.set("action", a))["next"]
+        sent.insert(0, torch.nan_to_num(a, nan=0.0).clamp(-1, 1))
+        want = torch.cat([sent[0], sent[1] if len(sent) > 1 else torch.zeros(4, 8)], -1)
+        assert torch.equal(td["observation"][:, 3:], want)
+    td.set("_reset", torch.tensor([True, False, False, True])[:, None])
+    out = env.reset(td)
+    assert out["observation"][[0, 3], 3:].abs().max() == 0
+    assert torch.equal(out["observation"][1, 3:], td["observation"][1, 3:])  # the other worlds keep theirs
+
+
 def test_partial_reset_clears_only_reset_worlds():
     env = _env(["mr_pos", "target_pos", "velocity"], k=2)
     td = env.reset()
@@ -94,6 +115,7 @@ def test_policy_input_follows_spec():
 def test_bad_observation_configs():
     for bad, match in (({"terms": ["mr_pos", "acceleration"]}, "terms"), ({"terms": []}, "terms"),
                        ({"terms": ["mr_pos", "mr_pos"]}, "repeat"), ({"history": 1}, "history"),
+                       ({"action_history": 0}, "action_history"),
                        ({"error_scale": 0.0}, "error_scale")):
         with pytest.raises(ValueError, match=match):
             ObservationConfig(**bad)

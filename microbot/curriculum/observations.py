@@ -12,6 +12,10 @@ Terms (floats; all in [-1, 1]):
 - ``velocity`` (3): least-squares velocity over the last ``history`` observed positions, in units of
   ``velocity_scale`` m/s (clamped); 0 right after a reset;
 - ``history`` (3 (history - 1)): the previous ``history - 1`` observed positions, ROI-scaled, newest first;
+- ``actions`` (8 ``action_history``): the last ``action_history`` actions sent (coil currents / I_max, clamped to
+  [-1, 1], NaN as 0), newest first; 0 after a reset (an episode starts with the coils off). With a loop delay of
+  ``D`` control periods the currents acting over the next steps are these commands: a policy that sees them can act
+  on a delay it cannot observe otherwise (set ``action_history`` >= the longest delay, in periods, rounded up);
 - ``target_error`` (3): target - observed MR position, log-compressed per axis,
   sign(e) ln(1 + |e| / error_scale) / ln(1 + span / error_scale) with span the ROI's size along that axis, so
   tens of µm are visible (20 µm scale, 20-mm ROI: 30 µm -> 0.13, 0.3 mm -> 0.40, 4 mm -> 0.77). It carries no
@@ -32,7 +36,7 @@ from torchrl.envs import Transform
 from microbot import spec as S
 from microbot.curriculum.targets import reset_mask
 
-TERMS = ("mr_pos", "target_pos", "velocity", "history", "target_error")
+TERMS = ("mr_pos", "target_pos", "velocity", "history", "target_error", "actions")
 
 
 @dataclass
@@ -43,6 +47,7 @@ class ObservationConfig:
     history: int = 3  # observed positions the velocity and history terms use
     velocity_scale: float = 2e-3  # m/s that maps to 1.0 in the velocity term
     error_scale: float = 2e-5  # m, the target_error term's scale
+    action_history: int = 3  # past actions (control steps) the actions term holds
 
     def __post_init__(self) -> None:
         unknown = [t for t in self.terms if t not in TERMS]
@@ -52,11 +57,15 @@ class ObservationConfig:
             raise ValueError(f"terms must not repeat, got {list(self.terms)}")
         if int(self.history) != self.history or self.history < 2:
             raise ValueError(f"history must be an integer >= 2 (positions), got {self.history}")
+        if int(self.action_history) != self.action_history or self.action_history < 1:
+            raise ValueError(f"action_history must be an integer >= 1 (control steps), got {self.action_history}")
         if not self.velocity_scale > 0 or not self.error_scale > 0:
             raise ValueError("velocity_scale (m/s) and error_scale (m) must be positive")
 
     def size(self, term: str) -> int:
         """Floats of one term."""
+        if term == "actions":
+            return S.NUM_COILS * self.action_history
         return 3 * (self.history - 1) if term == "history" else 3
 
     def layout(self) -> list[tuple[str, int]]:
@@ -97,6 +106,8 @@ class ObservationBuilder(Transform):
         self._roi, self._period = roi, control_period
         self._needs_buffer = any(t in ("velocity", "history") for t in self.cfg.terms)
         self._buf: torch.Tensor | None = None  # (W, k, 3) ROI-scaled observed positions, newest first
+        self._needs_actions = "actions" in self.cfg.terms
+        self._acts: torch.Tensor | None = None  # (W, action_history, 8) actions sent, newest first
         self._consts: dict[str, torch.Tensor] = {}
 
     @property
@@ -133,6 +144,8 @@ class ObservationBuilder(Transform):
             return self.roi.normalise(target)
         if name == "target_error":
             return log_error(target - observed, self.cfg.error_scale, self._const("span", observed))
+        if name == "actions":
+            return self._acts.reshape(self._acts.shape[0], -1)
         buf = self._buf
         if name == "history":
             return buf[:, 1:].reshape(buf.shape[0], -1)
@@ -152,8 +165,18 @@ class ObservationBuilder(Transform):
             if self._buf is None or self._buf.shape[0] != pos.shape[0] or self._buf.device != pos.device:
                 self._buf = fresh.clone()
             self._buf = torch.where(mask[:, None, None], fresh, self._buf)
+        if self._needs_actions:
+            self._reset_actions(tensordict, tensordict_reset)
         tensordict_reset.set(S.OBS_KEY, self.build(tensordict_reset))
         return tensordict_reset
+
+    def _reset_actions(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> None:
+        """Zero the reset worlds' past actions (every world at the first reset)."""
+        W, dev = tensordict_reset.batch_size.numel(), tensordict_reset.device
+        mask = reset_mask(tensordict, tensordict_reset.batch_size, dev).reshape(-1)
+        if self._acts is None or self._acts.shape[0] != W or self._acts.device != dev:
+            self._acts = torch.zeros(W, self.cfg.action_history, S.NUM_COILS, device=dev)
+        self._acts = torch.where(mask[:, None, None], torch.zeros_like(self._acts), self._acts)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         if self._needs_buffer:
@@ -161,6 +184,11 @@ class ObservationBuilder(Transform):
                 raise RuntimeError("ObservationBuilder: step before reset")
             pos = self.roi.normalise(next_tensordict.get("mr_pos_observed")).reshape(-1, 3)
             self._buf = torch.cat([pos[:, None], self._buf[:, :-1]], 1)
+        if self._needs_actions:
+            if self._acts is None:
+                raise RuntimeError("ObservationBuilder: step before reset")
+            sent = torch.nan_to_num(tensordict.get(S.ACTION_KEY).detach().float(), nan=0.0).clamp(-1.0, 1.0)
+            self._acts = torch.cat([sent.reshape(-1, 1, S.NUM_COILS).to(self._acts.device), self._acts[:, :-1]], 1)
         next_tensordict.set(S.OBS_KEY, self.build(next_tensordict))
         return next_tensordict
 

@@ -31,12 +31,18 @@ class SimEASConfig(SimConfig):
     obs_noise_std: float = 0.0  # m, Gaussian noise on the observed MR position
     obs_quantum: float = 0.0  # m, quantisation of the observed position (e.g. 25e-6: 800 px over 20 mm)
     max_latency: int = 0  # control steps of action latency the per-world buffer can hold
+    start_corner_fraction: float = 0.0  # of "roi" starts, the share drawn in a corner cube of the ROI (training)
+    start_corner_size: float = 2e-3  # m, the corner cubes' edge
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_i_max(self.i_max, self.field_model)
         if self.start not in STARTS:
             raise ValueError(f"start must be one of {', '.join(STARTS)}, got {self.start!r}")
+        if not 0.0 <= self.start_corner_fraction <= 1.0:
+            raise ValueError(f"start_corner_fraction must be in [0, 1], got {self.start_corner_fraction}")
+        if not self.start_corner_size > 0:
+            raise ValueError(f"start_corner_size must be positive (m), got {self.start_corner_size}")
         if self.obs_noise_std < 0 or self.obs_quantum < 0 or self.max_latency < 0:
             raise ValueError("obs_noise_std, obs_quantum and max_latency must be >= 0")
 
@@ -126,10 +132,24 @@ class SimEAS(EnvBase):
         u = torch.rand(n, 3, generator=self._rng, device=self.device)
         return low + u * (high - low)
 
+    def _draw(self, n: int, p: float) -> torch.Tensor:
+        """(n,) booleans, each True with probability ``p``."""
+        return torch.rand(n, generator=self._rng, device=self.device) < p
+
+    def _corner(self, n: int, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+        """(n, 3) m uniform in a random one of the ROI's 8 corner cubes of edge ``start_corner_size`` (clipped to the
+        ROI): the starts near two or three faces at once, where a policy trained on uniform starts misses most."""
+        edge = torch.minimum(torch.full_like(low, self.cfg.start_corner_size), high - low)
+        inside = self._uniform(n, torch.zeros_like(low), edge)
+        at_high = self._draw(3 * n, 0.5).reshape(n, 3)
+        return torch.where(at_high, high - inside, low + inside)
+
     def _start_state(self, n: int, start_pos: torch.Tensor | None = None,
                      start_axis: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         lo, hi = self.roi.low(self.device), self.roi.high(self.device)
         pos = self._uniform(n, lo, hi)
+        if self.cfg.start_corner_fraction > 0:
+            pos = torch.where(self._draw(n, self.cfg.start_corner_fraction)[:, None], self._corner(n, lo, hi), pos)
         axis = torch.zeros(n, 3, device=self.device)
         if self.cfg.start == "floor":  # lying on the floor with a random heading
             phi = 2 * torch.pi * torch.rand(n, generator=self._rng, device=self.device)

@@ -46,7 +46,7 @@ def sim_for(cfg: TrainConfig | None, *, field_model: str = "paper", scene: str |
     model, camera, MR, control period; the full scene), else the defaults with ``field_model``; ``scene`` replaces
     the scene (navigation)."""
     env = cfg.env if cfg is not None else EnvConfig(field_model=field_model)
-    env = replace(env, scene=scene or env.scene, wall_contacts=True, num_worlds=num_worlds)
+    env = replace(env, scene=scene or env.scene, wall_contacts=True, num_worlds=num_worlds, start_corner_fraction=0.0)
     return make_sim(env, device, num_worlds, seed)
 
 
@@ -75,5 +75,7 @@ def eval_stage(cfg: TrainConfig) -> StageConfig:
 
 def evaluation_config(cfg: TrainConfig, stage: StageConfig | None = None) -> TrainConfig:
     """``cfg`` for evaluating on ``stage`` (default the eval stage): always the full scene (``env.wall_contacts``
-    on); a run trained with domain randomisation is evaluated with it."""
-    return replace(cfg, stage=stage or eval_stage(cfg), env=replace(cfg.env, wall_contacts=True))
+    on) and the starts uniform in the ROI (``env.start_corner_fraction`` weights training's only); a run trained with
+    domain randomisation is evaluated with it."""
+    env = replace(cfg.env, wall_contacts=True, start_corner_fraction=0.0)
+    return replace(cfg, stage=stage or eval_stage(cfg), env=env)
