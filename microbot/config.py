@@ -183,13 +183,14 @@ def key_bounds(cls: type) -> dict[str, dict[str, float]]:
 
 def did_you_mean(key: str, known: Iterable[str]) -> str:
     """``"; did you mean 'a' or 'b'?"`` naming up to three of the ``known`` dotted keys (or their sections) closest to
-    ``key``: in its own section, a similar name, its initials or a prefix; elsewhere, the same or a very similar
-    name. ``""`` if none is close."""
+    ``key``: in its own section, a similar name (the most similar first), its initials or a prefix; elsewhere, the
+    same or a very similar name. ``""`` if none is close. Also for names without sections (recipes, entries)."""
     names = set(known)
     names |= {k.rsplit(".", i)[0] for k in list(names) for i in range(1, k.count(".") + 1)}  # the sections too
     section, _, leaf = key.rpartition(".")
     split = [(k, *k.rpartition(".")[::2]) for k in sorted(names)]
-    picks = [k for k, s, name in split if s == section and _alike(leaf, name)]
+    alike = [(k, name) for k, s, name in split if s == section and _alike(leaf, name)]
+    picks = [k for k, name in sorted(alike, key=lambda a: -difflib.SequenceMatcher(None, leaf, a[1]).ratio())]
     picks += [k for k, s, name in split if s != section and name == leaf]
     if not picks:
         picks = [k for k, s, name in split if difflib.SequenceMatcher(None, leaf, name).ratio() >= 0.8]

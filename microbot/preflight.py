@@ -26,9 +26,10 @@ from microbot.files import field_files, folders
 from microbot.files.resources import data_dir, find_named
 
 KEYS_FILE = Path(__file__).with_name("config_keys.json")
-# where each kind of recipe lives in the packaged recipes, and what it is called in an error
-FOLDERS = {"train": ("", "recipe"), "navigation": ("navigation", "navigation recipe"),
-           "trajectory": ("trajectories", "trajectory recipe")}
+# where each kind of recipe lives in the packaged recipes, what it is called in an error, and its subfolders (a
+# recipe there is named <sub>/<stem>, e.g. rig/rig_chain)
+FOLDERS = {"train": ("", "recipe", ("rig",)), "navigation": ("navigation", "navigation recipe", ()),
+           "trajectory": ("trajectories", "trajectory recipe", ())}
 _CHECKS = {"int": lambda v: isinstance(v, int) and not isinstance(v, bool), "bool": lambda v: isinstance(v, bool),
            "float": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
            "str": lambda v: isinstance(v, (str, int, float, bool)), "list": lambda v: isinstance(v, (list, ListConfig)),
@@ -55,9 +56,9 @@ def bounds(kind: str) -> dict[str, dict[str, float]]:
 
 def recipe_file(kind: str, name_or_path: str | Path) -> Path:
     """The YAML file of a recipe of ``kind`` (``train``, ``navigation``, ``trajectory``): a path, or a packaged name."""
-    sub, what = FOLDERS[kind]
+    sub, what, nested = FOLDERS[kind]
     try:
-        return find_named(name_or_path, data_dir("recipes") / sub if sub else data_dir("recipes"), what)
+        return find_named(name_or_path, data_dir("recipes") / sub if sub else data_dir("recipes"), what, nested=nested)
     except FileNotFoundError as e:
         raise ConfigError(str(e)) from None
 

@@ -56,7 +56,9 @@ def fake_run(tmp_path) -> Path:
     (["eval", "NOWHERE"], "checkpoint not found: NOWHERE"),
     (["eval", "zoo:no-such-policy"], "no policy 'no-such-policy' in the zoo"),
     (["train", "no_such_recipe"], "recipe 'no_such_recipe' not found"),
-    (["follow", "traj_spirl"], "trajectory recipe 'traj_spirl' not found"),
+    (["train", "quickstrat"], "recipe 'quickstrat' not found; did you mean 'quickstart'?"),
+    (["train", "rig/rig_chian", "--rig", "virtual"], "did you mean 'rig/rig_chain'?"),
+    (["follow", "traj_spirl"], "trajectory recipe 'traj_spirl' not found; did you mean 'traj_spiral'?"),
     (["follow", "traj_spiral", "turn=3"], "did you mean 'turns'?"),
     (["navigate", "nav_two_cylinders", "--device", "tpu"], "device 'tpu': not a device"),
     (["compare", "pid"], "compare needs a trained run"),
@@ -119,10 +121,24 @@ def test_the_config_keys_file_equals_the_config_classes():
     assert stored == keys.tree(), "config_keys.json is stale: run `python -m microbot.recipes.keys`"
 
 
+def test_a_wrong_recipe_name_lists_every_recipe_a_user_can_name():
+    """The list names the recipes of recipes/ and of recipes/rig/ (as rig/<name>), not the navigation or trajectory
+    recipes (another command's), and every name listed resolves."""
+    recipes = data_dir("recipes")
+    with pytest.raises(ConfigError) as e:
+        preflight.recipe_file("train", "no_such_recipe")
+    listed = str(e.value).split("one of: ", 1)[1].rstrip(")").split(", ")
+    assert listed == sorted([f.stem for f in recipes.glob("*.yaml")] + [f"rig/{f.stem}" for f in
+                                                                         recipes.glob("rig/*.yaml")])
+    assert "rig/rig_stage4_fixed_distance" in listed and not any(n.startswith(("navigation/", "nav_")) for n in listed)
+    for name in listed:
+        assert preflight.recipe_file("train", name).is_file()
+
+
 def test_every_packaged_recipe_passes():
     recipes = data_dir("recipes")
-    for f in sorted(recipes.glob("*.yaml")):
-        preflight.check_train_recipe(f.stem)
+    for f in sorted(recipes.glob("*.yaml")) + sorted(recipes.glob("rig/*.yaml")):
+        preflight.check_train_recipe(f.relative_to(recipes).with_suffix("").as_posix())
     for kind, sub in (("navigation", "navigation"), ("trajectory", "trajectories")):
         for f in sorted((recipes / sub).glob("*.yaml")):
             preflight.check_kind_recipe(kind, f.stem)

@@ -11,6 +11,8 @@ import importlib.util
 from functools import cache
 from pathlib import Path
 
+from microbot.config import did_you_mean
+
 KINDS = ("recipes", "assets", "hw", "policies")
 
 
@@ -40,9 +42,10 @@ def data_path(kind: str, *parts: str) -> Path:
 
 
 def find_named(name_or_path: str | Path, directory: Path, what: str, suffixes: tuple[str, ...] = (".yaml", ".yml"),
-               ) -> Path:
+               nested: tuple[str, ...] = ()) -> Path:
     """``name_or_path`` as a path if it names an existing file with one of ``suffixes``, else ``directory/<name>``
-    plus the first suffix; a FileNotFoundError lists the known names."""
+    plus the first suffix (a name may be ``<sub>/<stem>``); a FileNotFoundError suggests the closest names and lists
+    them all, the files of ``directory`` and of its subfolders ``nested`` (as ``<sub>/<stem>``)."""
     p = Path(name_or_path)
     if p.suffix in suffixes and p.is_file():
         return p
@@ -51,6 +54,15 @@ def find_named(name_or_path: str | Path, directory: Path, what: str, suffixes: t
     candidate = directory / f"{name_or_path}{suffixes[0]}"
     if candidate.is_file():
         return candidate
-    known = ", ".join(sorted(q.stem for s in suffixes for q in directory.glob(f"*{s}")))
-    raise FileNotFoundError(f"{what} {str(name_or_path)!r} not found (a path to a {suffixes[0]} file, or one of: "
-                            f"{known or 'none'})")
+    known = known_names(directory, suffixes, nested)
+    raise FileNotFoundError(f"{what} {str(name_or_path)!r} not found{did_you_mean(str(name_or_path), known)} (a path "
+                            f"to a {suffixes[0]} file, or one of: {', '.join(known) or 'none'})")
+
+
+def known_names(directory: Path, suffixes: tuple[str, ...] = (".yaml", ".yml"), nested: tuple[str, ...] = ()
+                ) -> list[str]:
+    """The names :func:`find_named` lists for ``directory``: each file's stem, and ``<sub>/<stem>`` for the files of
+    its subfolders ``nested``; sorted."""
+    names = [q.stem for s in suffixes for q in directory.glob(f"*{s}")]
+    names += [f"{sub}/{q.stem}" for sub in nested for s in suffixes for q in (directory / sub).glob(f"*{s}")]
+    return sorted(names)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from omegaconf import MISSING
 
-from microbot import config
+from microbot import config, preflight
 from microbot import spec as S
 from microbot.control.offpolicy import ALGOS, OffPolicyConfig
 from microbot.control.ppo import PPOConfig
@@ -28,7 +28,7 @@ from microbot.curriculum.randomize import RandomizeConfig
 from microbot.curriculum.stage import StageConfig
 from microbot.envs.sim_eas import SimEASConfig
 from microbot.errors import ConfigError
-from microbot.files.resources import data_dir, find_named
+from microbot.files.resources import data_dir
 
 DEVICES = ("auto", "cpu", "cuda")
 
@@ -221,10 +221,9 @@ class ChainConfig:
 
 
 def recipe_path(name_or_path: str | Path) -> Path:
-    try:
-        return find_named(name_or_path, recipes_dir(), "recipe")
-    except FileNotFoundError as e:
-        raise ConfigError(str(e)) from None
+    """A training recipe's file: a path, or a packaged name (``quickstart``, ``rig/rig_chain``); a ConfigError
+    suggests the closest names and lists them all."""
+    return preflight.recipe_file("train", name_or_path)
 
 
 def load_recipe(name_or_path: str | Path, overrides: list[str] | None = None) -> TrainConfig | ChainConfig:
