@@ -143,12 +143,15 @@ def key_kinds(cls_or_cfg: Any) -> dict[str, str]:
 # a field's range, declared once with ``bounded``: checked by the class (``check_bounds`` in its __post_init__) and,
 # through ``microbot/config_keys.json``, by the command line before the heavy imports (``microbot.preflight``)
 BOUNDS = "bounds"
-_OPS = {"ge": (">=", operator.ge), "gt": (">", operator.gt), "le": ("<=", operator.le)}
+_OPS = {"ge": (">=", operator.ge), "gt": (">", operator.gt), "le": ("<=", operator.le), "lt": ("<", operator.lt)}
 
 
-def bounded(default: Any, *, ge: float | None = None, gt: float | None = None, le: float | None = None) -> Any:
-    """A dataclass field with ``default`` whose value must be >= ``ge``, > ``gt`` and <= ``le`` (those given)."""
-    limits = {k: v for k, v in (("ge", ge), ("gt", gt), ("le", le)) if v is not None}
+def bounded(default: Any, *, ge: float | None = None, gt: float | None = None, le: float | None = None,
+            lt: float | None = None) -> Any:
+    """A dataclass field with ``default`` whose value must be >= ``ge``, > ``gt``, <= ``le`` and < ``lt`` (those
+    given; in the field's own unit). A field that may be None is checked only when it is a number. Every range a
+    config class enforces on one value is declared so: the command line then checks it before the heavy imports."""
+    limits = {k: v for k, v in (("ge", ge), ("gt", gt), ("le", le), ("lt", lt)) if v is not None}
     return field(default=default, metadata={BOUNDS: limits})
 
 
@@ -165,7 +168,8 @@ def check_bounds(obj: Any) -> None:
     """``ValueError`` naming the first field of the dataclass ``obj`` outside its declared range (``bounded``)."""
     for f in fields(obj):
         limits = f.metadata.get(BOUNDS)
-        if limits and (problem := out_of_bounds(f.name, getattr(obj, f.name), limits)):
+        value = getattr(obj, f.name)
+        if limits and value is not None and (problem := out_of_bounds(f.name, value, limits)):
             raise ValueError(problem)
 
 

@@ -175,7 +175,7 @@ def test_a_bad_algo_is_one_line_naming_the_key(capsys):
     assert cli(["train", "quickstart", "algo=dqn", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert "algo must be one of" in err and "\n" not in err and "Traceback" not in err
-    with pytest.raises(ConfigError, match="offpolicy.utd must be positive"):
+    with pytest.raises(ConfigError, match="offpolicy.utd must be > 0"):
         load_recipe("quickstart", ["offpolicy.utd=0"])
 
 

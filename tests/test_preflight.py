@@ -68,6 +68,11 @@ def fake_run(tmp_path) -> Path:
     (["reproduce", "--scale", "cpu"], "trains nothing here"),
     # values out of their declared range, a field model's rating, a device without a driver, files that are not MCAP
     (["eval", "{run}", "eval.n=-5"], "command line: eval.n must be >= 1, got -5"),
+    (["train", "quickstart", "ppo.lr=-1"], "command line: ppo.lr must be > 0, got -1"),
+    (["train", "quickstart", "env.start_corner_fraction=1.5"], "env.start_corner_fraction must be >= 0 and <= 1"),
+    (["train", "quickstart", "env.obs.action_history=0"], "env.obs.action_history must be >= 1, got 0"),
+    (["train", "chain_fast", "offpolicy.adam_beta1=1"], "offpolicy.adam_beta1 must be >= 0 and < 1, got 1"),
+    (["navigate", "nav_dynamic", "z_mm=5"], "z_mm must be > -5 and < 5, got 5"),
     (["eval", "zoo:quickstart-s0", "env.i_max=20", "env.field_model=paper"], "env.i_max must be in (0, 8] A"),
     (["train", "quickstart", "env.i_max=20"], "command line: env.i_max must be in (0, 8] A"),
     (["train", "chain_fast", "log.checkpoint_every=0"], "log.checkpoint_every must be >= 1, got 0"),
@@ -119,6 +124,70 @@ def test_the_config_keys_file_equals_the_config_classes():
 
     stored = json.loads(preflight.KEYS_FILE.read_text())
     assert stored == keys.tree(), "config_keys.json is stale: run `python -m microbot.recipes.keys`"
+
+
+def test_a_learning_rate_out_of_range_is_refused_in_a_second_without_torch(tmp_path):
+    """The issue's case: ``ppo.lr=-1`` took 28-30 s to be refused, after the heavy imports."""
+    rc, err, imported, wall = _cli(["train", "quickstart", "ppo.lr=-1"], tmp_path)
+    assert (rc, err) == (2, "microbot train: command line: ppo.lr must be > 0, got -1")
+    assert not imported, f"imported {imported} before refusing"
+    assert wall < 2.0, f"{wall:.2f} s"  # ~0.2 s measured, interpreter start included; the imports take 8-30 s
+
+
+def _outside(limits: dict[str, float], kind: str) -> list[float]:
+    """Values just outside a declared range (``config.bounded``), one per limit."""
+    step = {"int": lambda lim: 1, "float": lambda lim: max(abs(lim), 1e-6) / 2}[kind]
+    return [{"ge": lim - step(lim), "gt": lim, "le": lim + step(lim), "lt": lim}[op] for op, lim in limits.items()]
+
+
+# the recipes each kind of config tree is probed on, and how the full loader reads one
+_PROBED = {"train": ["quickstart"], "navigation": ["nav_two_cylinders"], "navigation_dynamic": ["nav_dynamic"],
+           "trajectory": ["traj_spiral", "traj_scurve"]}
+# single values the full loader refuses because of another key: the preflight leaves them to the classes
+_SPANS_KEYS = {"env.mr.diameter": "must exceed diameter", "eval.distance": "half-diagonal",
+               "stage.target_distance": "half-diagonal"}
+
+
+def _refusals(kind: str, recipe: str, override: str) -> tuple[str | None, str | None]:
+    """What the preflight and the full loader answer to one override of a recipe (None: accepted)."""
+    from microbot.recipes import load_navigation, load_recipe, load_trajectory
+
+    check = {"train": lambda: preflight.check_train_recipe(recipe, [override])}.get(
+        kind, lambda: preflight.check_kind_recipe(kind.split("_")[0], recipe, [override]))
+    load = {"train": load_recipe, "trajectory": load_trajectory}.get(kind, load_navigation)
+    answers = []
+    for step in (check, lambda: load(recipe, [override])):
+        try:
+            step()
+            answers.append(None)
+        except (ConfigError, ValueError) as e:
+            answers.append(str(e))
+    return answers[0], answers[1]
+
+
+@pytest.mark.parametrize("kind", list(_PROBED))
+def test_every_range_the_classes_hold_a_value_to_is_checked_before_the_imports(kind):
+    """A value just outside each declared range is refused by the preflight naming its key, as the full loader
+    refuses it; and no config class refuses a single value (-1, 0, 1.5) that the preflight lets through, but for the
+    checks that span keys (``_SPANS_KEYS``): a range enforced in a ``__post_init__`` and not declared with
+    ``config.bounded`` fails here."""
+    declared, kinds = preflight.bounds(kind), preflight.keys(kind)
+    assert {"ppo.lr", "env.start_corner_fraction", "env.start_corner_size", "env.obs.action_history",
+            "env.obs.history"} <= set(preflight.bounds("train"))
+    assert preflight.bounds("train")["env.start_corner_fraction"] == {"ge": 0, "le": 1}
+    numeric = {k: v.rstrip("?") for k, v in kinds.items() if v.rstrip("?") in ("int", "float")}
+    for recipe in _PROBED[kind]:
+        for key, k in sorted(numeric.items()):
+            values = _outside(declared[key], k) if key in declared else [-1, 0] + ([1.5] if k == "float" else [])
+            for value in values:
+                before, full = _refusals(kind, recipe, f"{key}={value!r}")
+                if key in declared:
+                    assert before is not None and f"{key} must be" in before and "\n" not in before, (key, value)
+                    assert full and full.split(", got")[0] == before.split(", got")[0], (key, value, full)
+                elif before is None and full is not None:
+                    assert key in _SPANS_KEYS and _SPANS_KEYS[key] in full, (
+                        f"{recipe}: {key}={value} is refused only after the imports ({full}): declare its range "
+                        "with config.bounded")
 
 
 def test_a_wrong_recipe_name_lists_every_recipe_a_user_can_name():

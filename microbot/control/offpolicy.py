@@ -23,6 +23,7 @@ from torchrl.modules import AdditiveGaussianModule, BatchRenorm1d, Probabilistic
 from torchrl.objectives import CrossQLoss, LossModule, REDQLoss, SACLoss, SoftUpdate, TD3Loss
 from torchrl.objectives.utils import ValueEstimators
 
+from microbot import config
 from microbot import spec as S
 from microbot.control.deploy import deterministic_actor
 from microbot.control.ppo import _mlp
@@ -41,47 +42,36 @@ class OffPolicyConfig:
     random currents, every collected frame earns ``utd`` gradient steps (update-to-data ratio) on minibatches of
     ``batch_size`` transitions drawn uniformly from the last ``buffer_size``."""
 
-    lr: float = 1e-3  # Adam, actor and critics
-    alpha_lr: float = 3e-4  # Adam, the entropy coefficient (sac, crossq, redq)
-    adam_beta1: float = 0.9  # Adam's first-moment decay (CrossQ's paper: 0.5)
-    batch_size: int = 256  # transitions per gradient step
-    utd: float = 1.0  # gradient steps per collected frame
-    buffer_size: int = 1_000_000  # transitions kept
-    init_random_frames: int = 2000  # frames of uniformly random currents before learning starts
-    steps_per_batch: int = 1  # control steps of every world per collected batch
-    total_frames: int = 100_000
-    gamma: float = 0.95
-    n_step: int = 1  # n-step returns (TorchRL's MultiStepTransform on the buffer) when > 1
-    tau: float = 0.005  # soft target update per gradient step (sac, td3, redq)
+    lr: float = config.bounded(1e-3, gt=0)  # Adam, actor and critics
+    alpha_lr: float = config.bounded(3e-4, gt=0)  # Adam, the entropy coefficient (sac, crossq, redq)
+    adam_beta1: float = config.bounded(0.9, ge=0, lt=1)  # Adam's first-moment decay (CrossQ's paper: 0.5)
+    batch_size: int = config.bounded(256, gt=0)  # transitions per gradient step
+    utd: float = config.bounded(1.0, gt=0)  # gradient steps per collected frame
+    buffer_size: int = config.bounded(1_000_000, gt=0)  # transitions kept
+    init_random_frames: int = config.bounded(2000, ge=0)  # frames of uniformly random currents before learning starts
+    steps_per_batch: int = config.bounded(1, gt=0)  # control steps of every world per collected batch
+    total_frames: int = config.bounded(100_000, gt=0)
+    gamma: float = config.bounded(0.95, gt=0, le=1)  # discount per control step
+    n_step: int = config.bounded(1, gt=0)  # n-step returns (TorchRL's MultiStepTransform on the buffer) when > 1
+    tau: float = config.bounded(0.005, gt=0, le=1)  # soft target update per gradient step (sac, td3, redq)
     critic_hidden: list[int] = field(default_factory=lambda: [256, 256])
-    num_critics: int = 2  # the critic ensemble (redq: 10 is the paper's)
-    redq_subsample: int = 2  # redq: critics the target's minimum is taken over
-    alpha_init: float = 0.1  # initial entropy coefficient (sac, crossq, redq)
+    num_critics: int = config.bounded(2, gt=0)  # the critic ensemble (redq: 10 is the paper's)
+    redq_subsample: int = config.bounded(2, ge=1)  # redq: critics the target's minimum is taken over (<= num_critics)
+    alpha_init: float = config.bounded(0.1, gt=0)  # initial entropy coefficient (sac, crossq, redq)
     target_entropy: float | None = None  # per step, nats; None: -8 (minus the action's dimension)
-    policy_delay: int = 1  # the actor steps once every this many critic steps (td3: 2, crossq: 3 in their papers)
-    exploration_noise: float = 0.1  # td3: std of the Gaussian noise added to the action when collecting
-    policy_noise: float = 0.2  # td3: std of the target policy's smoothing noise
-    noise_clip: float = 0.5  # td3: bound of that noise
-    batch_renorm_warmup: int = 10_000  # crossq: gradient steps before BatchRenorm uses its running statistics
+    policy_delay: int = config.bounded(1, gt=0)  # the actor steps once every this many critic steps (td3: 2, crossq: 3)
+    exploration_noise: float = config.bounded(0.1, ge=0)  # td3: std of the Gaussian noise added to the action
+    policy_noise: float = config.bounded(0.2, ge=0)  # td3: std of the target policy's smoothing noise
+    noise_clip: float = config.bounded(0.5, ge=0)  # td3: bound of that noise
+    batch_renorm_warmup: int = config.bounded(10_000, gt=0)  # crossq: gradient steps before BatchRenorm's running stats
     loss_function: str = "l2"  # the critics' regression loss: l2 | smooth_l1
     state_std: bool = False  # sac, crossq, redq: a state-dependent std while training (see training_actor)
     anneal_lr: bool = False  # lr falls linearly to 0 over total_frames
 
     def __post_init__(self) -> None:
-        for name in ("lr", "alpha_lr", "batch_size", "utd", "buffer_size", "steps_per_batch", "total_frames", "n_step",
-                     "num_critics", "policy_delay", "alpha_init", "batch_renorm_warmup"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if self.init_random_frames < 0:
-            raise ValueError(f"init_random_frames must be >= 0, got {self.init_random_frames}")
-        if not 0 <= self.adam_beta1 < 1:
-            raise ValueError(f"adam_beta1 must be in [0, 1), got {self.adam_beta1}")
-        if not 0 < self.gamma <= 1 or not 0 < self.tau <= 1:
-            raise ValueError(f"gamma and tau must be in (0, 1], got {self.gamma} and {self.tau}")
-        if not 1 <= self.redq_subsample <= self.num_critics:
+        config.check_bounds(self)
+        if self.redq_subsample > self.num_critics:
             raise ValueError(f"redq_subsample must be in [1, num_critics], got {self.redq_subsample}")
-        if min(self.exploration_noise, self.policy_noise, self.noise_clip) < 0:
-            raise ValueError("exploration_noise, policy_noise and noise_clip are magnitudes (>= 0)")
         if self.loss_function not in ("l2", "smooth_l1"):
             raise ValueError(f"loss_function must be l2 or smooth_l1, got {self.loss_function!r}")
         if any(h < 1 for h in self.critic_hidden) or not self.critic_hidden:

@@ -18,6 +18,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from microbot import config
 from microbot import spec as S
 
 OBS_DIM = 6  # the microbot observation; observation extensions (microbot.curriculum.observations) make it larger
@@ -25,37 +26,29 @@ OBS_DIM = 6  # the microbot observation; observation extensions (microbot.curric
 
 @dataclass
 class PPOConfig:
-    lr: float = 3e-4
-    epochs: int = 10
-    gamma: float = 0.99
-    lmbda: float = 0.95
-    clip_epsilon: float = 0.2
-    max_grad_norm: float = 0.5
+    lr: float = config.bounded(3e-4, gt=0)  # Adam's step size
+    epochs: int = config.bounded(10, gt=0)  # passes over each batch
+    gamma: float = config.bounded(0.99, ge=0, le=1)  # discount per control step
+    lmbda: float = config.bounded(0.95, ge=0, le=1)  # GAE's lambda
+    clip_epsilon: float = config.bounded(0.2, gt=0)
+    max_grad_norm: float = config.bounded(0.5, gt=0)
     entropy_coef: float = 0.0
     critic_coef: float = 0.5
     log_std_init: float = 0.0
-    rollout_steps: int = 64  # steps per world per batch (frames_per_batch = rollout_steps * num_worlds)
-    minibatch_size: int = 4096
-    total_frames: int = 1_000_000
+    rollout_steps: int = config.bounded(64, gt=0)  # steps per world per batch (frames_per_batch: × num_worlds)
+    minibatch_size: int = config.bounded(4096, gt=0)  # frames
+    total_frames: int = config.bounded(1_000_000, gt=0)
     hidden: list[int] = field(default_factory=lambda: [128, 256, 256, 128])
     cudagraph: bool = True  # on CUDA, replay each minibatch update (loss, backward, clip, Adam) as one CUDA graph
     anneal_lr: bool = False  # lr falls linearly from ``lr`` to 0 over ``total_frames`` (CleanRL's anneal_lr)
     # frames collected with the actor held fixed to fit a critic that starts afresh (``init_from`` a policy without
     # one, e.g. a zoo entry), before PPO updates the actor: a random critic's advantages would first undo what the
     # actor knows. On the rig they are collected in the policy's own simulated world, costing no rig time.
-    critic_warmup_frames: int = 0
+    critic_warmup_frames: int = config.bounded(0, ge=0)
     tf32: bool = True  # on CUDA, float32 matmuls in TF32 (10-bit mantissa) on the tensor cores
 
     def __post_init__(self) -> None:
-        positive = ("lr", "epochs", "clip_epsilon", "max_grad_norm", "rollout_steps", "minibatch_size", "total_frames")
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("gamma", "lmbda"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if self.critic_warmup_frames < 0:
-            raise ValueError(f"critic_warmup_frames must be >= 0, got {self.critic_warmup_frames}")
+        config.check_bounds(self)
         if any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden sizes must be >= 1, got {self.hidden}")
 

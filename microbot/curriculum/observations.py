@@ -33,6 +33,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite
 from torchrl.envs import Transform
 
+from microbot import config
 from microbot import spec as S
 from microbot.curriculum.targets import reset_mask
 
@@ -44,10 +45,10 @@ class ObservationConfig:
     """Which terms make the policy's observation, in order, and their scales (SI)."""
 
     terms: list[str] = field(default_factory=lambda: ["mr_pos", "target_pos"])
-    history: int = 3  # observed positions the velocity and history terms use
-    velocity_scale: float = 2e-3  # m/s that maps to 1.0 in the velocity term
-    error_scale: float = 2e-5  # m, the target_error term's scale
-    action_history: int = 3  # past actions (control steps) the actions term holds
+    history: int = config.bounded(3, ge=2)  # observed positions the velocity and history terms use
+    velocity_scale: float = config.bounded(2e-3, gt=0)  # m/s that maps to 1.0 in the velocity term
+    error_scale: float = config.bounded(2e-5, gt=0)  # m, the target_error term's scale
+    action_history: int = config.bounded(3, ge=1)  # past actions (control steps) the actions term holds
 
     def __post_init__(self) -> None:
         unknown = [t for t in self.terms if t not in TERMS]
@@ -55,12 +56,11 @@ class ObservationConfig:
             raise ValueError(f"terms must be a non-empty list of {', '.join(TERMS)}, got {list(self.terms)}")
         if len(set(self.terms)) != len(self.terms):
             raise ValueError(f"terms must not repeat, got {list(self.terms)}")
-        if int(self.history) != self.history or self.history < 2:
+        config.check_bounds(self)
+        if int(self.history) != self.history:
             raise ValueError(f"history must be an integer >= 2 (positions), got {self.history}")
-        if int(self.action_history) != self.action_history or self.action_history < 1:
+        if int(self.action_history) != self.action_history:
             raise ValueError(f"action_history must be an integer >= 1 (control steps), got {self.action_history}")
-        if not self.velocity_scale > 0 or not self.error_scale > 0:
-            raise ValueError("velocity_scale (m/s) and error_scale (m) must be positive")
 
     def size(self, term: str) -> int:
         """Floats of one term."""

@@ -8,6 +8,7 @@ from functools import partial
 
 from torchrl.envs import Compose, EnvBase, RewardSum, StepCounter, Transform, TransformedEnv
 
+from microbot import config
 from microbot.curriculum.observations import ObservationBuilder, ObservationConfig
 from microbot.curriculum.rewards import (
     DenseDistanceReward,
@@ -27,29 +28,24 @@ REWARDS = ("dense", "final", "progress", "log_progress")
 class StageConfig:
     """One curriculum stage (SI units; ``reward_scale`` in 1/m)."""
 
-    max_steps: int = 500
+    max_steps: int = config.bounded(500, ge=1)  # control steps per episode
     target: str = "uniform"  # uniform | plane | fixed_distance
     target_z: float = -0.004  # m, plane of "plane" targets (paper: 1 mm above the floor at z = -5 mm)
-    target_distance: float = 4e-3  # m, for "fixed_distance"
-    target_margin: float = 0.0  # m, keep uniform targets this far inside the ROI faces
+    target_distance: float = config.bounded(4e-3, gt=0)  # m, for "fixed_distance"
+    target_margin: float = config.bounded(0.0, ge=0)  # m, keep uniform targets this far inside the ROI faces
     reward: str = "dense"  # dense (-d every step) | final (-d at the last step only) | progress (d_{t-1} - d_t)
     #                        | log_progress (ln((d_{t-1} + eps) / (d_t + eps)))
-    reward_scale: float = 100.0  # reward per metre of distance (log_progress: per e-fold)
-    reward_epsilon: float = 2e-5  # m, log_progress only: errors below this stop counting
+    reward_scale: float = config.bounded(100.0, gt=0)  # reward per metre of distance (log_progress: per e-fold)
+    reward_epsilon: float = config.bounded(2e-5, gt=0)  # m, log_progress only: errors below this stop counting
     terminate_on_exit: bool = False
-    exit_penalty: float = 0.0  # subtracted on the step the MR leaves the ROI
+    exit_penalty: float = config.bounded(0.0, ge=0)  # a magnitude, subtracted on the step the MR leaves the ROI
 
     def __post_init__(self) -> None:
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        config.check_bounds(self)
         if self.target not in TARGETS:
             raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
-        if not self.reward_epsilon > 0:
-            raise ValueError(f"reward_epsilon must be a positive distance (m), got {self.reward_epsilon}")
-        if self.exit_penalty < 0:
-            raise ValueError(f"exit_penalty is a magnitude (>= 0), got {self.exit_penalty}")
 
 
 def target_sampler(cfg: StageConfig) -> TargetSampler:

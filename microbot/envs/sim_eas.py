@@ -13,6 +13,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
+from microbot import config
 from microbot import spec as S
 from microbot.files.field_files import check_i_max
 from microbot.magnetics import FieldModel, load_field_model
@@ -28,23 +29,19 @@ class SimEASConfig(SimConfig):
     field_model: str = "paper"  # a named model of microbot.magnetics or a field-model YAML file
     i_max: float = S.I_MAX_DEFAULT  # A; action 1.0 = i_max (bipolar); at most the field model's rated current
     start: str = "roi"  # MR start: "roi" (uniform in the ROI, in the fluid) or "floor" (lying on the scene's floor)
-    obs_noise_std: float = 0.0  # m, Gaussian noise on the observed MR position
-    obs_quantum: float = 0.0  # m, quantisation of the observed position (e.g. 25e-6: 800 px over 20 mm)
-    max_latency: int = 0  # control steps of action latency the per-world buffer can hold
-    start_corner_fraction: float = 0.0  # of "roi" starts, the share drawn in a corner cube of the ROI (training)
-    start_corner_size: float = 2e-3  # m, the corner cubes' edge
+    obs_noise_std: float = config.bounded(0.0, ge=0)  # m, Gaussian noise on the observed MR position
+    obs_quantum: float = config.bounded(0.0, ge=0)  # m, quantisation of the observed position (25e-6: 800 px, 20 mm)
+    max_latency: int = config.bounded(0, ge=0)  # control steps of action latency the per-world buffer can hold
+    # of "roi" starts, the share drawn in a corner cube of the ROI (training)
+    start_corner_fraction: float = config.bounded(0.0, ge=0, le=1)
+    start_corner_size: float = config.bounded(2e-3, gt=0)  # m, the corner cubes' edge
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_i_max(self.i_max, self.field_model)
         if self.start not in STARTS:
             raise ValueError(f"start must be one of {', '.join(STARTS)}, got {self.start!r}")
-        if not 0.0 <= self.start_corner_fraction <= 1.0:
-            raise ValueError(f"start_corner_fraction must be in [0, 1], got {self.start_corner_fraction}")
-        if not self.start_corner_size > 0:
-            raise ValueError(f"start_corner_size must be positive (m), got {self.start_corner_size}")
-        if self.obs_noise_std < 0 or self.obs_quantum < 0 or self.max_latency < 0:
-            raise ValueError("obs_noise_std, obs_quantum and max_latency must be >= 0")
+        config.check_bounds(self)
 
 
 class SimEAS(EnvBase):

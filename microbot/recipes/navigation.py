@@ -32,19 +32,19 @@ class DynamicNavConfig:
     kind: str = "dynamic"
     scene: str = "paper_dynamic"
     grid: list[int] = field(default_factory=lambda: [80, 80])
-    z_mm: float = 0.0
+    z_mm: float = config.bounded(0.0, gt=-5.0, lt=5.0)  # mm, inside the ROI's z range
     start_mm: list[float] = field(default_factory=lambda: [-9.0, 0.5])
     goal_mm: list[float] = field(default_factory=lambda: [9.0, 0.5])
-    period_s: float = 20.0
+    period_s: float = config.bounded(20.0, gt=0)
     t0_s: float = 0.0
-    obstacle_radius_mm: float = 1.5
-    check_margin_mm: float = 0.5
-    track_margin_mm: float = 0.75
-    horizon_s: float = 0.5
-    lookahead_mm: float = 1.0
+    obstacle_radius_mm: float = config.bounded(1.5, gt=0)
+    check_margin_mm: float = config.bounded(0.5, ge=0)
+    track_margin_mm: float = config.bounded(0.75, ge=0)
+    horizon_s: float = config.bounded(0.5, gt=0)
+    lookahead_mm: float = config.bounded(1.0, gt=0)
     replan: bool = True
-    max_steps: int = 600
-    goal_radius_mm: float = 0.5
+    max_steps: int = config.bounded(600, ge=1)  # control steps
+    goal_radius_mm: float = config.bounded(0.5, gt=0)
     field_model: str = "paper"  # the PID's world; a trained policy runs in its own run's
     seed: int = 0
 
@@ -60,22 +60,15 @@ class DynamicNavConfig:
             if v.shape != (2,) or not np.all(np.isfinite(v)) or np.any(np.abs(v) >= 10.0):
                 raise ValueError(f"{key} must be 2 finite mm inside the ROI (|x|, |y| < 10), "
                                  f"got {getattr(self, key)!r}")
-        if not (math.isfinite(self.z_mm) and abs(self.z_mm) < 5.0):
-            raise ValueError(f"z_mm must be inside the ROI (|z| < 5 mm), got {self.z_mm!r}")
-        for key in ("period_s", "obstacle_radius_mm", "horizon_s", "lookahead_mm", "goal_radius_mm"):
-            v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{key} must be > 0, got {v!r}")
-        for key in ("check_margin_mm", "track_margin_mm"):
-            v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{key} must be >= 0, got {v!r}")
+        config.check_bounds(self)
+        for key in ("period_s", "obstacle_radius_mm", "horizon_s", "lookahead_mm", "goal_radius_mm", "check_margin_mm",
+                    "track_margin_mm"):
+            if not math.isfinite(getattr(self, key)):
+                raise ValueError(f"{key} must be finite, got {getattr(self, key)!r}")
         if not (isinstance(self.t0_s, (int, float)) and math.isfinite(self.t0_s)):
             raise ValueError(f"t0_s must be a finite time (s), got {self.t0_s!r}")
         if not isinstance(self.replan, bool):
             raise TypeError(f"replan must be true or false, got {self.replan!r}")
-        if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
-            raise ValueError(f"max_steps must be an integer >= 1, got {self.max_steps!r}")
 
     @property
     def frame(self) -> GridFrame:
@@ -114,11 +107,11 @@ class NavConfig:
     kind: str = "static"
     planner: str = "astar"  # astar | dstar
     grid: list[int] = field(default_factory=lambda: [40, 40, 20])
-    plan_margin_mm: float = 1.0
-    spacing_mm: float = 1.5  # waypoint spacing along the smoothed path
-    reach_radius_um: float = 50.0
-    max_steps: int = 100
-    goal_radius_mm: float = 0.5
+    plan_margin_mm: float = config.bounded(1.0, gt=0)
+    spacing_mm: float = config.bounded(1.5, gt=0)  # waypoint spacing along the smoothed path
+    reach_radius_um: float = config.bounded(50.0, gt=0)
+    max_steps: int = config.bounded(100, ge=1)  # control steps
+    goal_radius_mm: float = config.bounded(0.5, gt=0)
     field_model: str = "paper"  # the PID's world; a trained policy runs in its own run's
     seed: int = 0
 
@@ -129,11 +122,7 @@ class NavConfig:
             raise ValueError(f"planner must be astar or dstar, got {self.planner!r}")
         if len(self.grid) != 3 or any(int(g) < 2 for g in self.grid):
             raise ValueError(f"grid must be 3 sizes >= 2, got {self.grid!r}")
-        for key in ("plan_margin_mm", "spacing_mm", "reach_radius_um", "goal_radius_mm"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key} must be > 0, got {getattr(self, key)!r}")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        config.check_bounds(self)
         try:
             load_scene_spec(self.scene)
         except ConfigError as e:

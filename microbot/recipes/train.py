@@ -112,17 +112,14 @@ class RigTrainConfig:
 
     enabled: bool = False
     eval_before: bool = True
-    warmup_worlds: int = 64
+    warmup_worlds: int = config.bounded(64, ge=1)
     start_half: list[float] = field(default_factory=lambda: [0.002, 0.002, 0.003])
-    recovery_timeout_s: float = 10.0
+    recovery_timeout_s: float = config.bounded(10.0, gt=0)
 
     def __post_init__(self) -> None:
-        if self.warmup_worlds < 1:
-            raise ValueError(f"warmup_worlds must be >= 1, got {self.warmup_worlds}")
+        config.check_bounds(self)
         if len(self.start_half) != 3 or any(not h > 0 for h in self.start_half):
             raise ValueError(f"start_half must be three positive half sizes (m), got {list(self.start_half)}")
-        if not self.recovery_timeout_s > 0:
-            raise ValueError(f"recovery_timeout_s must be positive (s), got {self.recovery_timeout_s}")
 
 
 @dataclass
@@ -131,7 +128,8 @@ class TrainConfig:
     seed: int = 0
     init_from: str | None = None  # checkpoint (or run dir) whose weights start this run
     algo: str = "ppo"  # ppo | sac | td3 | crossq | redq: the learner (every one trains the actor of ppo.hidden)
-    threads: int = 0  # torch's intra-op threads while training (0: torch's own setting; 1 suits small nets on a CPU)
+    # torch's intra-op threads while training (0: torch's own setting; 1 suits small nets on a CPU)
+    threads: int = config.bounded(0, ge=0)
     env: EnvConfig = field(default_factory=EnvConfig)
     stage: StageConfig = field(default_factory=StageConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)  # PPO, and the actor's network for every algo
@@ -142,12 +140,11 @@ class TrainConfig:
     rig: RigTrainConfig = field(default_factory=RigTrainConfig)  # training on the rig instead of the sim
 
     def __post_init__(self) -> None:
+        config.check_bounds(self)
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
         if self.offpolicy.state_std and self.algo not in ("sac", "crossq", "redq"):
             raise ValueError(f"offpolicy.state_std is for the entropy learners (sac, crossq, redq), not {self.algo}")
-        if self.threads < 0:
-            raise ValueError(f"threads must be >= 0 (0: torch's own setting), got {self.threads}")
         roi = self.env.roi
         half_diagonal = float(roi.half().norm())
         for key, target, distance in (("stage.target_distance", self.stage.target, self.stage.target_distance),

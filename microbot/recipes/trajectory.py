@@ -34,15 +34,15 @@ class TrajectoryConfig:
 
     name: str
     kind: str
-    n: int = 40
+    n: int = config.bounded(40, ge=2)  # waypoints
     centre_mm: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    radius_mm: float = 4.0
-    turns: float = 2.0
+    radius_mm: float = config.bounded(4.0, gt=0)
+    turns: float = config.bounded(2.0, gt=0)
     z_start_mm: float = -3.0
     z_end_mm: float = 3.0
-    length_mm: float = 14.0
-    amplitude_mm: float = 4.0
-    periods: float = 1.0
+    length_mm: float = config.bounded(14.0, gt=0)
+    amplitude_mm: float = config.bounded(4.0, gt=0)
+    periods: float = config.bounded(1.0, gt=0)
     z_mm: float = -4.0
     plane: str = "xy"  # circle: xy (z fixed at z_mm) or xz (y fixed at centre_mm[1])
     reach_radius_um: float = config.bounded(50.0, gt=0)

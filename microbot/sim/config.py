@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from microbot import config
 from microbot.files.resources import data_dir
 from microbot.sim.flow import FlowConfig
 from microbot.sim.physics import MRParams
@@ -38,20 +39,20 @@ def scene_path(scene: str) -> Path:
 class SimConfig:
     """Physics of one batched workspace simulation (SI)."""
 
-    physics_dt: float = 0.01  # s, MuJoCo step
-    control_period: float = 0.05  # s, one env step = control_period / physics_dt physics steps
+    physics_dt: float = config.bounded(0.01, gt=0, le=MAX_PHYSICS_DT)  # s, MuJoCo step (stability checked up to max)
+    control_period: float = config.bounded(0.05, gt=0)  # s, one env step = control_period / physics_dt physics steps
     scene: str = "workspace"  # assets/scenes/<name>.xml or a path to an MJCF file; its "floor" geom is the floor
-    friction: float = 0.3  # sliding friction of every contact (no measured MR-container value is published)
+    friction: float = config.bounded(0.3, ge=0)  # sliding friction of every contact (no measured MR-container value)
     # False: only upward-facing planes (floors) collide, not the walls or the oil surface (see BatchedSim._drop_walls)
     wall_contacts: bool = True
     mr: MRParams = field(default_factory=MRParams)  # the microrobot (size, magnetisation, fluid)
     flow: FlowConfig = field(default_factory=FlowConfig)  # mean_velocity 0 (default) = still fluid
-    grid_spacing: float = 1e-3  # m, node spacing of the baked field grid
-    grid_margin: float = 1e-3  # m, the grid extends this far beyond the container planes
+    grid_spacing: float = config.bounded(1e-3, gt=0)  # m, node spacing of the baked field grid
+    grid_margin: float = config.bounded(1e-3, ge=0)  # m, the grid extends this far beyond the container planes
     # MuJoCo's constraint solver: Newton iterations and line-search iterations per physics step (None: the
     # scene's MJCF <option>, MuJoCo's defaults 100 / 50; the solver stops early once it converges)
-    solver_iterations: int | None = None
-    ls_iterations: int | None = None
+    solver_iterations: int | None = config.bounded(None, ge=1)
+    ls_iterations: int | None = config.bounded(None, ge=1)
     # the physics engine: warp (MuJoCo-Warp, batched kernels; the GPU path), mujoco (MuJoCo's C engine on a thread
     # pool; CPU only, several times faster there) or auto (warp on CUDA, mujoco on the CPU). Same scene, field grid
     # and wrench kernel on both (tests/test_backends.py)
@@ -60,21 +61,15 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        if not 0 < self.physics_dt <= MAX_PHYSICS_DT + 1e-12:
-            raise ValueError(f"physics_dt must be in (0, {MAX_PHYSICS_DT}] s (stability is checked up to there), "
-                             f"got {self.physics_dt}")
-        n = self.control_period / self.physics_dt
-        if not self.control_period > 0 or abs(n - round(n)) > 1e-6 or round(n) < 1:
-            raise ValueError(f"control_period ({self.control_period} s) must be a positive multiple of physics_dt "
-                             f"({self.physics_dt} s)")
-        if not self.friction >= 0:
-            raise ValueError(f"friction must be >= 0, got {self.friction}")
-        if not (self.grid_spacing > 0 and self.grid_margin >= 0):
-            raise ValueError("grid_spacing must be > 0 and grid_margin >= 0 (m)")
         for name in ("solver_iterations", "ls_iterations"):
             v = getattr(self, name)
-            if v is not None and not (isinstance(v, int) and v >= 1):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int)):
                 raise ValueError(f"{name} must be a whole number >= 1 (or None: the scene's value), got {v!r}")
+        config.check_bounds(self)
+        n = self.control_period / self.physics_dt
+        if abs(n - round(n)) > 1e-6 or round(n) < 1:
+            raise ValueError(f"control_period ({self.control_period} s) must be a positive multiple of physics_dt "
+                             f"({self.physics_dt} s)")
         scene_path(self.scene)
 
     def engine(self, device_type: str) -> str:

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from microbot import config
+
 AXES = {"x": 0, "y": 1, "z": 2}
 SQUARE_CENTRE_TO_MEAN = 2.0963  # u_max / u_mean of a square duct (Shah & London 1978: 2.0962)
 
@@ -41,31 +43,24 @@ class FlowConfig:
     mean_velocity: float = 0.0  # m/s, cross-section and period mean (a per-world default)
     axis: str = "x"
     centre: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m
-    width: float = 8e-3  # m
-    height: float = 8e-3  # m
-    rollers: int = 3
-    rpm: float = 20.0  # pump head speed (rev/min); 0 = steady flow
-    duty: float = 0.6  # fraction of a period pushing forward
-    backflow: float = 0.1  # peak backward velocity / mean velocity
-    n_terms: int = 20  # odd terms of the duct series
+    width: float = config.bounded(8e-3, gt=0)  # m
+    height: float = config.bounded(8e-3, gt=0)  # m
+    rollers: int = config.bounded(3, ge=1)
+    rpm: float = config.bounded(20.0, ge=0)  # pump head speed (rev/min); 0 = steady flow
+    duty: float = config.bounded(0.6, gt=0, le=1)  # fraction of a period pushing forward
+    backflow: float = config.bounded(0.1, ge=0)  # peak backward velocity / mean velocity (0 when duty = 1)
+    n_terms: int = config.bounded(20, ge=1)  # odd terms of the duct series
 
     def __post_init__(self) -> None:
         if self.axis not in AXES:
             raise ValueError(f"axis must be one of x, y, z, got {self.axis!r}")
         if len(self.centre) != 3:
             raise ValueError(f"centre must be three coordinates (m), got {self.centre}")
-        if not (self.width > 0 and self.height > 0):
-            raise ValueError(f"width and height must be positive (m), got {self.width}, {self.height}")
+        config.check_bounds(self)
         if not math.isfinite(self.mean_velocity):
             raise ValueError(f"mean_velocity must be finite (m/s), got {self.mean_velocity}")
-        if self.rollers < 1 or self.rpm < 0:
-            raise ValueError(f"rollers must be >= 1 and rpm >= 0, got {self.rollers}, {self.rpm}")
-        if not 0 < self.duty <= 1:
-            raise ValueError(f"duty must be in (0, 1], got {self.duty}")
-        if self.backflow < 0 or (self.duty == 1 and self.backflow > 0):
-            raise ValueError(f"backflow must be >= 0 (and 0 when duty = 1), got {self.backflow}")
-        if self.n_terms < 1:
-            raise ValueError(f"n_terms must be >= 1, got {self.n_terms}")
+        if self.duty == 1 and self.backflow > 0:
+            raise ValueError(f"backflow must be 0 when duty = 1, got {self.backflow}")
 
     @property
     def active(self) -> bool:

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from microbot import config
+
 G = 9.81  # m/s^2
 MU0 = 4e-7 * math.pi  # T m / A
 
@@ -16,21 +18,17 @@ MU0 = 4e-7 * math.pi  # T m / A
 class MRParams:
     """An axially magnetised NdFeB cylinder in a Newtonian fluid (defaults: the paper's MR in 350 cSt oil)."""
 
-    length: float = 800e-6  # m (L, along the magnetisation axis)
-    diameter: float = 400e-6  # m (Φ)
-    density: float = 7500.0  # kg/m^3, NdFeB
+    length: float = config.bounded(800e-6, gt=0)  # m (L, along the magnetisation axis)
+    diameter: float = config.bounded(400e-6, gt=0)  # m (Φ)
+    density: float = config.bounded(7500.0, gt=0)  # kg/m^3, NdFeB
     # A/m. The paper states |m| = 11.1e-5 A m^2 for this 800 x 400 um magnet: M = |m| / V = 1.104e6 A/m, i.e.
     # Br = mu0 M = 1.39 T, inside the N35-N52 range (1.2-1.45 T); earlier versions used a mid-range 1.05e6
-    magnetisation: float = 1.104e6
-    fluid_density: float = 970.0  # kg/m^3, KF96-350CS
-    fluid_viscosity: float = 0.34  # Pa s (dynamic), 3.5e-4 m^2/s × 970 kg/m^3
+    magnetisation: float = config.bounded(1.104e6, gt=0)
+    fluid_density: float = config.bounded(970.0, ge=0)  # kg/m^3, KF96-350CS
+    fluid_viscosity: float = config.bounded(0.34, gt=0)  # Pa s (dynamic), 3.5e-4 m^2/s × 970 kg/m^3
 
     def __post_init__(self) -> None:
-        for name in ("length", "diameter", "density", "magnetisation", "fluid_viscosity"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if not self.fluid_density >= 0:
-            raise ValueError(f"fluid_density must be >= 0, got {self.fluid_density}")
+        config.check_bounds(self)
         if not self.length > self.diameter:
             raise ValueError(f"length ({self.length} m) must exceed diameter ({self.diameter} m): the drag formulas "
                              "are for a rod magnetised along its length (aspect ratio > 1)")
