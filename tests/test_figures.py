@@ -68,6 +68,50 @@ def test_distance_over_training_shows_the_headline_and_keeps_its_legend_off_the_
     assert "248.6 µm" in headline.get_label()
 
 
+def _ttt(percentiles: bool) -> dict:
+    """A time-to-target result as eval.json holds it: 100 episodes falling from 4 mm to ~40 µm, a few left far off
+    (their std then exceeds the mean, so mean - std is below zero)."""
+    rng = np.random.default_rng(0)
+    t = np.arange(1, 61) * 0.05
+    floor = np.where(np.arange(100) < 8, 2000.0, 40.0)[:, None] * rng.lognormal(0, 0.4, (100, 1))
+    d = np.maximum(4000.0 * np.exp(-t / 0.15)[None], floor) * rng.lognormal(0, 0.1, (100, 60))
+    ttt = {"distance_m": 4e-3, "steps": 60, "episodes": 100, "t_s": t.tolist(), "curve_mean_um": d.mean(0).tolist(),
+           "curve_std_um": d.std(0, ddof=1).tolist(), "rise_threshold_m": 4e-4, "rise": {"count": 92, "n": 100},
+           "reach_radius_m": 5e-5, "reach": {"count": 40, "n": 100}}
+    if percentiles:
+        ttt |= {f"curve_{k}_um": np.percentile(d, q, axis=0).tolist() for k, q in (("p25", 25), ("median", 50),
+                                                                                   ("p75", 75))}
+    return ttt
+
+
+@pytest.mark.parametrize("percentiles", [True, False], ids=["percentiles", "an older eval.json: std only"])
+def test_time_to_target_draws_a_spread_a_log_axis_shows_and_keeps_its_legend_off_the_data(drawn, percentiles):
+    """The issue's figure: on its log axis the ± 1 std band fell to ~1 µm (mean - std < 0), pulling the axis down
+    to it, and the legend sat on the data. The y range is now the data's, the band inside it, the legend below."""
+    ttt = _ttt(percentiles)
+    assert min(np.subtract(ttt["curve_mean_um"], ttt["curve_std_um"])) < 0  # the case that broke the old band
+    plots.time_to_target(Path("t.png"), ttt, 20, 0.05)
+    (fig, kwargs), = drawn
+    ax = fig.axes[0]
+    _legend_off_the_data(fig, ax)
+    for text in (ax.yaxis.label, ax.xaxis.label, ax.title, ax.get_legend()):
+        assert _shown(fig, kwargs, text), f"clipped: {getattr(text, 'get_text', lambda: 'legend')()}"
+    lo, hi = ax.get_ylim()
+    data = [ttt["curve_mean_um"], *([ttt["curve_p25_um"], ttt["curve_p75_um"]] if percentiles else []), [50.0]]
+    assert lo >= min(map(min, data)) / 2 and lo >= 10.0, f"the axis reaches down to {lo:.3g} µm, below the data"
+    for line in ax.get_lines():
+        if line.get_label().startswith("end of the headline"):
+            continue  # a vertical line, its y in axes units
+        y = np.asarray(line.get_ydata(), float)
+        assert np.all((y >= lo) & (y <= hi)), f"{line.get_label()} outside the axes"
+    band, = ax.collections
+    edge = band.get_paths()[0].vertices[:, 1]
+    assert np.all((edge >= lo * 0.999) & (edge <= hi * 1.001)), "the band leaves the axes"
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any(("25-75 %" if percentiles else "± 1 std") in label for label in labels), labels
+    assert any(label.startswith("median") for label in labels) == percentiles
+
+
 def test_training_curves_name_every_stage_and_draw_every_entry(drawn):
     hist = [(1000, 5000.0, "1-stage1_sim")]  # one batch: a point, drawn as a marker
     hist += [(1000 * k, 3000.0 / k, "2-stage2_2d") for k in range(2, 30)]

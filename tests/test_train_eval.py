@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -61,6 +62,8 @@ def test_eval_json(run_dir):
     assert r["within_50um"]["n"] == 6 and r["within_50um"]["fraction"] == r["within_50um"]["count"] / 6
     ttt = r["time_to_target"]
     assert ttt["rise"]["n"] == ttt["reach"]["n"] == ttt["episodes"] == 6 and len(ttt["t_s"]) == ttt["steps"]
+    p25, med, p75 = (np.array(ttt[f"curve_{k}_um"]) for k in ("p25", "median", "p75"))  # the figure's band
+    assert len(p25) == ttt["steps"] and np.all(p25 <= med) and np.all(med <= p75) and np.all(p25 > 0)
     assert (run_dir / "eval.json").is_file() and (run_dir / "time_to_target.png").is_file()
     assert (run_dir / "distance_over_training.png").is_file()
     from microbot.logging.replay import summarize

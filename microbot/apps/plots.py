@@ -86,25 +86,44 @@ def _target_words(result: dict) -> str:
 
 
 def time_to_target(path: Path, ttt: dict, eval_steps: int, dt: float) -> None:
-    """Mean distance to a target ``ttt['distance_m']`` away over the episode, ± 1 std band, the rise and reach
-    thresholds, and the end of the headline evaluation (``eval_steps``) marked."""
+    """Mean and median distance to a target ``ttt['distance_m']`` away over the episode, the middle half of the
+    episodes (25-75 % band: a ± 1 std band's lower edge falls below zero on a log axis once the spread exceeds the
+    mean; an eval.json written before the percentiles draws ± 1 std, clipped to the axes), the rise and reach
+    thresholds, and the end of the headline evaluation (``eval_steps``) marked. The y range is the data's; the legend
+    sits below the axes."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    fig, ax = plt.subplots(figsize=(5.6, 4.6))
     t = ttt["t_s"]
-    m, s = _array(ttt["curve_mean_um"]), _array(ttt["curve_std_um"])
+    m = _array(ttt["curve_mean_um"])
     n = ttt["episodes"]
-    ax.plot(t, m, color="tab:blue", label=f"mean over {n} episodes")
-    ax.fill_between(t, np.maximum(m - s, 1.0), m + s, color="tab:blue", alpha=0.25, label="± 1 std over the episodes")
-    ax.axhline(ttt["rise_threshold_m"] * 1e6, color="tab:orange", ls="--", lw=0.8,
+    if "curve_p25_um" in ttt:
+        lo, hi = _array(ttt["curve_p25_um"]), _array(ttt["curve_p75_um"])
+        band, shown = "25-75 % of the episodes (the middle half)", [m, lo, hi]
+    else:
+        s = _array(ttt["curve_std_um"])
+        lo, hi = m - s, m + s
+        band, shown = "± 1 std over the episodes (clipped to the axes)", [m]
+    rise_um, reach_um = ttt["rise_threshold_m"] * 1e6, ttt["reach_radius_m"] * 1e6
+    ax.plot(t, m, color="tab:blue", lw=1.6, zorder=3, label=f"mean over {n} episodes")
+    if "curve_median_um" in ttt:  # the band's middle: a few far episodes can lift the mean above the band
+        ax.plot(t, _array(ttt["curve_median_um"]), color="tab:blue", lw=0.9, ls="--", zorder=3,
+                label="median over the episodes")
+    ax.axhline(rise_um, color="tab:orange", ls="--", lw=0.8,
                label=f"rise: 10 % of the start ({ttt['rise']['count']} of {n} got there)")
-    ax.axhline(ttt["reach_radius_m"] * 1e6, color="tab:green", ls=":", lw=0.8,
-               label=f"reach: {ttt['reach_radius_m'] * 1e6:g} µm ({ttt['reach']['count']} of {n})")
+    ax.axhline(reach_um, color="tab:green", ls=":", lw=0.8,
+               label=f"reach: {reach_um:g} µm ({ttt['reach']['count']} of {n})")
     ax.axvline(eval_steps * dt, color="0.5", lw=0.8, label=f"end of the headline evaluation ({eval_steps} steps)")
+    ys = np.concatenate([*shown, [rise_um, reach_um]])
+    ys = ys[np.isfinite(ys) & (ys > 0)]
+    bottom, top = ys.min() / 1.5, ys.max() * 1.5  # the data's range, not the band's floor
+    ax.fill_between(t, np.clip(lo, bottom, top), np.clip(hi, bottom, top), color="tab:blue", alpha=0.25, lw=0,
+                    zorder=2, label=band)
     ax.set_xlim(0, t[-1])
-    ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (µm, log)"), ax.set_yscale("log")
+    ax.set_yscale("log"), ax.set_ylim(bottom, top)
+    ax.set_xlabel("time (s)"), ax.set_ylabel("distance to target (µm, log)")
     ax.set_title(f"{ttt['distance_m'] * 1e3:g} mm target, {ttt['steps']} steps of {dt * 1e3:g} ms", fontsize=9)
-    ax.legend(fontsize=6.5, loc="lower left")
-    fig.tight_layout(), _save(fig, path, dpi=120), plt.close(fig)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16), frameon=False)
+    _save(fig, path, dpi=120, bbox_inches="tight"), plt.close(fig)
 
 
 def heatmap(path: Path, heat_um: torch.Tensor, title: str | None = None, paper_um: float | None = None,

@@ -127,8 +127,9 @@ def first_time_below(d: torch.Tensor, threshold: torch.Tensor | float, t: torch.
 
 def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, steps: int = TTT_STEPS) -> dict:
     """``eval.n`` episodes of ``steps`` steps from ``distance`` (m) to the target: the mean and std distance per step
-    (µm), how many fell below 10 % of ``distance`` (rise) and below ``eval.reach_radius`` (reach), and when (the
-    means are over the episodes that got there)."""
+    and its 25th, 50th and 75th percentiles over the episodes (µm; the spread a log axis can show), how many fell
+    below 10 % of ``distance`` (rise) and below ``eval.reach_radius`` (reach), and when (the means are over the
+    episodes that got there)."""
     stage = replace(eval_stage(cfg), target="fixed_distance", target_distance=distance, max_steps=steps)
     r = spread_rollout(cfg, actor, stage, cfg.eval.n, steps, cfg.eval.seed + 7, device)
     d = _gathered(r, lambda r: r["next", "distance"][..., 0], (steps,)).cpu()  # (n, steps)
@@ -139,6 +140,9 @@ def time_to_target(cfg: TrainConfig, actor, device, distance: float = 4e-3, step
     return {"distance_m": distance, "steps": steps, "episodes": n, "t_s": [results.seconds(x) for x in t.tolist()],
             "curve_mean_um": results.ums((d.mean(0) * 1e6).tolist()),
             "curve_std_um": results.ums((d.std(0) * 1e6).tolist()) if n > 1 else [0.0] * steps,
+            "curve_p25_um": results.ums((d.double().quantile(0.25, dim=0) * 1e6).tolist()),
+            "curve_median_um": results.ums((d.double().quantile(0.5, dim=0) * 1e6).tolist()),
+            "curve_p75_um": results.ums((d.double().quantile(0.75, dim=0) * 1e6).tolist()),
             "rise_threshold_m": results.metres(0.1 * distance), "rise": results.rate(int((~rise.isnan()).sum()), n),
             "rise_time_s_mean": results.seconds(float(rise.nanmean())),
             "reach_radius_m": results.metres(cfg.eval.reach_radius),
