@@ -152,6 +152,28 @@ def test_the_zoo_ships_policies():
     assert SHIPPED, "policies/ holds no entry"
 
 
+def test_the_listing_names_each_shipped_entry_by_its_recipe_now():
+    """An entry named after a recipe is listed under that recipe's name: the ablation_cpu entries, trained as the
+    earlier precise_cpu (issue 42), are listed as ablation_cpu with where they came from beside it, their
+    provenance (recipe, argv, stage) as it was."""
+    from microbot.commands.policies import _line
+
+    recipes = {p.stem for p in (ROOT / "recipes").glob("*.yaml")}
+    for name in SHIPPED:
+        card = zoo.read_card(ROOT / "policies" / name)
+        t, line = card["training"], _line(card)
+        listed = line.split("targets)  ", 1)[1].split(" seed ", 1)[0]
+        if name.rsplit("-s", 1)[0] in recipes:
+            assert listed == name.rsplit("-s", 1)[0], line
+        if t.get("recipe_now"):
+            assert t["recipe_now"] in recipes and f"trained as {t['recipe']} seed {t['seed']}," in line, line
+            assert t["recipe"] in t["argv"] and card["stages"][-1]["name"] == t["recipe"], "provenance changed"
+    renamed = [n for n in SHIPPED if n.startswith("ablation_cpu-s")]
+    assert renamed and all("ablation_cpu seed" in _line(zoo.read_card(ROOT / "policies" / n)) and
+                           "the earlier precise_cpu recipe (constant learning rate)" in
+                           _line(zoo.read_card(ROOT / "policies" / n)) for n in renamed)
+
+
 @pytest.mark.parametrize("name", SHIPPED)
 def test_a_shipped_entry_loads_and_agrees_with_its_card(name):
     folder = ROOT / "policies" / name

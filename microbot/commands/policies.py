@@ -64,7 +64,9 @@ def _line(card: dict) -> str:
     commit = (t.get("commit") or {}).get("sha") or "?"
     where = t.get("device_name") or t.get("device") or "?"
     where += f" ({t['physics']})" if t.get("physics") else ""
+    trained = f"{t['recipe']} seed {t['seed']}"
+    if t.get("recipe_now") and t["recipe_now"] != t["recipe"]:  # a recipe renamed since: the name now, the old beside
+        trained = f"{t['recipe_now']} seed {t['seed']}: {t.get('recipe_note') or 'renamed'}, trained as {trained}"
     return (f"{card['name']:<22} {d['mean']:8.1f} ± {d['std']:6.1f} µm (median {d['median']:.1f}, p95 "
             f"{d['p95']:.1f}; n={e['n']}, {e['steps']} steps to {e['distance_m'] * 1e3:g}-mm targets)  "
-            f"{t['recipe']} seed {t['seed']}, {t['frames'] / 1e6:.2f} M frames in {t['wall_s']:.0f} s on {where}, "
-            f"commit {commit[:9]}")
+            f"{trained}, {t['frames'] / 1e6:.2f} M frames in {t['wall_s']:.0f} s on {where}, commit {commit[:9]}")
