@@ -15,7 +15,9 @@ import pytest
 from mcap.reader import make_reader
 
 from microbot.logging.check import CheckError, check_file, check_seek
+from microbot.logging.contract_env import synthetic_rollout
 from microbot.logging.schemas import EPISODE_EVENT_SCHEMA, STEP_PLOT_SCHEMA
+from microbot.recording import RolloutLogger
 from tests.kinds import write_project_files
 
 
@@ -88,3 +90,29 @@ def test_the_seek_check_fails_where_a_viewer_loses_a_frame():
     index["/tf"].append((150, "tf", (("env0/mr", "env0"),)))  # a message that forgets a world's frame
     with pytest.raises(CheckError, match="frame 'env1/mr' does not reach"):
         check_seek(index, 150)
+
+
+def _viewer_rates(path) -> dict[str, float | None]:
+    """Each topic's message rate as Lichtblick works it out for its "High frequency topics (> 60 Hz)" alert
+    (``calculateStaticItemFrequency``: (messages - 1) / (last - first log time); None for one instant)."""
+    times: dict[str, list[int]] = {}
+    with open(path, "rb") as f:
+        for _, channel, msg in make_reader(f).iter_messages():
+            times.setdefault(channel.topic, []).append(msg.log_time)
+    return {k: (len(ts) - 1) / ((max(ts) - min(ts)) / 1e9) if max(ts) > min(ts) else None
+            for k, ts in times.items()}
+
+
+def test_a_100_world_evaluation_is_over_60_hz_only_on_its_episode_and_log_topics(tmp_path):
+    """The README's account of the viewer's alert on an evaluation file: each of 100 worlds starts and ends its
+    episode at the same instants, so /episodes (and /log, which the viewer leaves out of the alert) hold 200
+    messages within the file's 1 s; every world's own topics and /tf stay at the 20 Hz control rate."""
+    with RolloutLogger(tmp_path / "eval.mcap", mode="eval", i_max=8.0) as lg:
+        lg.log(synthetic_rollout(100, 20, truncate_at=[(w, 19) for w in range(100)], seed=9))
+    rates = _viewer_rates(lg.paths[0])
+    assert {k for k, r in rates.items() if r is not None and r > 60} == {"/episodes", "/log"}, rates
+    assert rates["/episodes"] > 150 and rates["/tf"] == pytest.approx(20.0, rel=0.1)
+    per_world = [r for k, r in rates.items() if k.startswith("/env")]
+    assert len(per_world) == 100 and all(r == pytest.approx(20.0, rel=0.1) for r in per_world), per_world[:3]
+    episodes = check_file(lg.paths[0]).decoded["/episodes"]
+    assert len(episodes) == 200 and len({t for t, _ in episodes}) == 2  # every start at one instant, every end at one

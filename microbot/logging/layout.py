@@ -13,6 +13,11 @@ Open a run: Foxglove or Lichtblick -> open the .mcap; then Layouts -> Import fro
 What a person sees first: the whole ROI framed from above at an angle (the MR with its halo and the target's
 crosshair a few tens of pixels across in a half-screen panel), the coils as coloured rings without labels (each in
 its colour in the coil-current plot), and plot legends beside the plots, where they hide no data.
+
+The layout file holds panel settings only, so the README's "Watching a run in Foxglove" says why an evaluation
+file raises Lichtblick's "High frequency topics (> 60 Hz)" alert: every world's episode start and end on
+``/episodes`` (and ``/log``) at the file's first and last instant, 200 messages within 1 s for 100 worlds; ``/tf``
+and the per-world topics run at the 20 Hz control rate.
 """
 from __future__ import annotations
 
