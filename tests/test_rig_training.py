@@ -215,6 +215,7 @@ def test_eval_on_the_rig_reports_the_true_error_and_logs_the_episodes(rig, tmp_p
     assert log.complete and len(log.ended()) == 3
     fit = tmp_path / "sysid.json"  # the nominal MR's model, as sysid would write it, with a loop delay of 1.1
     fit.write_text(json.dumps({"alpha": mr.moment, "beta": mr.buoyancy - mr.weight, "field_gain": [1.0] * 8,
+                               "samples": 1000, "residual_rel": 0.33,
                                "extra": {"latency_steps": 1.1}}))
     assert cli_main(["eval", "zoo:chain_fast-s0", "eval.n=2", *common, "--compensate", str(fit), "--out",
                      str(tmp_path / "c")]) == 0
