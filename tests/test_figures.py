@@ -112,6 +112,31 @@ def test_time_to_target_draws_a_spread_a_log_axis_shows_and_keeps_its_legend_off
     assert any(label.startswith("median") for label in labels) == percentiles
 
 
+def test_a_rig_runs_distance_over_training_headlines_the_rigs_error_not_the_simulations(drawn):
+    history = [{"frames": 10 * (k + 1), "final_distance_um": 400.0 - 5 * k} for k in range(6)]
+    rig = {"before": {"final_true_um": {"mean": 51.0, "std": 9.0, "n": 30}},
+           "after": {"final_true_um": {"mean": 178.0, "std": 40.0, "n": 30}, "final_tracked_um": {"mean": 1.0}}}
+    plots.distance_over_training(Path("x.png"), history, {**RESULT, "final_distance_um_mean": 30.7}, "20 steps",
+                                 rig=rig)
+    (fig, kwargs), = drawn
+    ax = fig.axes[0]
+    _legend_off_the_data(fig, ax)
+    top = max(ax.get_lines(), key=lambda ln: (ln.get_zorder(), ln.get_linewidth()))
+    assert "on the rig" in top.get_label() and "178.0 µm" in top.get_label(), top.get_label()
+    assert list(top.get_ydata()) == [178.0, 178.0]
+    labels = [ln.get_label() for ln in ax.get_lines()]
+    assert any("starting policy, on the rig" in x and "51.0 µm" in x for x in labels), labels
+    assert any("in the simulation" in x and "30.7 µm" in x for x in labels), labels  # beside it, not the headline
+    assert "on the rig" in ax.get_title()
+    lo, hi = ax.get_ylim()
+    assert lo < 30.7 and hi > 400
+    # a tracked rig (no true position): the tracker's error is the headline
+    tracked = {"after": {"final_true_um": None, "final_tracked_um": {"mean": 90.0, "std": 1.0, "n": 5}}}
+    assert plots.over_training_lines(RESULT, tracked)[0][:2] == ("trained, on the rig (tracked position, n = 5): "
+                                                                "90.0 µm", 90.0)
+    assert plots.over_training_lines(RESULT, None)[0][1] == 248.6  # a sim run: the simulation's evaluation
+
+
 def test_training_curves_name_every_stage_and_draw_every_entry(drawn):
     hist = [(1000, 5000.0, "1-stage1_sim")]  # one batch: a point, drawn as a marker
     hist += [(1000 * k, 3000.0 / k, "2-stage2_2d") for k in range(2, 30)]

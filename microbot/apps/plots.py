@@ -37,13 +37,13 @@ def _array(values) -> np.ndarray:
     return np.array([np.nan if v is None else v for v in values], dtype=float)
 
 
-def evaluation(out: Path, history: list, heat: torch.Tensor | None, result: dict) -> None:
+def evaluation(out: Path, history: list, heat: torch.Tensor | None, result: dict, rig: dict | None = None) -> None:
     """``distance_over_training.png``, ``heatmap_xy.png`` (log colour scale) and ``time_to_target.png`` from
-    eval.json's content ``result``."""
+    eval.json's content ``result``; ``rig``: a rig run's ``rig_eval.json`` (its figure headlines the rig's error)."""
     task = (f"{result['steps']} steps ({result['steps'] * result['control_period_s']:g} s) to "
             f"{_target_words(result)}")
     if history:
-        distance_over_training(out / "distance_over_training.png", history, result, task)
+        distance_over_training(out / "distance_over_training.png", history, result, task, rig=rig)
     if heat is not None:
         h = result["heatmap"]
         note = (f"final error after {h['steps']} steps ({h['steps'] * result['control_period_s']:g} s) from random "
@@ -54,29 +54,70 @@ def evaluation(out: Path, history: list, heat: torch.Tensor | None, result: dict
                    result["control_period_s"])
 
 
-def distance_over_training(path: Path, history: list, result: dict, task: str) -> None:
+def distance_over_training(path: Path, history: list, result: dict, task: str, rig: dict | None = None) -> None:
     """The training episodes' mean final distance per batch over the frames trained, with the evaluation of the
-    trained policy (the headline, drawn on top) and of the untrained one; the legend below the axes, off the data."""
+    trained policy (the headline, drawn on top) and of the untrained one; the legend below the axes, off the data.
+    ``rig`` (a rig run's ``rig_eval.json``, its ``after`` measured): the headline is the trained policy's error on
+    the rig, beside the starting policy's there and the simulation's evaluation (thin, for reference)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     pts = [(h["frames"], h["final_distance_um"]) for h in history
            if h.get("final_distance_um") is not None and np.isfinite(h["final_distance_um"])]
-    trained, untrained = result["final_distance_um_mean"], result["untrained_final_distance_um_mean"]
+    where = "on the rig" if rig_headline(rig) is not None else "the stage's own task"
     ax.plot(*(zip(*pts) if pts else ([], [])), marker=".", lw=1, color="tab:blue", zorder=2,
-            label=f"training episodes that ended in a batch (stochastic policy, the stage's own task; "
+            label=f"training episodes that ended in a batch (stochastic policy, {where}; "
                   f"{len(pts)} of {len(history)} batches had one)")
-    ax.axhline(untrained, color="0.45", ls="--", lw=1.2, zorder=3,
-               label=f"untrained, evaluation (n = {result['n']}): {untrained:.0f} µm")
-    ax.axhline(trained, color="tab:green", lw=2.4, zorder=4,
-               label=f"trained, evaluation (n = {result['n']}): {trained:.1f} µm")
-    ys = [y for y in [*(y for _, y in pts), trained, untrained] if y is not None and np.isfinite(y) and y > 0]
+    lines = over_training_lines(result, rig)
+    styles = {"headline": {"color": "tab:green", "lw": 2.4, "zorder": 4},
+              "before": {"color": "0.45", "ls": "--", "lw": 1.2, "zorder": 3},
+              "reference": {"color": "tab:purple", "ls": ":", "lw": 1.0, "zorder": 3}}
+    for label, value, kind in lines:
+        ax.axhline(value, label=label, **styles[kind])
+    ys = [y for y in [*(y for _, y in pts), *(v for _, v, _ in lines)] if y is not None and np.isfinite(y) and y > 0]
     if ys:
         ax.set_ylim(min(ys) / 1.5, max(ys) * 1.5)  # every line inside, none on the frame
     ax.set_xlim(0, max(h["frames"] for h in history))
     ax.set_xlabel("frames trained"), ax.set_ylabel("mean final distance (µm)"), ax.set_yscale("log")
-    ax.set_title(f"final distance over training; evaluation: {task}", fontsize=9)
+    head = rig_headline(rig)
+    title = (f"final distance over training on the rig; rig evaluation: {head['n']} episodes, {task}"
+             if head is not None else f"final distance over training; evaluation: {task}")
+    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16), frameon=False)
     _save(fig, path, dpi=120, bbox_inches="tight"), plt.close(fig)
+
+
+def rig_headline(rig: dict | None, which: str = "after") -> dict | None:
+    """A rig evaluation's error (``rig_eval.json``'s ``after`` or ``before``): the MR's true position where the rig
+    knows it (a virtual rig), else the tracker's; ``{"mean", "std", "n", "what"}`` or None."""
+    r = (rig or {}).get(which)
+    if not r:
+        return None
+    for key, what in (("final_true_um", "true position"), ("final_tracked_um", "tracked position")):
+        d = r.get(key)
+        if d and d.get("mean") is not None and np.isfinite(d["mean"]):
+            return {"mean": float(d["mean"]), "std": d.get("std"), "n": d.get("n"), "what": what}
+    return None
+
+
+def over_training_lines(result: dict, rig: dict | None = None) -> list[tuple[str, float, str]]:
+    """The evaluation lines of ``distance_over_training``, the headline first: ``(label, µm, kind)``, kind one of
+    ``headline``, ``before`` and ``reference``. A rig run (``rig`` with its ``after``): the rig's error after training
+    (the headline), before it (the starting policy, if measured) and the simulation's evaluation; else the
+    simulation's evaluation of the trained and the untrained policy."""
+    trained, untrained = result["final_distance_um_mean"], result["untrained_final_distance_um_mean"]
+    after = rig_headline(rig)
+    if after is None:
+        return [(f"trained, evaluation (n = {result['n']}): {trained:.1f} µm", trained, "headline"),
+                (f"untrained, evaluation (n = {result['n']}): {untrained:.0f} µm", untrained, "before")]
+    out = [(f"trained, on the rig ({after['what']}, n = {after['n']}): {after['mean']:.1f} µm", after["mean"],
+            "headline")]
+    before = rig_headline(rig, "before")
+    if before is not None:
+        out.append((f"starting policy, on the rig ({before['what']}, n = {before['n']}): {before['mean']:.1f} µm",
+                    before["mean"], "before"))
+    out.append((f"trained, in the simulation (n = {result['n']}, {_target_words(result)}): {trained:.1f} µm",
+                trained, "reference"))
+    return out
 
 
 def _target_words(result: dict) -> str:

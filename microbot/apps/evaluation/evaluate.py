@@ -3,7 +3,8 @@
 Writes ``eval.json`` (``final_distance_um_mean``/``_std``/``_median``, ``n``, the untrained policy's error on the
 same targets, time-to-target numbers, heat-map values; strict JSON; every key in RESULTS.md), every evaluation
 world's rollout as ``rollouts/eval.mcap``, and PNG figures into a new evaluation folder (or ``out``; the training's
-own evaluation into the run folder): ``distance_over_training.png``, ``heatmap_xy.png`` (mean final error over a
+own evaluation into the run folder): ``distance_over_training.png`` (a rig run's headlines its error on the rig,
+``rig_eval.json``), ``heatmap_xy.png`` (mean final error over a
 10 x 10 grid of xy cells at three heights, paper Fig. 2e/3c) and ``time_to_target.png`` (distance vs time to a 4 mm
 target).
 
@@ -189,8 +190,9 @@ def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out:
 def _write(out: Path, ck: dict, result: dict, heat: torch.Tensor | None, figures: bool, record: bool) -> None:
     """eval.json, the figures and (the training's own evaluation) the run's summary.json."""
     write_json(out / "eval.json", result)
-    if figures:
-        plots.evaluation(out, ck["state"].get("history", []), heat, result)
+    if figures:  # a rig run's record: its figure headlines the rig's own evaluation (rig_eval.json), not this one
+        rig = read_json(out / "rig_eval.json") if record else None
+        plots.evaluation(out, ck["state"].get("history", []), heat, result, rig=rig if isinstance(rig, dict) else None)
     summary = read_json(out / "summary.json") if record else None
     if isinstance(summary, dict):
         summary.update({k: result[k] for k in ("final_distance_um_mean", "final_distance_um_std", "n",
