@@ -3,8 +3,10 @@
 ``RolloutLogger(background=True)`` starts ``python -m microbot.recording.worker FD`` with one end of a socketpair as
 file descriptor FD: a fresh interpreter (not a fork: the parent may hold CUDA and thread pools; and unlike
 multiprocessing's spawn it does not re-import the caller's ``__main__``). The process owns the MCAP file and a
-``Recorder``; the training process only gathers and copies the logged worlds. If the training process dies, even by
-SIGKILL, the writer reads end-of-file on its pipe and closes the file properly (summary included).
+``Recorder``; the training process only gathers and copies the logged worlds. It runs in a session of its own, so a
+signal to the training's process group does not reach it: the training closes the log when it stops. If the training
+process dies, even by SIGKILL, the writer reads end-of-file on its pipe and closes the file properly (summary
+included).
 
 Protocol (pickled tuples): ``("init", RecorderConfig)`` -> ``("ok", paths)`` or ``("error", failure)``; then
 ``("call", name, args)`` for each ``Recorder`` call, ``("sync",)`` and ``("close", t_ns)``, each of the last two
@@ -70,8 +72,10 @@ class BackgroundSink:
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         # -c, not -m: the package imports this module, and runpy warns when it then runs it a second time as __main__
         code = "from microbot.recording.worker import main; main()"
+        # its own session: a signal to the training's process group (Ctrl-C, a scheduler's SIGTERM) reaches the
+        # training alone, which then closes the log through this process; a dead training is end-of-file here
         self.proc = subprocess.Popen([sys.executable, "-c", code, str(fd)], pass_fds=(fd,), stdin=subprocess.DEVNULL,
-                                     env=env)
+                                     env=env, start_new_session=True)
         child.close()
         self.failed: tuple[str, str] | None = None
         self._send(("init", cfg))

@@ -62,8 +62,12 @@ class VirtualRigProcess(RigLink):
         env = dict(os.environ)
         root = str(Path(microbot.__file__).resolve().parent.parent)  # the folder microbot is imported from
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        # its own session: a signal to the host's process group (Ctrl-C, a scheduler's SIGTERM) reaches the host
+        # alone, which then switches the coils off and stops this rig itself; if the host dies, even by SIGKILL, the
+        # rig reads end-of-file on its stdin and stops (``microbot.virtual_rig.serve``)
         self._proc = subprocess.Popen([sys.executable, "-m", "microbot", "rig", "virtual", *(args or [])],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1, env=env)
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1, env=env,
+                                      start_new_session=True)
         self._sel = selectors.DefaultSelector()
         self._sel.register(self._proc.stdout, selectors.EVENT_READ)
         self._lock = threading.Lock()
