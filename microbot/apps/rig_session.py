@@ -10,12 +10,15 @@ rig homes with the paper's PID before each episode; ``--operator stdin`` asks a 
 - the env its curriculum stage wraps (one world, ``RealEAS``, the same transforms as in the sim);
 - between batches the coils are off while the learner updates (``pause``): learning never runs inside the 50 ms
   loop, and the rig idles (MR at rest) instead of holding a stale set-point;
-- a signal asks the loop to stop at once (currents 0 A, then the run's checkpoint of the last complete batch);
+- a signal asks the loop to stop at once (currents 0 A, then the run's checkpoint of the last complete batch): from
+  opening the rig to closing it SIGINT/SIGTERM are the session's (``signum``), in every phase (homing, the
+  evaluations, the critic's warm-up, training), and each phase ends on it with what it keeps;
 - the rig's own time, counted in control periods (homing included), per batch and in total.
 """
 from __future__ import annotations
 
 import contextlib
+import shlex
 import signal
 import sys
 from collections.abc import Iterator
@@ -63,6 +66,7 @@ class RigSpec:
     control: str | None = None
     virtual_args: list[str] = field(default_factory=list)
     operator: str = "none"
+    flags: list[str] = field(default_factory=list)  # the rig flags as given, for the commands a stop prints
 
     def __post_init__(self) -> None:
         if self.operator not in ("stdin", "none"):
@@ -79,11 +83,47 @@ def ask_operator(why: str) -> None:
         raise RecoveryFailed(f"{why}; the operator gave up (end of input)")
 
 
+class _Signals:
+    """SIGINT/SIGTERM while a rig session is open (main thread only): the first signal is kept (``signum``) and,
+    once the rig is open, stops its loop at once (``env.request_stop``: coils 0 A at its next period)."""
+
+    def __init__(self) -> None:
+        self.signum, self.env = 0, None
+        self._previous: dict = {}
+
+    def __call__(self, signum, frame) -> None:
+        self.signum = self.signum or signum
+        if self.env is not None:
+            self.env.request_stop(f"stopped by {signal.Signals(signum).name}")
+
+    def __enter__(self) -> _Signals:
+        with contextlib.suppress(ValueError):  # not the main thread: no handlers (a test's helper thread)
+            self._previous = {sig: signal.signal(sig, self) for sig in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
 @contextlib.contextmanager
 def open_rig_session(spec: RigSpec, field_model: str = "paper", config: dict | None = None,
-                      seed: int = 0) -> Iterator[RigSession]:
+                      seed: int = 0, log=print) -> Iterator[RigSession]:
     """The rig of ``spec`` opened for training (homing with the paper's PID, the run's field model and start
-    region, ``config`` more RealEASConfig fields), closed afterwards (coils 0 A, the virtual rig stopped)."""
+    region, ``config`` more RealEASConfig fields), closed afterwards (coils 0 A, the virtual rig stopped). From the
+    start SIGINT/SIGTERM are the session's: one that comes while the rig opens ends it as soon as it is open
+    (``RigSignalled``), one later stops the rig's loop at once (``RigSession.signum``)."""
+    with _Signals() as signals, _opened(spec, field_model, config, seed) as (env, info, link):
+        signals.env = env
+        session = RigSession(env, info, link, spec=spec, signals=signals, log=log)
+        if signals.signum:
+            raise RigSignalled(f"stopped by {signal.Signals(signals.signum).name} while the rig opened; the "
+                               "coils are at 0 A", signals.signum)
+        yield session
+
+
+@contextlib.contextmanager
+def _opened(spec: RigSpec, field_model: str, config: dict | None, seed: int):
     rig, link = None, None
     try:
         if spec.target == "virtual" and spec.control is None:
@@ -100,11 +140,15 @@ def open_rig_session(spec: RigSpec, field_model: str = "paper", config: dict | N
         if rig is not None:
             rig.close()
         raise UserError(f"--rig {spec.target}: cannot open the rig ({e})") from None
+    except BaseException:
+        if rig is not None:
+            rig.close()
+        raise
     info = {"rig": label, "clock": "virtual" if clock is not None else "real", "port": port,
             "plant": getattr(rig, "plant", None)}
     env.keep_open = True  # the collectors of the run's stages close their env: the rig stays open for the next
     try:
-        yield RigSession(env, info, link)
+        yield env, info, link
     finally:
         env.keep_open = False
         env.close()
@@ -115,34 +159,43 @@ def open_rig_session(spec: RigSpec, field_model: str = "paper", config: dict | N
 
 
 @contextlib.contextmanager
-def guarded(session: RigSession, what: str):
-    """Around rig work outside training (an evaluation): SIGINT/SIGTERM stop the loop at once (coils 0 A, then
-    ``RigSignalled``), and a fault (lost camera or driver, failed homing) ends as one ``RigStopped`` line."""
-    flag = {"signum": 0}
-
-    def handler(signum, frame):
-        flag["signum"] = signum
-        session.env.request_stop(f"stopped by {signal.Signals(signum).name}")
-
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+def guarded(session: RigSession, what: str, then: str = ""):
+    """Around rig work outside training (an evaluation): SIGINT/SIGTERM (the session's) stop the loop at once (coils
+    0 A, then ``RigSignalled``, also for a signal that came while the work was off the rig, e.g. in the simulation),
+    and a fault (lost camera or driver, failed homing) ends as one ``RigStopped`` line. ``then``: how to go on,
+    appended to either line."""
+    more = f"; {then}" if then else ""
     try:
         yield
     except RIG_FAULTS as e:
-        if flag["signum"]:
-            raise RigSignalled(f"{what}: {e}; the coils are at 0 A", flag["signum"]) from None
-        raise RigStopped(f"{what}: rig stopped ({e}) with the coils at 0 A") from None
-    finally:
-        for sig, h in previous.items():
-            signal.signal(sig, h)
+        if session.signum:
+            raise RigSignalled(f"{what}: {e}; the coils are at 0 A{more}", session.signum) from None
+        raise RigStopped(f"{what}: rig stopped ({e}) with the coils at 0 A{more}") from None
+    if session.signum:
+        session.env.pause()
+        raise RigSignalled(f"{what}: stopped by {signal.Signals(session.signum).name}; the coils are at 0 A{more}",
+                           session.signum)
 
 
 class RigSession:
     """An open rig for ``train``: its env, the pause between batches, the stop on a signal, its time."""
 
-    def __init__(self, env: RealEAS, info: dict, link=None):
-        self.env, self.info, self.link = env, info, link
+    def __init__(self, env: RealEAS, info: dict, link=None, spec: RigSpec | None = None,
+                 signals: _Signals | None = None, log=print):
+        self.env, self.info, self.link, self.spec, self.log = env, info, link, spec, log
+        self._signals = signals
         self.before: dict | None = None  # the starting policy's rig evaluation, kept in the run's state
         self.mark()
+
+    @property
+    def signum(self) -> int:
+        """The signal (SIGINT/SIGTERM) that stopped the session, 0 if none came."""
+        return self._signals.signum if self._signals is not None else 0
+
+    def resume_hint(self, run) -> str:
+        """The command that continues ``run`` on this rig, as it can be copied: the rig flags that were given."""
+        flags = self.spec.flags if self.spec is not None else []
+        return shlex.join(["microbot", "train", "--resume", str(run), *flags])
 
     def mark(self) -> None:
         """Count the rig's time from now on (``after_batch`` adds what passed since)."""
@@ -174,6 +227,8 @@ class RigSession:
         return {**ms, "overruns": self.env.stats.overruns, "clock": self.info["clock"]}
 
     def request_stop(self, signum: int) -> None:
+        if self._signals is not None:
+            self._signals.signum = self._signals.signum or signum
         self.env.request_stop(f"stopped by {signal.Signals(signum).name}")
 
     @staticmethod

@@ -25,6 +25,11 @@ def _announce(folder: Path) -> None:
     print(f"out: {folder}", flush=True)
 
 
+def _um(value) -> str:
+    """A distance in µm as printed (a spread of one episode is null: "-")."""
+    return "-" if value is None else f"{value:.0f}"
+
+
 def _run(args) -> int:
     cfg = load_recipe(args.recipe, args.overrides)
     live = from_cli(args.live) if distributed.is_main() else None
@@ -43,6 +48,8 @@ def _run(args) -> int:
     if not args.no_eval and evaluate_after:
         r = evaluate(last, record=True, live=live)  # the training's own evaluation: its record (gathered on rank 0)
         if distributed.is_main():
-            print(f"eval: final distance {r['final_distance_um_mean']:.0f} ± {r['final_distance_um_std']:.0f} µm "
-                  f"(n={r['n']}); untrained {r['untrained_final_distance_um_mean']:.0f} µm")
+            where = " in the simulation" if spec is not None else ""
+            print(f"eval{where}: final distance {_um(r['final_distance_um_mean'])} ± "
+                  f"{_um(r['final_distance_um_std'])} µm (n={r['n']}); untrained "
+                  f"{_um(r['untrained_final_distance_um_mean'])} µm")
     return 0

@@ -5,20 +5,19 @@ there too; ``rig_eval.json`` in the run folder holds both, with the tracker's er
 from __future__ import annotations
 
 import contextlib
-import shutil
-import tempfile
+import shlex
 from pathlib import Path
 
 from microbot.apps.rig.evaluate import evaluate_on_rig, same_in_sim
 from microbot.apps.rig_session import RigSession, RigSpec, guarded, open_rig_session
-from microbot.apps.training.chain import train_chain
-from microbot.apps.training.train import train
+from microbot.apps.training.chain import plan_chain, train_chain
+from microbot.apps.training.train import _check_rig, adopt_start_shape, plan_start, train
 from microbot.curriculum.delay import DelayCompensation, LoopModel
 from microbot.errors import UserError
 from microbot.files.jsonio import read_json, write_json
 from microbot.recipes import ChainConfig, stage_configs
 from microbot.recording import RolloutLogger
-from microbot.runs import load_policy
+from microbot.runs import load_policy, prepare_run_dir
 
 RESTING_HEIGHT = 0.2e-3  # m, the MR's centre above the floor when it lies there (its radius)
 BEFORE_LOG = "rig_before.mcap"  # the starting policy's rig episodes, in the run's rollouts/ (what sysid fits)
@@ -29,49 +28,84 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
     folder. A single rig recipe started from a policy is evaluated on the rig first (``rig.eval_before``) and every
     run on it afterwards (``eval.n`` held-out 4-mm episodes each): ``rig_eval.json`` in the run folder holds both,
     with the tracker's error and the rig time (``evaluate=False``: neither). ``kwargs`` go to ``train`` /
-    ``train_chain``."""
+    ``train_chain``.
+
+    One pass: plan, then act. A single recipe takes its starting policy's network shape where the command line set
+    none (``adopt_start_shape``), and every check of the training (the recipe on a rig, memory, the run folder, the
+    policy to start or resume from) passes before the rig is opened; the run folder is made and told
+    (``on_run_dir``: ``out: DIR`` first) before any rig time. Stopped by a signal in any phase, it ends with the
+    coils at 0 A and says how to go on: ``--resume RUN`` once a checkpoint exists (a stop in the evaluation after
+    training: ``--resume`` evaluates the trained policy again), else the same command again."""
     stages = stage_configs(cfg) if isinstance(cfg, ChainConfig) else [cfg]
     on_rig = [c for c in stages if c.rig.enabled]
     if not on_rig:
         raise UserError(f"recipe {cfg.name!r} has no stage that trains on the rig (rig.enabled): --rig needs a rig "
                         "recipe (recipes/rig/)")
+    chain = isinstance(cfg, ChainConfig)
+    kwargs = dict(kwargs)
+    planned, evaluate_only = None, False
+    if chain:  # the chain's folder first, told before any rig time
+        planned = plan_chain(cfg, run, resume, kwargs.get("overwrite", False), kwargs.pop("on_run_dir", None))
+    else:  # the plan: nothing below touches the rig
+        origin = kwargs.get("origin") or {}
+        cfg = adopt_start_shape(cfg, explicit_keys(origin.get("overrides") or []))
+        evaluate_only = evaluate and resume and _trained_not_evaluated(run)
+        if evaluate_only:
+            _check_rig(cfg, rig=True)
+        else:
+            planned = plan_start(cfg, run, resume, kwargs.get("overwrite", False))
+        run = prepare_run_dir(run, cfg.name, resume=resume, overwrite=kwargs.pop("overwrite", False))
+        announce = kwargs.pop("on_run_dir", None)
+        if announce is not None:
+            announce(run)
     first = on_rig[0]
     config = {"start_half": tuple(first.rig.start_half), "recovery_timeout_s": first.rig.recovery_timeout_s}
-    with open_rig_session(spec, field_model=first.env.field_model, config=config, seed=first.seed) as session:
+    with open_rig_session(spec, field_model=first.env.field_model, config=config, seed=first.seed,
+                          log=log) as session:
         log(f"rig: {session.info['rig']} ({session.info['clock']} clock) on {session.info['port']}")
-        before, kwargs = None, dict(kwargs)
-        if evaluate and not isinstance(cfg, ChainConfig) and cfg.rig.eval_before and cfg.init_from and not resume:
+        before = None
+        if evaluate and not chain and cfg.rig.eval_before and cfg.init_from and not resume:
             log(f"rig: evaluating the starting policy {cfg.init_from} on {cfg.eval.n} episodes ...")
-            scratch = Path(tempfile.mkdtemp(prefix="microbot-rig-"))
-            with guarded(session, "evaluating the starting policy"):
-                before = rig_evaluation(cfg.init_from, session, cfg, mcap_path=scratch / BEFORE_LOG)
+            (run / "rollouts").mkdir(parents=True, exist_ok=True)
+            again = _start_again(kwargs.get("origin"), spec, run)
+            with guarded(session, "evaluating the starting policy", then=f"nothing trained yet: start again with "
+                                                                           f"{again}"):
+                before = rig_evaluation(cfg.init_from, session, cfg, mcap_path=run / "rollouts" / BEFORE_LOG)
             session.before = before
-            kwargs["on_run_dir"] = _keeping(scratch, kwargs.get("on_run_dir"))
-        if isinstance(cfg, ChainConfig):
-            last = train_chain(cfg, run=run, resume=resume, rig=session, **kwargs)[-1]
+        if chain:
+            last = train_chain(cfg, run=run, resume=resume, rig=session, planned=planned, **kwargs)[-1]
+        elif evaluate_only:
+            log(f"rig: {run} is trained; its evaluation on the rig was not finished")
+            last = run
         else:
-            last = train(cfg, run=run, resume=resume, rig=session, **kwargs)
+            last = train(cfg, run=run, resume=resume, rig=session, planned=planned, **kwargs)
         if evaluate:
             log(f"rig: evaluating the trained policy on {on_rig[-1].eval.n} episodes ...")
-            with guarded(session, f"evaluating {last}"):
+            then = f"the training is kept; evaluate it on the rig with {session.resume_hint(last)}"
+            with guarded(session, f"evaluating {last}", then=then):
                 after = rig_evaluation(last, session, on_rig[-1])
-            write_rig_eval(last, before, after, session)
+            before = write_rig_eval(last, before, after, session)  # also the one kept from the run's start
             log(f"rig eval: {_line(before, after)}")
     return last
 
 
-def _keeping(scratch: Path, then=None):
-    """An ``on_run_dir`` that moves the before-training log from ``scratch`` into the new run's rollouts/."""
+def explicit_keys(overrides) -> set[str]:
+    """The dotted keys that ``key=value`` overrides set (the command line's and ``--with`` fragments')."""
+    return {o.split("=", 1)[0].strip() for o in overrides if "=" in o}
 
-    def moved(run: Path) -> None:
-        (run / "rollouts").mkdir(parents=True, exist_ok=True)
-        for f in scratch.glob("*.mcap"):
-            shutil.move(str(f), run / "rollouts" / f.name)
-        shutil.rmtree(scratch, ignore_errors=True)
-        if then is not None:
-            then(run)
 
-    return moved
+def _trained_not_evaluated(run) -> bool:
+    """Whether ``run`` finished training (``final.pt``) but holds no evaluation on the rig after it."""
+    if run is None or not (Path(run) / "checkpoints" / "final.pt").is_file():
+        return False
+    return not ((read_json(Path(run) / "rig_eval.json") or {}).get("after"))
+
+
+def _start_again(origin: dict | None, spec: RigSpec, run: Path) -> str:
+    """The command that starts the run of ``origin`` again into the same folder ``run``."""
+    origin = origin or {}
+    return shlex.join(["microbot", "train", str(origin.get("recipe") or ""), *(origin.get("overrides") or []),
+                       *spec.flags, "--run-dir", str(run)])
 
 
 def rig_evaluation(policy, session: RigSession, cfg, mcap_path=None, compensate: Path | None = None) -> dict:
@@ -110,13 +144,14 @@ def _rig_log(session: RigSession, cfg, path):
         yield log
 
 
-def write_rig_eval(run, before: dict | None, after: dict, session: RigSession) -> None:
+def write_rig_eval(run, before: dict | None, after: dict, session: RigSession) -> dict | None:
     """``rig_eval.json``: the policy on the rig before (if measured here, or kept from the run's start) and after
-    training, and which rig (virtual or real, clock, plant)."""
+    training, and which rig (virtual or real, clock, plant); returns the evaluation before that it holds."""
     path = Path(run) / "rig_eval.json"
     old = read_json(path)
     before = before or (old or {}).get("before") or _kept_before(Path(run))
     write_json(path, {"rig": session.info, "before": before, "after": after})
+    return before
 
 
 def _kept_before(run) -> dict | None:

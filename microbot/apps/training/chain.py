@@ -24,16 +24,15 @@ def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
 
 def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
                 overwrite: bool = False, origin: dict | None = None,
-                on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None) -> list[Path]:
+                on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None,
+                planned: tuple | None = None) -> list[Path]:
     """Train a chain's stages in order; returns the stage run folders. Under ``torchrun`` rank 0 reads the folders
     and decides what is left to train, and every rank trains it. ``origin`` (the chain's ``recipe`` and
     ``overrides``) goes into each stage's provenance; ``on_run_dir`` is told the chain folder once it is made;
     ``live`` serves each stage's log live in turn; ``rig`` (``microbot.apps.rig.train.RigSession``) is where the
-    stages with ``rig.enabled`` train (the others in the simulation)."""
-    configs = stage_configs(chain)  # every stage checked before anything is written
-    for cfg in configs:  # and whether it fits in memory
-        memory.check_training(cfg, distributed.rank_device(resolve_device(cfg.env.device)))
-    root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite, on_run_dir)
+    stages with ``rig.enabled`` train (the others in the simulation). ``planned``: what ``plan_chain`` returned for
+    these arguments (a caller that makes the folder before it opens the rig)."""
+    configs, root, todo = planned or plan_chain(chain, run, resume, overwrite, on_run_dir)
     runs, previous = [], None
     for cfg, stage_dir, again in zip(configs, stage_dirs(root, chain), todo):
         if previous is not None:
@@ -50,6 +49,17 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
         runs.append(stage_dir)
         previous = stage_dir
     return runs
+
+
+def plan_chain(chain: ChainConfig, run: Path | None, resume: bool, overwrite: bool,
+               on_run_dir: Callable[[Path], None] | None = None) -> tuple[list, Path, list]:
+    """The checks of ``train_chain`` (every stage's config, whether it fits in memory), then the chain folder (made,
+    told to ``on_run_dir``): ``(configs, root, todo)``, what ``train_chain(planned=...)`` takes."""
+    configs = stage_configs(chain)  # every stage checked before anything is written
+    for cfg in configs:  # and whether it fits in memory
+        memory.check_training(cfg, distributed.rank_device(resolve_device(cfg.env.device)))
+    root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite, on_run_dir)
+    return configs, root, todo
 
 
 def _plan(chain: ChainConfig, configs: list, run: Path | None, resume: bool, overwrite: bool, on_run_dir=None):

@@ -53,6 +53,7 @@ from microbot.control.ppo import (
 )
 from microbot.errors import ConfigError, RunDirError, UserError, WriteError
 from microbot.files import atomic
+from microbot.files.folders import check_run_dir
 from microbot.logging import LoggingError
 from microbot.recipes import TrainConfig
 from microbot.recipes.train import check_rig_stage
@@ -84,7 +85,7 @@ class TrainingDiverged(UserError):
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
           overwrite: bool = False, origin: dict | None = None,
           on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None,
-          learner: Callable[..., Path] | None = None) -> Path:
+          learner: Callable[..., Path] | None = None, planned: dict | None = None) -> Path:
     """Train PPO as ``cfg`` says (or ``learner``, ``_train``'s stand-in: ``microbot.apps.training.learners``); returns
     the run
     folder. On CUDA, float32 matmuls use TF32 while it runs
@@ -92,7 +93,8 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     goes into summary.json's provenance (``microbot.runs.provenance``). ``on_run_dir`` is told the run folder as
     soon as it is made (rank 0), before training starts. ``live`` (``"[HOST:]PORT"``) serves the sampled worlds'
     log live (rank 0), its counts in summary.json's ``live``. ``rig`` (a ``microbot.apps.rig.train.RigSession``)
-    trains on the rig instead of the sim (``cfg.rig.enabled``): see ``microbot.apps.rig.train``."""
+    trains on the rig instead of the sim (``cfg.rig.enabled``): see ``microbot.apps.rig.train``. ``planned``: what
+    ``plan_start`` returned for these arguments, checked by the caller before it touched the rig."""
     if live is not None and not cfg.log.mcap:
         raise ConfigError("--live serves what the MCAP log writes: it needs log.mcap=true")
     if (learner is None) != (cfg.algo == "ppo"):
@@ -103,7 +105,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
     memory.check_training(cfg, device)  # before anything is allocated or written
     # checkpoints travel from rank 0 to the others as CPU tensors; one process maps them onto its device at once
     where = device if distributed.world_size() == 1 else torch.device("cpu")
-    start, run = distributed.on_main(_start, cfg, run, resume, overwrite, where, on_run_dir)
+    start, run = distributed.on_main(_start, cfg, run, resume, overwrite, where, on_run_dir, planned)
     before = torch.backends.cuda.matmul.allow_tf32
     try:
         if device.type == "cuda":
@@ -131,9 +133,10 @@ def _check_ranks(cfg: TrainConfig) -> None:
                           "rank takes minibatch_size / ranks frames of its own")
 
 
-def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, device: torch.device, on_run_dir=None):
+def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, device: torch.device, on_run_dir=None,
+           planned: dict | None = None):
     """The checks, then the run folder (rank 0 only): ``(start, run)``."""
-    start = _check_start(cfg, run, resume, device)  # before anything is written
+    start = planned if planned is not None else _check_start(cfg, run, resume, device)  # before anything is written
     run = prepare_run_dir(run, cfg.name, resume=resume, overwrite=overwrite)
     if on_run_dir is not None:
         on_run_dir(run)
@@ -162,6 +165,45 @@ def _check_rig(cfg: TrainConfig, rig) -> None:
             raise ConfigError(str(e)) from None
 
 
+def plan_start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool) -> dict:
+    """``train``'s checks of a rig run, for a caller that must finish them before it touches the rig
+    (``microbot.apps.rig.train``): the recipe on a rig, the memory, the run folder and the checkpoint to start or
+    resume from, checked against ``cfg``. Returns what ``train(planned=...)`` takes; nothing is written."""
+    _check_rig(cfg, rig=True)
+    device = resolve_device(cfg.env.device)
+    memory.check_training(cfg, device)
+    check_run_dir(run, resume=resume, overwrite=overwrite)
+    return _check_start(cfg, run, resume, device)
+
+
+# the networks' shape, which a starting policy brings with it: ppo.hidden and the observation (env.obs)
+SHAPE_KEYS = ("ppo.hidden", "env.obs")
+
+
+def adopt_start_shape(cfg: TrainConfig, explicit: set[str] | frozenset[str] = frozenset()) -> TrainConfig:
+    """``cfg`` with the starting policy's network shape (``init_from``'s ``ppo.hidden`` and ``env.obs``) where the
+    command line set none (``explicit``: the dotted keys it set, e.g. ``{"ppo.hidden"}``): a recipe's own value is
+    a default, the policy's shape is a fact. A shape set on the command line that differs from the policy's is a
+    UserError naming both and the fix. Reads the checkpoint only (no rig, no simulator)."""
+    if not cfg.init_from:
+        return cfg
+    src = checkpoint_config(load_checkpoint(cfg.init_from), cfg.init_from)
+
+    def given(key: str) -> bool:
+        return any(k == key or k.startswith(key + ".") for k in explicit)
+
+    ppo, env = cfg.ppo, cfg.env
+    if list(src.ppo.hidden) != list(cfg.ppo.hidden):
+        if given("ppo.hidden"):
+            raise UserError(f"init_from={cfg.init_from} has hidden layers {list(src.ppo.hidden)}, but ppo.hidden="
+                            f"{list(cfg.ppo.hidden)} was given: drop ppo.hidden (the policy's shape is taken) or "
+                            "start from a policy of that shape")
+        ppo = replace(cfg.ppo, hidden=list(src.ppo.hidden))
+    if src.env.obs != cfg.env.obs and not given("env.obs"):
+        env = replace(cfg.env, obs=src.env.obs)
+    return cfg if (ppo is cfg.ppo and env is cfg.env) else replace(cfg, ppo=ppo, env=env)
+
+
 def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.device) -> dict:
     """The checkpoint to resume (``{"resume": ck}``) or to start from (``{"init": ck}``), checked against ``cfg``."""
     if resume:
@@ -178,9 +220,16 @@ def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch
         return {"resume": ck}
     if cfg.init_from:
         ck = load_checkpoint(cfg.init_from, map_location=device)
-        src = checkpoint_config(ck, cfg.init_from).env.obs.layout()
-        load_widened(make_actor(cfg.ppo, "cpu", cfg.env.obs.width), {k: v.cpu() for k, v in ck["actor"].items()},
-                     src, cfg.env.obs.layout())  # a mismatch is an error now, not after the run folder exists
+        own = checkpoint_config(ck, cfg.init_from)
+        src = own.env.obs.layout()
+        try:  # a mismatch is an error now, not after the run folder exists (or the rig's time is spent)
+            load_widened(make_actor(cfg.ppo, "cpu", cfg.env.obs.width), {k: v.cpu() for k, v in ck["actor"].items()},
+                         src, cfg.env.obs.layout())
+        except (RuntimeError, ValueError):
+            raise UserError(f"init_from={cfg.init_from}: its actor (hidden {list(own.ppo.hidden)}, observation "
+                            f"{own.env.obs.terms}) does not fit this recipe's (ppo.hidden={list(cfg.ppo.hidden)}, "
+                            f"env.obs.terms={cfg.env.obs.terms}): set ppo.hidden and env.obs.terms to the "
+                            "policy's") from None
         return {"init": ck}
     return {}
 
@@ -204,13 +253,14 @@ def _refuse_finished(run: Path, frames: int, total_frames: int) -> None:
 
 
 @contextmanager
-def _stop_on_signals(on_signal: Callable[[int], None] | None = None):
+def _stop_on_signals(on_signal: Callable[[int], None] | None = None, initial: int = 0):
     """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch (on the rig,
-    ``on_signal(signum)`` stops the rig's loop at once, see ``microbot.apps.rig.train``).
+    ``on_signal(signum)`` stops the rig's loop at once, see ``microbot.apps.rig.train``; ``initial``: a signal that
+    came before, e.g. during the critic's warm-up: no batch is collected).
 
     The handler writes ``raised`` alone; the loop writes what the ranks agreed in ``signum``. One key for both lost a
     signal that came while the ranks were agreeing (the agreed 0 overwrote it)."""
-    flag = {"raised": 0, "signum": 0}
+    flag = {"raised": initial, "signum": initial}
     if threading.current_thread() is not threading.main_thread():
         yield flag
         return
@@ -263,8 +313,10 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         if "critic" in ck:  # a zoo policy holds its actor only: the critic then starts afresh
             load_widened(critic, ck["critic"], src, dst)
         elif cfg.ppo.critic_warmup_frames and main:  # fitted to the actor first (a sim of its world on the rig)
-            sim = env if rig is None else build_env(cfg, device, num_worlds=cfg.rig.warmup_worlds, seed=seed)
-            state["critic_warmup"] = _warm_critic(cfg, sim, actor, critic, gae, device)
+            state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, rig)
+    warm = state.get("critic_warmup") or {}
+    if "resume" in start and warm.get("stopped") and main:  # a warm-up a signal stopped goes on where it was
+        state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, rig, done=warm)
     if rig is not None:  # the rig's time (periods, homing, episodes) carries over a resume; its info is this one's
         state["rig"] = {**state.get("rig", {}), "info": rig.info}
         if rig.before is not None:
@@ -289,11 +341,12 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
                (lambda: write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                        live=mcap.live_stats if mcap is not None else None)) if main else None]
     try:
-        with _stop_on_signals(rig.request_stop if rig is not None else None) as flag:
+        signalled = rig.signum if rig is not None else 0  # during the warm-up
+        with _stop_on_signals(rig.request_stop if rig is not None else None, initial=signalled) as flag:
             try:
                 _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig)
             except RIG_FAULTS as e:  # coils at 0 A already; the weights are the last complete batch's
-                stopped = flag["raised"] or -1
+                stopped = flag["raised"] or rig.signum or -1  # a signal (stopped the loop) or a fault
                 fault = e
             else:
                 stopped, fault = flag["signum"], None
@@ -305,38 +358,76 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         close_all(closers, quiet=True)  # the first failure is the one to tell: a full disk fails these again
         raise
     close_all(closers, quiet=False)
+    again = rig.resume_hint(run) if rig is not None else f"microbot train --resume {run}"
     if stopped > 0:
-        raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
-                          f"continue with microbot train --resume {run}", stopped)
+        where = " (in the critic's warm-up)" if (state.get("critic_warmup") or {}).get("stopped") else ""
+        raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames{where}"
+                          f"{'; the coils are at 0 A' if rig is not None else ''}; continue with {again}", stopped)
     if stopped:
         raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
                          f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "
-                         f"complete batch; continue with --resume {run}")
+                         f"complete batch; continue with {again}")
     return run
 
 
-def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device) -> dict:
-    """Fit a fresh critic to ``actor`` (held fixed) on ``cfg.ppo.critic_warmup_frames`` frames of ``env``; returns
-    the frames and the final mean squared error of the value targets."""
+WARMUP_REPORT_S = 5.0  # the critic's warm-up says how far it is at most this often (and at its end)
+
+
+def _warm_up(cfg: TrainConfig, env, actor, critic, gae, device: torch.device, seed: int, rig=None,
+             done: dict | None = None) -> dict:
+    """The fresh critic's warm-up (``_warm_critic``): in ``env`` itself in the sim; on the rig in a simulation of
+    the policy's world (``rig.warmup_worlds`` worlds; no rig time), which a signal stops after its current batch
+    (``stopped`` in what it returns; ``--resume`` goes on from ``done``'s frames)."""
+    if rig is None:
+        return _warm_critic(cfg, env, actor, critic, gae, device)
+    sim = build_env(cfg, device, num_worlds=cfg.rig.warmup_worlds, seed=seed + (done or {}).get("frames", 0))
+    return _warm_critic(cfg, sim, actor, critic, gae, device, stop=lambda: rig.signum, done=done, report=rig.log)
+
+
+def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device, stop=None, done: dict | None = None,
+                 report: Callable[[str], None] | None = None) -> dict:
+    """Fit a fresh critic to ``actor`` (held fixed) on ``cfg.ppo.critic_warmup_frames`` frames of ``env`` (less
+    ``done``'s frames, fitted before); returns the frames and the final mean squared error of the value targets.
+    ``stop()`` true ends it after the current batch (``stopped: true``); ``report`` is told how far it is every
+    ``WARMUP_REPORT_S`` seconds."""
     frames_per_batch = env.batch_size.numel() * cfg.ppo.rollout_steps
+    total, frames = cfg.ppo.critic_warmup_frames, int((done or {}).get("frames", 0))
+    mse, stopped = float((done or {}).get("value_mse", float("nan"))), False
+    if frames >= total:
+        return {"frames": frames, "value_mse": mse}
     optim = torch.optim.Adam(critic.parameters(), lr=cfg.ppo.lr)
-    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=cfg.ppo.critic_warmup_frames,
+    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=total - frames,
                           device=device, storing_device=device, auto_register_policy_transforms=False)
-    frames, mse = 0, float("nan")
+    t0 = last = time.perf_counter()
+    if report is not None:
+        report(f"critic warm-up: fitting a fresh critic to the policy in the simulation ({total - frames} frames, "
+               f"{env.batch_size.numel()} worlds; no rig time)")
     try:
-        for batch in collector:
+        batches = iter(collector)
+        while frames < total:  # a signal after the last batch stops nothing: the warm-up is whole
+            if stop is not None and stop():
+                stopped = True
+                break
+            batch = next(batches, None)
+            if batch is None:
+                break
             mse = fit_critic(batch, gae, critic, optim, cfg.ppo)
             frames += batch.numel()
+            now = time.perf_counter()
+            if report is not None and (now - last >= WARMUP_REPORT_S or frames >= total):
+                last = now
+                report(f"critic warm-up: {frames}/{total} frames ({frames / total:.0%}), value error {mse:.3g}, "
+                       f"{now - t0:.0f} s")
     finally:
         collector.shutdown()
-    return {"frames": frames, "value_mse": mse}
+    return {"frames": frames, "value_mse": mse, **({"stopped": True} if stopped else {})}
 
 
 def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig=None) -> None:
     """Collect-learn iterations until ``ppo.total_frames`` (or a signal sets ``flag``). On the rig each batch starts
     with a reset (homing) and the coils are off while the learner updates."""
     remaining = max(cfg.ppo.total_frames - state["frames"], 0)
-    if remaining == 0:
+    if remaining == 0 or flag["signum"]:  # done, or stopped before the first batch (in the critic's warm-up)
         return
     ranks = distributed.world_size()
     all_sum = distributed.sum_ if ranks > 1 else None

@@ -85,4 +85,21 @@ def rig_spec_kwargs(args: argparse.Namespace) -> dict | None:
         return None
     virtual = ["--clock", args.rig_clock, *plant_argv(args)]
     return {"target": args.rig, "cameras": list(args.cameras or []), "calibration": args.calibration,
-            "control": args.rig_control, "virtual_args": virtual, "operator": args.operator}
+            "control": args.rig_control, "virtual_args": virtual, "operator": args.operator, "flags": rig_argv(args)}
+
+
+def rig_argv(args: argparse.Namespace) -> list[str]:
+    """The rig flags that were given (defaults left out), as arguments again: what a printed command that goes on
+    with the same rig (``--resume RUN ...``) needs."""
+    out = ["--rig", args.rig]
+    if args.cameras:
+        out += ["--cameras", *args.cameras]
+    if args.calibration != "auto":
+        out += ["--calibration", args.calibration]
+    if args.rig_control:
+        out += ["--rig-control", args.rig_control]
+    if args.rig_clock != "virtual":
+        out += ["--rig-clock", args.rig_clock]
+    if args.operator != "none":
+        out += ["--operator", args.operator]
+    return out + plant_argv(args)

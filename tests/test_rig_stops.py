@@ -1,0 +1,212 @@
+"""A rig command is one pass: plan, then act (tests/test_rig_training.py covers the rig's own safety).
+
+- A starting policy of another network shape is taken as it is (its ``ppo.hidden`` and observation), or, where the
+  command line set a shape that differs, refused with one line before the rig is opened (no virtual rig started, no
+  run folder). The run folder is printed first, before any rig time.
+- A signal to the trainer's whole process group in every phase — SIGTERM (a scheduler's stop) in the first homing
+  of the evaluation before training, the critic's warm-up and the evaluation after training, SIGINT (Ctrl-C in its
+  terminal) in training — ends with one line that names the signal (not a fault), exit 143 or 130, every MCAP
+  closed with its index, the helper processes (virtual rig, MCAP writers: sessions of their own) stopped by the
+  trainer, and a printed command that goes on, run here exactly as printed. A tiny run on the virtual rig's
+  lock-step clock.
+- A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from microbot.commands import main as cli_main
+from microbot.logging.replay import summarize
+from microbot.runs import checkpoint_config, load_checkpoint
+
+TINY = ["stage.max_steps=5", "ppo.rollout_steps=10", "ppo.minibatch_size=10", "ppo.epochs=1", "ppo.total_frames=40",
+        "rig.warmup_worlds=2", "eval.n=2", "eval.steps=5", "log.tensorboard=false", "seed=0"]
+RECIPE = "rig/rig_stage4_fixed_distance"
+
+
+class _Reached(Exception):
+    pass
+
+
+def test_another_shape_is_taken_or_refused_before_the_rig(tmp_path, monkeypatch, capsys):
+    import microbot.apps.rig.train as rig_train
+
+    def no_rig(*a, **k):
+        raise _Reached
+
+    monkeypatch.setattr(rig_train, "open_rig_session", no_rig)
+    monkeypatch.setattr("microbot.apps.rig_session.VirtualRigProcess", no_rig)
+    run = tmp_path / "r"
+    t = time.monotonic()
+    code = cli_main(["train", RECIPE, "init_from=zoo:quickstart-s1", "ppo.hidden=[32,32]", "--rig", "virtual",
+                     "--run-dir", str(run)])
+    err = capsys.readouterr().err
+    assert code == 2 and not run.exists(), err
+    line = err.strip().splitlines()[-1]
+    assert "ppo.hidden=[32, 32]" in line and "[64, 64]" in line and "drop ppo.hidden" in line, err
+    assert time.monotonic() - t < 60
+
+    planned = {}
+    plan = rig_train.plan_start
+    monkeypatch.setattr(rig_train, "plan_start", lambda cfg, *a: planned.setdefault("cfg", cfg) and plan(cfg, *a))
+    with pytest.raises(_Reached):  # the 64 x 64 policy is taken as it is: every check passes, then the rig
+        cli_main(["train", RECIPE, "init_from=zoo:quickstart-s1", "--rig", "virtual", "--run-dir", str(run)])
+    out = capsys.readouterr().out
+    assert planned["cfg"].ppo.hidden == [64, 64] and out.splitlines()[0] == f"out: {run}"  # the folder first
+    assert run.is_dir() and not (run / "config.yaml").exists()
+
+    chain, recipe = tmp_path / "chain", tmp_path / "tiny_rig_chain.yaml"  # a chain's folder is told before the rig
+    recipe.write_text("name: tiny_rig_chain\nchain: [stage1_sim, rig/rig_stage4_fixed_distance]\nstage_overrides:\n"
+                      "  stage1_sim: [env.num_worlds=4, ppo.rollout_steps=5, ppo.minibatch_size=20]\n")
+    with pytest.raises(_Reached):
+        cli_main(["train", str(recipe), "--rig", "virtual", "--run-dir", str(chain)])
+    assert capsys.readouterr().out.splitlines()[0] == f"out: {chain}" and chain.is_dir()
+
+
+def test_a_compensation_file_is_checked_before_the_rig(tmp_path, monkeypatch, capsys):
+    """--compensate: a file that is not a sysid result, or a fit that rests on too little (transitions, residual),
+    is one line naming the number that decides it, exit 2, before the rig is opened or a folder made."""
+    import microbot.commands.eval as eval_command
+
+    def no_rig(*a, **k):
+        raise _Reached
+
+    monkeypatch.setattr(eval_command, "open_rig_session", no_rig)
+    monkeypatch.setattr("microbot.apps.rig_session.VirtualRigProcess", no_rig)
+    fit = {"alpha": 1e-9, "beta": -1e-6, "field_gain": [1.0] * 8, "samples": 1000, "residual_rel": 0.33,
+           "extra": {"latency_steps": 1.1}}
+    cases = {"not json {": "not JSON", json.dumps({"moment": 1.0}): "no alpha, beta, field_gain, samples",
+             json.dumps({**fit, "samples": 37, "residual_rel": 0.35}): "rests on 37 transitions, fewer than the 200",
+             json.dumps({**fit, "residual_rel": 0.8}): "residual is 80% of the RMS speed, above the 50%",
+             json.dumps({**fit, "extra": {"latency_steps": float("nan")}}): "not physical"}
+    for k, (text, says) in enumerate(cases.items()):
+        path, out = tmp_path / f"fit{k}.json", tmp_path / f"out{k}"
+        path.write_text(text)
+        code = cli_main(["eval", "zoo:chain_fast-s0", "--rig", "virtual", "--compensate", str(path), "--out",
+                         str(out)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and says in err[0] and not out.exists(), (says, err)
+    path = tmp_path / "good.json"
+    path.write_text(json.dumps(fit))
+    with pytest.raises(_Reached):  # a fit that rests on enough: the rig is next
+        cli_main(["eval", "zoo:chain_fast-s0", "--rig", "virtual", "--compensate", str(path), "--out",
+                  str(tmp_path / "ok")])
+
+
+def _start(cmd: list[str]) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    if cmd[0] == "microbot":  # a printed command, run as printed
+        cmd = [sys.executable, "-m", *cmd]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)  # its own process group: the one the test signals
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _stop_group_at(p: subprocess.Popen, ready, what: str, sig: int = signal.SIGTERM) -> tuple[str, str, list[int]]:
+    """Read the trainer's stdout until ``ready(line)``, then send ``sig`` to its whole process group; returns its
+    stdout, stderr and the helper processes it had then."""
+    lines = []
+    deadline = time.monotonic() + 300
+    while True:
+        line = p.stdout.readline()
+        assert line or p.poll() is None, f"{what}: ended first\n{''.join(lines)}{p.stderr.read()[-3000:]}"
+        lines.append(line)
+        if ready(line):
+            break
+        assert time.monotonic() < deadline, what
+    helpers = _children(p.pid)
+    os.killpg(p.pid, sig)
+    out, err = p.communicate(timeout=120)
+    return "".join(lines) + out, err, helpers
+
+
+def _check_stop(p, out: str, err: str, helpers: list[int], run: Path, what: str,
+                sig: int = signal.SIGTERM) -> list[str]:
+    """One line naming the signal, exit 128 + its number (143, 130), helpers gone, every MCAP whole; returns the
+    command it prints."""
+    assert p.returncode == 128 + sig, f"{what}: {err[-3000:]}"
+    assert "Traceback" not in err and "WriterDied" not in err, f"{what}: {err[-3000:]}"
+    assert out.splitlines()[0] == f"out: {run}", what
+    lines = [x for x in err.splitlines() if x.startswith("microbot train:")]
+    assert len(lines) == 1 and signal.Signals(sig).name in lines[0] and "0 A" in lines[0], f"{what}: {err[-3000:]}"
+    assert "not connected" not in lines[0] and "rig stopped (" not in lines[0], lines[0]  # a signal, not a fault
+    deadline = time.monotonic() + 15
+    while any(Path(f"/proc/{h}").exists() and "zombie" not in _status(h) for h in helpers):
+        assert time.monotonic() < deadline, f"{what}: helper processes {helpers} outlived the trainer"
+        time.sleep(0.2)
+    for q in sorted((run / "rollouts").glob("*.mcap")):
+        assert summarize([q]).complete, f"{what}: {q.name} has no index"
+    command = lines[0].rsplit(" with ", 1)[1]
+    assert "--rig virtual" in command, command
+    return shlex.split(command)
+
+
+def _status(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/status").read_text().lower()
+    except OSError:
+        return "zombie"
+
+
+@pytest.mark.slow
+def test_a_group_sigterm_in_every_phase_stops_cleanly_and_goes_on_as_printed(tmp_path):
+    run = tmp_path / "r"
+    # from a new user's policy: quickstart's 64 x 64 networks, not the rig recipe's (its shape is taken)
+    first = ["microbot", "train", RECIPE, *TINY, "init_from=zoo:quickstart-s1", "ppo.critic_warmup_frames=1000",
+             "--rig", "virtual", "--run-dir", str(run), "--quiet"]
+    # 1. the evaluation of the starting policy, in its first homing
+    p = _start(first)
+    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the starting policy"), "homing")
+    assert len(helpers) >= 1  # the virtual rig
+    again = _check_stop(p, out, err, helpers, run, "before-evaluation")
+    assert "--run-dir" in again and not (run / "checkpoints").exists()
+    assert summarize([run / "rollouts" / "rig_before.mcap"]).complete
+
+    # 2. the critic's warm-up (in the simulation), started again as printed
+    p = _start(again)
+    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("critic warm-up: fitting"), "warm-up")
+    resume = _check_stop(p, out, err, helpers, run, "warm-up")
+    assert resume[:4] == ["microbot", "train", "--resume", str(run)] and "warm-up" in err
+    warm = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
+    assert warm["frames"] == 0 and warm["critic_warmup"]["stopped"] and warm["critic_warmup"]["frames"] < 1000
+
+    # 3. training (its warm-up finished first), resumed as printed; Ctrl-C in its terminal (SIGINT to the group)
+    p = _start(resume)
+    out, err, helpers = _stop_group_at(p, lambda x: "critic warm-up: 1000/1000" in x, "training", signal.SIGINT)
+    _check_stop(p, out, err, helpers, run, "training", signal.SIGINT)
+    state = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
+    assert state["critic_warmup"] == {"frames": 1000, "value_mse": state["critic_warmup"]["value_mse"]}
+    assert not (run / "checkpoints" / "final.pt").exists()
+
+    # 4. the evaluation after training
+    p = _start(resume)
+    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
+    assert _check_stop(p, out, err, helpers, run, "after-evaluation") == resume
+    assert (run / "checkpoints" / "final.pt").is_file() and not (run / "rig_eval.json").exists()
+    frames = json.loads((run / "summary.json").read_text())["frames"]
+
+    # 5. --resume of a trained run whose evaluation was stopped: the evaluation alone
+    p = _start(resume)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err[-3000:]
+    assert "is trained" in out and "rig eval: before" in out, out
+    r = json.loads((run / "rig_eval.json").read_text())
+    assert r["before"]["n"] == 2 and r["after"]["n"] == 2 and r["before"]["policy"] == "zoo:quickstart-s1"
+    assert list(checkpoint_config(load_checkpoint(run / "checkpoints" / "final.pt")).ppo.hidden) == [64, 64]
+    assert (run / "distance_over_training.png").is_file()
+    assert json.loads((run / "summary.json").read_text())["frames"] == frames == 40
