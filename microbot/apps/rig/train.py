@@ -11,7 +11,8 @@ from pathlib import Path
 from microbot.apps.rig.evaluate import evaluate_on_rig, same_in_sim
 from microbot.apps.rig_session import RigSession, RigSpec, guarded, open_rig_session
 from microbot.apps.training.chain import plan_chain, train_chain
-from microbot.apps.training.train import _check_rig, adopt_start_shape, plan_start, train
+from microbot.apps.training.start import adopt_start_shape, check_rig, plan_start
+from microbot.apps.training.train import train
 from microbot.curriculum.delay import DelayCompensation, LoopModel
 from microbot.errors import UserError
 from microbot.files.jsonio import read_json, write_json
@@ -51,7 +52,7 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
         cfg = adopt_start_shape(cfg, explicit_keys(origin.get("overrides") or []))
         evaluate_only = evaluate and resume and _trained_not_evaluated(run)
         if evaluate_only:
-            _check_rig(cfg, rig=True)
+            check_rig(cfg, rig=True)
         else:
             planned = plan_start(cfg, run, resume, kwargs.get("overwrite", False))
         run = prepare_run_dir(run, cfg.name, resume=resume, overwrite=kwargs.pop("overwrite", False))

@@ -25,7 +25,6 @@ import math
 import signal
 import threading
 import time
-import warnings
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import replace
@@ -39,6 +38,7 @@ from tqdm import tqdm
 from microbot import config
 from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS, RigStopped
 from microbot.apps.training.records import close_all, mcap_logger, record_batch, tensorboard, write_summary
+from microbot.apps.training.start import check_rig, check_start
 from microbot.control.ppo import (
     annealed_lr,
     fit_critic,
@@ -51,16 +51,13 @@ from microbot.control.ppo import (
     make_update,
     set_lr,
 )
-from microbot.errors import ConfigError, RunDirError, UserError, WriteError
+from microbot.errors import ConfigError, UserError, WriteError
 from microbot.files import atomic
-from microbot.files.folders import check_run_dir
 from microbot.logging import LoggingError
 from microbot.recipes import TrainConfig
-from microbot.recipes.train import check_rig_stage
 from microbot.runs import (
     checkpoint_config,
     distributed,
-    load_checkpoint,
     load_widened,
     prepare_run_dir,
     provenance,
@@ -99,7 +96,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
         raise ConfigError("--live serves what the MCAP log writes: it needs log.mcap=true")
     if (learner is None) != (cfg.algo == "ppo"):
         raise ConfigError(f"algo: {cfg.algo} trains through microbot.apps.training.learners.train")
-    _check_rig(cfg, rig)
+    check_rig(cfg, rig)
     device = distributed.rank_device(resolve_device(cfg.env.device))
     _check_ranks(cfg)
     memory.check_training(cfg, device)  # before anything is allocated or written
@@ -136,120 +133,13 @@ def _check_ranks(cfg: TrainConfig) -> None:
 def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, device: torch.device, on_run_dir=None,
            planned: dict | None = None):
     """The checks, then the run folder (rank 0 only): ``(start, run)``."""
-    start = planned if planned is not None else _check_start(cfg, run, resume, device)  # before anything is written
+    start = planned if planned is not None else check_start(cfg, run, resume, device)  # before anything is written
     run = prepare_run_dir(run, cfg.name, resume=resume, overwrite=overwrite)
     if on_run_dir is not None:
         on_run_dir(run)
     if resume:
         space.remove_temporaries(run)  # a killed process's half-written files
     return start, run
-
-
-def _check_rig(cfg: TrainConfig, rig) -> None:
-    """A rig recipe trains on a rig (and only there), in one process, one world."""
-    if cfg.rig.enabled and rig is None:
-        raise ConfigError(f"recipe {cfg.name!r} trains on the rig (rig.enabled): pass --rig virtual, or --rig PORT "
-                          "--cameras TOP SIDE for a real one")
-    if rig is not None and not cfg.rig.enabled:
-        raise ConfigError(f"recipe {cfg.name!r} trains in the simulation: --rig needs a rig recipe (recipes/rig/, "
-                          "rig.enabled=true)")
-    if rig is not None and distributed.world_size() > 1:
-        raise ConfigError("training on the rig runs in one process: not under torchrun")
-    if rig is not None and cfg.algo != "ppo":
-        raise ConfigError(f"algo: {cfg.algo} does not train on the rig yet (its loop has no pause between batches, "
-                          "no homing count): use algo=ppo")
-    if cfg.rig.enabled:
-        try:
-            check_rig_stage(cfg)
-        except ValueError as e:
-            raise ConfigError(str(e)) from None
-
-
-def plan_start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool) -> dict:
-    """``train``'s checks of a rig run, for a caller that must finish them before it touches the rig
-    (``microbot.apps.rig.train``): the recipe on a rig, the memory, the run folder and the checkpoint to start or
-    resume from, checked against ``cfg``. Returns what ``train(planned=...)`` takes; nothing is written."""
-    _check_rig(cfg, rig=True)
-    device = resolve_device(cfg.env.device)
-    memory.check_training(cfg, device)
-    check_run_dir(run, resume=resume, overwrite=overwrite)
-    return _check_start(cfg, run, resume, device)
-
-
-# the networks' shape, which a starting policy brings with it: ppo.hidden and the observation (env.obs)
-SHAPE_KEYS = ("ppo.hidden", "env.obs")
-
-
-def adopt_start_shape(cfg: TrainConfig, explicit: set[str] | frozenset[str] = frozenset()) -> TrainConfig:
-    """``cfg`` with the starting policy's network shape (``init_from``'s ``ppo.hidden`` and ``env.obs``) where the
-    command line set none (``explicit``: the dotted keys it set, e.g. ``{"ppo.hidden"}``): a recipe's own value is
-    a default, the policy's shape is a fact. A shape set on the command line that differs from the policy's is a
-    UserError naming both and the fix. Reads the checkpoint only (no rig, no simulator)."""
-    if not cfg.init_from:
-        return cfg
-    src = checkpoint_config(load_checkpoint(cfg.init_from), cfg.init_from)
-
-    def given(key: str) -> bool:
-        return any(k == key or k.startswith(key + ".") for k in explicit)
-
-    ppo, env = cfg.ppo, cfg.env
-    if list(src.ppo.hidden) != list(cfg.ppo.hidden):
-        if given("ppo.hidden"):
-            raise UserError(f"init_from={cfg.init_from} has hidden layers {list(src.ppo.hidden)}, but ppo.hidden="
-                            f"{list(cfg.ppo.hidden)} was given: drop ppo.hidden (the policy's shape is taken) or "
-                            "start from a policy of that shape")
-        ppo = replace(cfg.ppo, hidden=list(src.ppo.hidden))
-    if src.env.obs != cfg.env.obs and not given("env.obs"):
-        env = replace(cfg.env, obs=src.env.obs)
-    return cfg if (ppo is cfg.ppo and env is cfg.env) else replace(cfg, ppo=ppo, env=env)
-
-
-def _check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.device) -> dict:
-    """The checkpoint to resume (``{"resume": ck}``) or to start from (``{"init": ck}``), checked against ``cfg``."""
-    if resume:
-        if run is None:
-            raise UserError("--resume needs the run folder to continue")
-        ck = load_checkpoint(Path(run) / "checkpoints" / "latest.pt", map_location=device)
-        own = checkpoint_config(ck, str(run))
-        was, now = own.env.obs.layout(), cfg.env.obs.layout()
-        if was != now:
-            raise UserError(f"--resume {run}: the run's policy observation is {was}, this recipe's is {now} "
-                            "(check env.obs.terms)")
-        _refuse_finished(run, int(ck["state"]["frames"]), cfg.ppo.total_frames)
-        _warn_changes(own, cfg, run)
-        return {"resume": ck}
-    if cfg.init_from:
-        ck = load_checkpoint(cfg.init_from, map_location=device)
-        own = checkpoint_config(ck, cfg.init_from)
-        src = own.env.obs.layout()
-        try:  # a mismatch is an error now, not after the run folder exists (or the rig's time is spent)
-            load_widened(make_actor(cfg.ppo, "cpu", cfg.env.obs.width), {k: v.cpu() for k, v in ck["actor"].items()},
-                         src, cfg.env.obs.layout())
-        except (RuntimeError, ValueError):
-            raise UserError(f"init_from={cfg.init_from}: its actor (hidden {list(own.ppo.hidden)}, observation "
-                            f"{own.env.obs.terms}) does not fit this recipe's (ppo.hidden={list(cfg.ppo.hidden)}, "
-                            f"env.obs.terms={cfg.env.obs.terms}): set ppo.hidden and env.obs.terms to the "
-                            "policy's") from None
-        return {"init": ck}
-    return {}
-
-
-def _warn_changes(own: TrainConfig, cfg: TrainConfig, run: Path) -> None:
-    """A resume that trains on with other settings than the run's own says which (``microbot train --resume RUN``
-    with no recipe keeps them all)."""
-    changed = config.changes(own, cfg)
-    if changed:
-        warnings.warn(f"--resume {run}: this recipe changes {', '.join(changed)} from the run's own config; "
-                      f"microbot train --resume {run} (no recipe) keeps the run's settings", stacklevel=3)
-
-
-def _refuse_finished(run: Path, frames: int, total_frames: int) -> None:
-    """A finished run (its ``final.pt`` written, ``total_frames`` reached) has nothing to resume: a RunDirError,
-    before anything is written."""
-    if frames >= total_frames and (Path(run) / "checkpoints" / "final.pt").is_file():
-        raise RunDirError(f"--resume {run}: the run is finished ({frames} of ppo.total_frames={total_frames} "
-                          "frames) and is left as it is; raise ppo.total_frames to train it further, or evaluate "
-                          f"it with microbot eval {run}")
 
 
 @contextmanager
