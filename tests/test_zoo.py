@@ -223,3 +223,15 @@ def test_reproduce_reads_the_zoo_and_names_each_entry(tmp_path, capsys):
     redone = json.loads((out / "items" / "curriculum_ours.json").read_text())
     assert redone["rows"][0]["ours"] == "not run"
     assert redone["policies"] == [], "a row names only the entries its figures came from"
+
+
+def test_a_run_records_the_commit_it_is_told_over_the_checkouts(monkeypatch):
+    """A GPU machine's copy of the tree may carry another commit's .git: $MICROBOT_COMMIT, where set, is the commit
+    a card records; unset, the checkout's own HEAD (this test runs in one)."""
+    from microbot.runs import provenance
+
+    monkeypatch.delenv(provenance.COMMIT_ENV, raising=False)
+    head = provenance.commit()
+    assert head["sha"] and len(head["sha"]) == 40 and isinstance(head["dirty"], bool)
+    monkeypatch.setenv(provenance.COMMIT_ENV, "c8ccc50")
+    assert provenance.commit() == {"sha": "c8ccc50", "dirty": None}

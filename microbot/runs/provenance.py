@@ -1,8 +1,9 @@
 """Where a run came from: the recipe and overrides, the command line, the machine and GPU, package versions and the
 commit — recorded in ``summary.json`` by training and copied into a policy's zoo card.
 
-The commit is ``git rev-parse HEAD`` of the source checkout microbot runs from (with ``dirty`` when tracked files
-differ from it), else ``$MICROBOT_COMMIT`` (a GPU machine gets a copy of the tree without ``.git``), else None.
+The commit is ``$MICROBOT_COMMIT`` where it is set (a GPU machine gets a copy of the tree, whose ``.git``, if any, may
+be another commit's: session 13's copies carried one at 1f65c6a), else ``git rev-parse HEAD`` of the source checkout
+microbot runs from (with ``dirty`` when tracked files differ from it), else None.
 """
 from __future__ import annotations
 
@@ -50,7 +51,9 @@ def machine(device: torch.device | str | None = None) -> dict:
 
 
 def commit() -> dict:
-    """``{"sha": ..., "dirty": ...}`` of the checkout microbot runs from, or of ``$MICROBOT_COMMIT``."""
+    """``{"sha": ..., "dirty": ...}``: ``$MICROBOT_COMMIT`` (dirty unknown) where set, else the checkout's."""
+    if sha := os.environ.get(COMMIT_ENV):
+        return {"sha": sha, "dirty": None}
     root = Path(__file__).resolve().parents[2]
     if (root / ".git").exists():
         try:
@@ -61,8 +64,7 @@ def commit() -> dict:
             return {"sha": sha, "dirty": bool(dirty)}
         except (OSError, subprocess.SubprocessError):
             pass
-    sha = os.environ.get(COMMIT_ENV)
-    return {"sha": sha or None, "dirty": None}
+    return {"sha": None, "dirty": None}
 
 
 def collect(recipe: str, overrides: list[str] | None, device: torch.device | str | None = None) -> dict:
