@@ -24,6 +24,10 @@ field_model                   paper      the field model of the plant (``paper_c
                                          file make a different EAS altogether)
 ============================  =========  ==========================================================================
 
+``MATRIX`` names four plants a policy is compared on (``microbot reproduce --only rig_plants``): the realistic
+mismatch, ``slow`` (its delays 1.5x, a weaker MR in more viscous oil), ``laggy`` (delays of 2.2 control periods in
+all) and ``strong`` (a stronger MR, short delays, coil gains +-10 %); ``loop_delay_periods`` gives each its delay.
+
 ``IDEAL`` is the training sim itself (every scale 1, no lags, the renderer's defaults): the virtual rig as it was
 before plants, where only the tracker and the loop's timing differ from SimEAS. Random draws (gains, coil
 offsets) come from ``seed``, so a plant is one fixed rig.
@@ -97,11 +101,25 @@ PLANT_FLAGS = ("moment_scale", "drag_scale", "coil_gain_std", "coil_tau_s", "com
 REALISTIC = PlantConfig()
 IDEAL = PlantConfig(moment_scale=1.0, drag_scale=1.0, coil_gain_std=0.0, coil_tau_s=0.0, command_delay_s=0.0,
                     camera_delay_s=0.0, coil_shift_m=0.0, coil_tilt_deg=0.0, noise_std=3.0, blur_sigma_px=1.2)
-NAMED = {"realistic": REALISTIC, "ideal": IDEAL}
+# the plant matrix (issue 40): rigs a policy was not tuned on, each one lab's plausible EAS. Loop delay in control
+# periods (50 ms) = (command delay + camera delay + coil lag) / 50 ms: realistic 0.9, slow 1.35, laggy 2.2, strong 0.46
+SLOW = replace(REALISTIC, moment_scale=0.7, drag_scale=1.6, coil_tau_s=0.0225, command_delay_s=0.015,
+               camera_delay_s=0.030)  # the loop's delays 1.5x longer, a weaker MR in a more viscous oil
+LAGGY = replace(REALISTIC, coil_tau_s=0.030, command_delay_s=0.020, camera_delay_s=0.060)  # a slow camera link
+STRONG = replace(REALISTIC, moment_scale=1.05, drag_scale=1.0, coil_gain_std=0.10, coil_tau_s=0.008,
+                 command_delay_s=0.005, camera_delay_s=0.010, seed=1)  # a strong MR, short delays, gains +-10 %
+MATRIX = {"realistic": REALISTIC, "slow": SLOW, "laggy": LAGGY, "strong": STRONG}
+NAMED = {**MATRIX, "ideal": IDEAL}
+
+
+def loop_delay_periods(plant: PlantConfig, period_s: float = 0.05) -> float:
+    """The plant's loop delay in control periods: its command dead time, camera delay and coil lag over ``period_s``
+    (s), summed (a first-order lag of time constant tau delays a step's response by about tau)."""
+    return (plant.command_delay_s + plant.camera_delay_s + plant.coil_tau_s) / period_s
 
 
 def load_plant(spec: str | Path | None = None, **overrides) -> PlantConfig:
-    """A plant by name (``realistic``, the default; ``ideal``) or from a YAML file of PlantConfig keys (the others
+    """A plant by name (``realistic``, the default; ``slow``, ``laggy``, ``strong``: ``MATRIX``; ``ideal``) or from a YAML file of PlantConfig keys (the others
     keep the realistic values), then ``overrides`` (keyword: value; None values are ignored)."""
     base = REALISTIC
     if spec is not None and str(spec) in NAMED:

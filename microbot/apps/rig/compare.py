@@ -152,6 +152,24 @@ def table(rows: list[dict]) -> str:
     ])
 
 
+def plant_row(policy: str, plant: str, n: int = 30, log=print) -> dict:
+    """``policy`` on the virtual rig with the named ``plant`` (``virtual_rig.plant.MATRIX``), ``n`` episodes: the true
+    and tracked final errors (µm), the same starts and targets in the sim, the plant's loop delay (control periods)."""
+    from microbot.virtual_rig.plant import NAMED, loop_delay_periods
+
+    if plant not in NAMED:
+        raise ValueError(f"plant {plant!r}: not a named plant (named: {', '.join(NAMED)})")
+    source = load_policy(policy, "cpu")
+    spec = RigSpec("virtual", virtual_args=["--clock", "virtual", "--plant", plant])
+    with open_rig_session(spec, field_model=source.field_model) as session:
+        r = evaluate_on_rig(source, session.env, n=n)
+    sim = same_in_sim(source, r.pop("starts"), r.pop("targets"))
+    row = {"policy": policy, "plant": plant, "delay_periods": round(loop_delay_periods(NAMED[plant]), 3), "n": n,
+           "true_um": r["final_true_um"], "tracked_um": r["final_tracked_um"], "sim_um": sim}
+    log(f"{policy} on {plant}: rig {row['true_um']['mean']:.0f} µm (true) vs sim {sim['mean']:.0f} µm")
+    return row
+
+
 def gap_rows(policy: str, n: int = 20, log=print) -> list[dict]:
     """``policy`` on a virtual rig per ``GAP_PLANTS`` entry (``n`` episodes each, the same seed): the true and tracked
     final errors, the same targets in the sim, the tracker's own error and the frames' age."""

@@ -25,8 +25,9 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     """The virtual rig's plant: a name or YAML file, then single values (default: the realistic mismatch)."""
     g = parser.add_argument_group("virtual rig plant (how it differs from the training sim; default: the realistic "
                                   "mismatch, microbot.virtual_rig.plant)")
-    g.add_argument("--plant", metavar="NAME|FILE", help="realistic (default), ideal (the training sim itself), or a "
-                                                        "YAML file of plant keys")
+    g.add_argument("--plant", metavar="NAME|FILE", help="realistic (default), slow, laggy, strong (the plant "
+                                                        "matrix), ideal (the training sim itself), or a YAML file of "
+                                                        "plant keys")
     g.add_argument("--field-model", default=None, help="the plant's field model (name or YAML; default: paper)")
     for flag, (kind, text) in PLANT_FLAGS.items():
         g.add_argument(flag, type=kind, help=text)
