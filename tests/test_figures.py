@@ -190,3 +190,25 @@ def test_navigate_writes_its_figure_among_moving_obstacles(tmp_path, capsys):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert cli(["navigate", str(p), "--out", str(tmp_path)]) == 2  # the figure counts among what --out holds
     assert "short.png" in capsys.readouterr().err
+
+
+def test_the_error_cdf_draws_every_seed_and_the_marks_inside_its_log_axis(drawn):
+    rng = np.random.default_rng(1)
+    groups = {"old": [list(rng.lognormal(3.4, 0.6, 200)) for _ in range(3)],
+              "new": [list(rng.lognormal(2.9, 0.5, 200)) for _ in range(3)]}
+    plots.error_cdf(Path("c.png"), groups, "final error", marks={"paper 29.8 µm": 29.8, "1 mm": 1000.0})
+    (fig, kwargs), = drawn
+    ax = fig.axes[0]
+    _legend_off_the_data(fig, ax)
+    assert ax.get_xscale() == "log"
+    lines = ax.get_lines()
+    steps = [ln for ln in lines if len(ln.get_xdata()) == 200]
+    assert len(steps) == 6  # one per seed
+    for ln in steps:  # a CDF: rises to 1 over the sorted errors
+        y = np.asarray(ln.get_ydata())
+        assert np.all(np.diff(y) >= 0) and y[-1] == 1.0 and np.all(np.diff(ln.get_xdata()) >= 0)
+    lo, hi = ax.get_xlim()
+    for um in (29.8, 1000.0):  # every mark on the axis, not past its end
+        assert lo < um < hi
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[:2] == ["old (3 seeds)", "new (3 seeds)"] and "1 mm" in labels

@@ -388,3 +388,31 @@ def bars(path: Path, labels: list[str], values: list[float], xlabel: str, title:
     ax.set_xlabel(xlabel), ax.set_title(title, fontsize=9), ax.grid(axis="x", alpha=0.3)
     fig.tight_layout(), _save(fig, path, dpi=120)
     plt.close(fig)
+
+
+def error_cdf(path: Path, groups: dict[str, list[list[float]]], title: str,
+              marks: dict[str, float] | None = None) -> None:
+    """The final-error distribution per group (a recipe): ``groups`` maps a label to one list of final errors (µm)
+    per seed; each seed's empirical CDF drawn thin, in the group's colour, on a log error axis. ``marks``: vertical
+    reference lines (label: µm), e.g. a paper's mean."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    every = [v for seeds in groups.values() for errors in seeds for v in errors if v > 0]
+    every += [v for v in (marks or {}).values() if v > 0]
+    for (label, seeds), colour in zip(groups.items(), colours):
+        for k, errors in enumerate(seeds):
+            x = np.sort(np.asarray(errors, float))
+            ax.step(x, np.arange(1, len(x) + 1) / len(x), where="post", color=colour, lw=1.2, alpha=0.85,
+                    label=f"{label} ({len(seeds)} seed{'s' if len(seeds) > 1 else ''})" if k == 0 else None)
+    for (label, um), style in zip((marks or {}).items(), ("--", ":", "-.")):
+        ax.axvline(um, color="0.3", ls=style, lw=1, label=label)
+    ax.set_xscale("log")
+    if every:
+        ax.set_xlim(min(every) / 1.5, max(every) * 1.5)
+    ax.set_ylim(0, 1.0)
+    ax.set_xlabel("final error (µm, log)"), ax.set_ylabel("fraction of targets at or below")
+    ax.set_title(title, fontsize=9), ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
+    fig.tight_layout(), _save(fig, path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
