@@ -119,8 +119,9 @@ def loop_delay_periods(plant: PlantConfig, period_s: float = 0.05) -> float:
 
 
 def load_plant(spec: str | Path | None = None, **overrides) -> PlantConfig:
-    """A plant by name (``realistic``, the default; ``slow``, ``laggy``, ``strong``: ``MATRIX``; ``ideal``) or from a YAML file of PlantConfig keys (the others
-    keep the realistic values), then ``overrides`` (keyword: value; None values are ignored)."""
+    """A plant by name (``realistic``, the default; ``slow``, ``laggy``, ``strong``: ``MATRIX``; ``ideal``) or from
+    a YAML file of PlantConfig keys (the others keep the realistic values), then ``overrides`` (keyword: value;
+    None values are ignored)."""
     base = REALISTIC
     if spec is not None and str(spec) in NAMED:
         base = NAMED[str(spec)]
