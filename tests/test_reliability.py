@@ -101,7 +101,8 @@ def test_bad_checkpoints_are_one_line(tmp_path, run_dir, capsys, content, needle
     (["train", "quickstart", "env.i_max=1e9"], "env.i_max must be in (0, 8] A"),
     (["train", "quickstart", "ppo.lr"], "not key=value"),
     (["train", "no_such_recipe"], "not found"),
-    (["train", "chain_fast", "stage.max_steps=0"], "stage 'stage1_sim'"),
+    (["train", "chain_fast", "stage.max_steps=0"], "command line: stage.max_steps must be >= 1, got 0"),  # preflight
+    (["train", "chain_fast", "stage.target_distance=0.05"], "stage 'stage4_fixed_distance'"),  # names its stage
     (["eval", "NOWHERE"], "checkpoint not found"),
 ])
 def test_user_errors_are_one_line_and_write_nothing(capsys, logs, args, needle):
