@@ -54,13 +54,13 @@ FLOW_TERMS = {"flow": "[mr_pos,target_pos,target_error]", "flow_velocity": "[mr_
 # the zoo entries a kind reads (``<name>-s<seed>``), best first
 ZOO_ENTRIES = {"ours": ("chain_fast", "quickstart"), "paper": ("chain",), "ablation": ("ablation",),
                "other_mr": ("other_mr",), "flow": ("flow",), "flow_velocity": ("flow_velocity",),
-               "cpu_chain": ("chain_cpu",), "cpu_ablation": ("ablation_cpu",)}
+               "cpu_chain": ("chain_cpu",), "cpu_ablation": ("ablation_cpu",), "robust": ("robust",)}
 # what fills a kind's entries: the part of benchmarks/gpu_session.sh and its device time on one H100/H200
 # (BENCHMARKS.md, sessions 9 and 11: 178-215 s of training for the 309 M-frame recipes, 21-45 s for flow, plus
 # start-up and the zoo's evaluation)
 GPU_PARTS = {"ours": ("ours", "~5 min"), "paper": ("paper", "~5-6 min"), "ablation": ("ablation", "~5 min"),
              "other_mr": ("other_mr", "~6 min"), "flow": ("flow", "~2 min"),
-             "flow_velocity": ("flow_velocity", "~2 min")}
+             "flow_velocity": ("flow_velocity", "~2 min"), "robust": ("robust", "~6 min")}
 # what fills the CPU-scale kinds' entries: the recipe and its time on 2 CPU cores (one run a core; BENCHMARKS.md)
 CPU_FILLS = {"cpu_chain": ("chain_cpu", "~30 min"), "cpu_ablation": ("ablation_cpu", "~35 min")}
 
@@ -190,6 +190,8 @@ class Context:
             return "stage4_fixed_distance", ABLATION
         if kind == "other_mr":
             return "chain_fast", OTHER_MR
+        if kind == "robust":
+            return "robust", []
         if kind in CPU_FILLS:
             return CPU_FILLS[kind][0], []
         if kind in FLOW_TERMS:

@@ -18,6 +18,7 @@ from microbot.apps.navigation.follow import run_trajectory
 from microbot.apps.navigation.static import navigate_recipe
 from microbot.apps.reproduce.base import ZOO_ENTRIES, Context, Row, fill_hint, mean_std, seeds, stage_folders
 from microbot.apps.reproduce.plan import RUNS
+from microbot.apps.reproduce.plants import rig_plants
 from microbot.apps.reproduce.rig import image_map_navigation, tune_stable_pid
 from microbot.apps.rig.compare import compare_seed, gap_rows
 from microbot.curriculum import StageConfig
@@ -392,5 +393,5 @@ ITEMS = {
     "curriculum_ours": curriculum_ours, "curriculum_paper": curriculum_paper, "ablation": ablation,
     "curriculum_cpu": curriculum_cpu, "ablation_cpu": ablation_cpu,
     "rl_vs_pid": rl_vs_pid, "trajectories": trajectories, "navigation": navigation, "flow": flow,
-    "other_mr": other_mr, "sim2real": sim2real, "rig_training": rig_training,
+    "other_mr": other_mr, "sim2real": sim2real, "rig_training": rig_training, "rig_plants": rig_plants,
 }

@@ -33,6 +33,7 @@ class Scale:
     flow_n: int
     trains: str  # where its missing runs are trained: "cpu" (tiny, anywhere), "gpu" (only on a GPU) or "never"
     rig_overrides: tuple[str, ...] = ()  # the rig training's (and its sim retrain's) recipe overrides
+    plant_targets: int = 30  # episodes per policy and plant of the virtual rig's plant matrix (rig_plants)
 
 
 SCALES = {
@@ -41,7 +42,7 @@ SCALES = {
                                                       "ppo.minibatch_size=10", "ppo.epochs=1", "ppo.total_frames=20",
                                                       "ppo.critic_warmup_frames=20", "rig.warmup_worlds=2",
                                                       "env.num_worlds=2", "eval.n=6", "eval.steps=5",
-                                                      "log.tensorboard=false")),
+                                                      "log.tensorboard=false"), plant_targets=2),
     "full": Scale("full", (0, 1, 2), False, 100, None, 1000, 100, 10, 60, 100, (), ("reach_radius_um=100.0",), (),
                   20, 20, 30, "gpu"),
     # full evaluation sizes with one seed and at most 20 steps a waypoint, for policies trained elsewhere (--runs):
@@ -61,7 +62,8 @@ KINDS = {"ours": "recipes/chain_fast.yaml", "paper": "the paper-faithful recipes
          "ablation": "step 4 alone, chain_fast's settings and frames", "other_mr": "chain_fast with a 1.2 mm MR",
          "flow": "flow_1mm_s from ours", "flow_velocity": "flow_1mm_s from ours, with the velocity input",
          "cpu_chain": "recipes/chain_cpu.yaml, the curriculum at CPU scale",
-         "cpu_ablation": "recipes/ablation_cpu.yaml, chain_cpu's step 4 alone at equal frames"}
+         "cpu_ablation": "recipes/ablation_cpu.yaml, chain_cpu's step 4 alone at equal frames",
+         "robust": "recipes/robust.yaml, chain_precise with the loop's delays and the MR's spread randomised"}
 # the runs each item trains or reuses: (kind, how many of the scale's seeds; None: all of them), in the report's order
 RUNS: dict[str, tuple[tuple[str, int | None], ...]] = {
     "curriculum_ours": (("ours", None),), "curriculum_paper": (("paper", None),),
@@ -69,7 +71,7 @@ RUNS: dict[str, tuple[tuple[str, int | None], ...]] = {
     "ablation_cpu": (("cpu_ablation", None), ("cpu_chain", None)), "rl_vs_pid": (("ours", None),),
     "trajectories": (("ours", None),), "navigation": (("ours", 1),),
     "flow": (("flow", None), ("flow_velocity", None)), "other_mr": (("other_mr", None),),
-    "sim2real": (("ours", 1),), "rig_training": (("ours", None),),
+    "sim2real": (("ours", 1),), "rig_training": (("ours", None),), "rig_plants": (("ours", None), ("robust", None)),
 }
 
 
