@@ -29,6 +29,7 @@ from microbot.files.jsonio import read_json, write_json
 from microbot.magnetics import load_field_model
 from microbot.recipes import load_recipe
 from microbot.runs import load_policy
+from microbot.virtual_rig.plant import NAMED, loop_delay_periods
 
 VIRTUAL = RigSpec("virtual", virtual_args=["--clock", "virtual"])  # the realistic mismatch, lock-step
 # plants that differ from the training sim in one respect each (microbot rig virtual flags), then all together
@@ -155,8 +156,6 @@ def table(rows: list[dict]) -> str:
 def plant_row(policy: str, plant: str, n: int = 30, log=print) -> dict:
     """``policy`` on the virtual rig with the named ``plant`` (``virtual_rig.plant.MATRIX``), ``n`` episodes: the true
     and tracked final errors (µm), the same starts and targets in the sim, the plant's loop delay (control periods)."""
-    from microbot.virtual_rig.plant import NAMED, loop_delay_periods
-
     if plant not in NAMED:
         raise ValueError(f"plant {plant!r}: not a named plant (named: {', '.join(NAMED)})")
     source = load_policy(policy, "cpu")
