@@ -1,8 +1,8 @@
 """One Foxglove channel per topic, of the type its messages have: the same for the MCAP file and the live view.
 
 ``/scene/*`` carry ``foxglove.SceneUpdate``, ``/tf`` and ``/tf_static`` ``foxglove.FrameTransforms``, ``/log``
-``foxglove.Log``, ``/env<w>/camera/<name>`` ``foxglove.CompressedImage``; ``/episodes`` and ``/env<w>/plot`` are
-JSON with microbot's named JSON Schemas (``schemas``).
+``foxglove.Log``, ``/env<w>/camera/<name>`` ``foxglove.CompressedImage``; ``/episodes``, ``/env<w>/plot`` and
+``/training`` are JSON with microbot's named JSON Schemas (``schemas``).
 """
 from __future__ import annotations
 
@@ -21,6 +21,8 @@ from .schemas import (
     TOPIC_SCENE_STATIC,
     TOPIC_TF,
     TOPIC_TF_STATIC,
+    TOPIC_TRAINING,
+    TRAINING_BATCH_SCHEMA,
 )
 
 _TYPED = {TOPIC_SCENE_STATIC: SceneUpdateChannel, TOPIC_SCENE_OBSTACLES: SceneUpdateChannel,
@@ -36,6 +38,8 @@ def open_channel(topic: str, context: foxglove.Context):
         return _TYPED[topic](topic, context=context)
     if topic == TOPIC_EPISODES:
         return foxglove.Channel(topic, schema=EPISODE_EVENT_SCHEMA, context=context)
+    if topic == TOPIC_TRAINING:
+        return foxglove.Channel(topic, schema=TRAINING_BATCH_SCHEMA, context=context)
     if _PLOT.fullmatch(topic):
         return foxglove.Channel(topic, schema=STEP_PLOT_SCHEMA, context=context)
     if _CAMERA.fullmatch(topic):

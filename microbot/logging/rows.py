@@ -13,6 +13,9 @@ import math
 import numpy as np
 
 from . import scene as S
+from .schemas import TRAINING_BATCH_SCHEMA
+
+_TRAINING_FIELDS = TRAINING_BATCH_SCHEMA["properties"]
 
 Z_AXIS = [0.0, 0.0, 1.0]
 
@@ -128,6 +131,18 @@ def episode_event(world: int, episode: int, event: str, time_s: float, distance_
                     "distance_m": _finite(distance_m), "steps": None if steps is None else int(steps),
                     "return": _finite(ret), "terminated": terminated, "truncated": truncated,
                     "out_of_roi": out_of_roi, "interrupted": interrupted, "outcome": outcome})
+
+
+def training_row(scalars: dict, time_s: float) -> dict:
+    """The ``/training`` message of a batch: the fields of ``scalars`` its schema names (integers as int), at
+    ``time_s``; one not finite, or not a number, is left out."""
+    msg: dict = {}
+    for k, v in scalars.items():
+        kind = _TRAINING_FIELDS.get(k, {}).get("type")
+        if kind is None or isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            continue
+        msg[k] = int(v) if kind == "integer" else float(v)
+    return {**msg, "time_s": float(time_s)}
 
 
 def start_text(world: int, episode: int, dist, target) -> str:

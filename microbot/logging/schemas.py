@@ -18,6 +18,7 @@ TOPIC_TF = "/tf"  # foxglove.FrameTransforms: env<w> -> env<w>/mr, env<w>/target
 TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransforms: world -> env<w> of every logged world, once per segment
 TOPIC_LOG = "/log"  # foxglove.Log: episode starts/ends, warnings
 TOPIC_EPISODES = "/episodes"  # microbot.EpisodeEvent
+TOPIC_TRAINING = "/training"  # microbot.TrainingBatch: one message per training batch (training logs only)
 
 
 def env_frame(world: int) -> str:
@@ -112,7 +113,48 @@ EPISODE_EVENT_SCHEMA: dict[str, Any] = {
 }
 
 
+def _count(description: str) -> dict[str, Any]:
+    return {"type": "integer", "minimum": 0, "description": description}
+
+
+# What a learner reports of a batch (``microbot.apps.training``: the history row of summary.json, the TensorBoard
+# scalars); a field the learner does not report (PPO's losses for SAC, and back) or that is not finite is left out.
+TRAINING_BATCH_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "microbot.TrainingBatch",
+    "description": "One training batch, once the learner has learned from it: progress, the episodes that ended "
+                   "in it, the losses as the learner reports them. A field the learner does not report, or whose "
+                   "value is not finite, is left out.",
+    "type": "object",
+    "properties": {
+        "frames": _count("training frames so far (every rank's; carried over a resume)"),
+        "batch": _count("training batches so far (carried over a resume)"),
+        "time_s": {"type": "number", "description": "log time in s since this log's start: the training's sim time "
+                                                     "per world (host time on the rig's wall clock)"},
+        "wall_s": _num("training wall time so far, s (carried over a resume)"),
+        "frames_per_s": _num("frames so far over the training's wall time so far"),
+        "episodes": _count("episodes that ended in this batch"),
+        "episode_return": _num("mean return of the episodes that ended in this batch"),
+        "final_distance_um": _num("mean final MR-target distance of those episodes, um"),
+        "lr": _num("learning rate of this batch's updates"),
+        "collect_s": _num("wall time collecting the batch, s"),
+        "learn_s": _num("wall time learning from it, s"),
+        "loss_objective": _num("PPO: clipped surrogate (actor) loss, mean over the minibatches"),
+        "loss_critic": _num("PPO: critic (value) loss, mean over the minibatches"),
+        "action_std": _num("mean standard deviation of the policy's actions"),
+        "loss_actor": _num("off-policy: actor loss, mean over the batch's gradient steps"),
+        "loss_qvalue": _num("off-policy: Q-value (critic) loss, mean over the batch's gradient steps"),
+        "alpha": _num("SAC: entropy coefficient"),
+        "entropy": _num("SAC: policy entropy"),
+        "grad_steps": _count("off-policy: gradient steps so far"),
+    },
+    "required": ["frames", "batch", "time_s"],
+    "additionalProperties": False,
+}
+
+
 JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     STEP_PLOT_SCHEMA["title"]: STEP_PLOT_SCHEMA,
     EPISODE_EVENT_SCHEMA["title"]: EPISODE_EVENT_SCHEMA,
+    TRAINING_BATCH_SCHEMA["title"]: TRAINING_BATCH_SCHEMA,
 }

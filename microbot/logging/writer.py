@@ -32,6 +32,7 @@ from .schemas import (
     TOPIC_SCENE_STATIC,
     TOPIC_TF,
     TOPIC_TF_STATIC,
+    TOPIC_TRAINING,
     camera_topic,
     plot_topic,
 )
@@ -154,6 +155,7 @@ class McapWriter:
         self.episodes = open_channel(TOPIC_EPISODES, self.ctx)
         self._plots: dict[int, foxglove.Channel] = {}
         self._images: dict[tuple[int, str], object] = {}
+        self._training: foxglove.Channel | None = None
         self._file: SegmentFile | None = None
         self._mcap = None
         self._open(next_free_segment(self.base) if resume else 0)
@@ -165,6 +167,12 @@ class McapWriter:
         if ch is None:
             ch = self._plots[world] = open_channel(plot_topic(world), self.ctx)
         return ch
+
+    def training(self) -> foxglove.Channel:
+        """The ``/training`` channel (created on first use: only a training log has it)."""
+        if self._training is None:
+            self._training = open_channel(TOPIC_TRAINING, self.ctx)
+        return self._training
 
     def image(self, world: int, camera: str):
         """The ``/env<world>/camera/<name>`` channel; a ``pixels_`` prefix of the key is dropped from the name."""
