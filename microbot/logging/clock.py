@@ -2,7 +2,8 @@
 
 Sim clock: a run's log time is its wall-clock start (``start_ns``, default: when the logger was made) plus the
 simulated time, step index x ``control_period_s``; so a viewer shows the day the run was made, and every message
-still carries the simulated time as ``time_s`` = (log time - start) in s. Wall clock (the rig's default): the host
+still carries the simulated time as ``time_s`` = (log time - start) in s (steps that were run but not logged, a
+training batch left out of the sample, move it on too: ``skip``). Wall clock (the rig's default): the host
 clock when a block is logged, earlier steps of the block one control period apart. Either way a step's root state
 is at frame time ``f`` and its ``next`` state at ``f + 1``; log times never go backwards.
 """
@@ -32,6 +33,12 @@ class Clock:
         if self.wall_clock:
             return max(time.time_ns(), self.last_ns or 0)
         return self.last_ns if self.last_ns is not None else self.start_ns
+
+    def skip(self, frame: int) -> None:
+        """Steps up to frame index ``frame`` ran without being logged: on the sim clock the newest time is frame
+        ``frame``'s from now on (the wall clock moves on by itself)."""
+        if not self.wall_clock:
+            self.last_ns = max(self.last_ns or self.start_ns, self.start_ns + int(frame) * self.dt_ns)
 
     def block(self, frame: int, steps: int, has_next: bool) -> tuple[np.ndarray, np.ndarray]:
         """(root times, next times), each (steps,) int64 ns, for ``steps`` states from frame index ``frame``."""

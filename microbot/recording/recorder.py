@@ -2,13 +2,13 @@
 
 It runs in the logging process (``InlineSink``) or in the background writer process (``worker``), and is driven
 through the same few methods either way: ``setup``, ``block``, ``set_obstacles``, ``set_path``, ``image``,
-``message``, ``flush``, ``close``. The caller owns the clock and passes every time in ns (see ``clock``).
+``message``, ``training``, ``flush``, ``close``. The caller owns the clock and passes every time in ns (see ``clock``).
 
 Per segment it first writes the static scene (workspace, floor, coils, MR and target bodies on ``/scene/static``,
 the ``world -> env<w>`` transforms on ``/tf_static``, obstacles, paths, and a ``microbot.run`` metadata record); per
 step one ``/tf`` message moving the MR and target frames of every logged world and one ``/env<w>/plot`` row per
 logged world; episode starts and ends on ``/episodes`` and ``/log``; warnings on ``/log``; camera frames as JPEG on
-``/env<w>/camera/<name>``.
+``/env<w>/camera/<name>``; a training log's scalars on ``/training``, one message per batch.
 
 A viewer that seeks keeps the newest message of each topic: so every ``/tf`` message moves every logged world's
 frames (a frame whose position is not finite keeps its last known place), and ``/tf_static`` holds every
@@ -43,6 +43,7 @@ from microbot.logging.schemas import (
     TOPIC_SCENE_STATIC,
     TOPIC_TF,
     TOPIC_TF_STATIC,
+    TOPIC_TRAINING,
     camera_topic,
     env_frame,
     mr_frame,
@@ -85,6 +86,7 @@ class RecorderConfig:
     metadata: dict = field(default_factory=dict)
     live: LiveAddress | None = None  # serve the messages live on this address too
     cameras: tuple = ()  # camera keys whose live topics open with the others (the rig's)
+    training: bool = False  # a training log: its live view opens ``/training`` with the others
 
 
 def _tf(parent: str, child: str, ts, xyz, q=S.IDENTITY) -> FrameTransform:
@@ -136,9 +138,10 @@ class Recorder:
         self.tracker = EpisodeTracker(len(self.worlds))
         if self.cfg.live is not None and self.live is None:
             cams = [camera_topic(w, c.removeprefix("pixels_")) for w in self.worlds for c in self.cfg.cameras]
+            train = [TOPIC_TRAINING] if self.cfg.training else []
             self.live = LiveServer(self.cfg.live, [TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, TOPIC_LOG,
                                                    TOPIC_EPISODES, TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH,
-                                                   *map(plot_topic, self.worlds), *cams])
+                                                   *map(plot_topic, self.worlds), *cams, *train])
 
     def set_obstacles(self, per_world: dict, t_ns: int) -> None:
         """Replace the obstacles of the given worlds (dicts in m, see ``scene.obstacle_primitives``) from ``t_ns``."""
@@ -167,6 +170,12 @@ class Recorder:
         name = "microbot" if world is None else env_frame(world)
         msg = Log(timestamp=S.ns_to_timestamp(t_ns), level=LEVELS[level], message=text, name=name)
         self._emit(TOPIC_LOG, self.writer.log, msg, t_ns)
+
+    def training(self, scalars: dict, t_ns: int) -> None:
+        """One training batch's scalars (``rows.training_row``: the fields ``microbot.TrainingBatch`` names) on
+        ``/training`` at ``t_ns``."""
+        self._emit(TOPIC_TRAINING, self.writer.training(), _dumps(R.training_row(scalars, self._seconds(t_ns))), t_ns)
+        self.writer.check()
 
     def end_episodes(self, outcomes: dict, t_ns: int) -> None:
         """End the running episodes of the given worlds (world index -> the app's word on how it went, e.g.

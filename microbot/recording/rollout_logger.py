@@ -15,7 +15,8 @@ optionally ``mr_axis``, ``field``, ``mr_pos_observed``, ``out_of_roi``, ``termin
 ``step_count``, ``action`` and camera keys); it never needs ``observation``.
 
 Time (``clock``): log time = the run's wall-clock start + simulated time (step index x ``control_period_s``), or
-the host clock with ``wall_clock`` (the rig's default); messages carry the simulated time as ``time_s``.
+the host clock with ``wall_clock`` (the rig's default); messages carry the simulated time as ``time_s``; steps that
+ran unlogged move it on (``training``: a batch's scalars on ``/training``, the training's own sim time).
 
 Files (``writer``): the first segment is ``path``; past ``max_segment_bytes`` the logger starts
 ``<stem>-seg001.mcap`` and so on, each complete on its own. An existing ``path`` is refused unless ``overwrite``
@@ -35,7 +36,6 @@ from __future__ import annotations
 
 import atexit
 import logging
-import math
 import time
 import warnings
 import weakref
@@ -55,34 +55,14 @@ from microbot.logging.images import check_image
 from microbot.logging.writer import existing_segments, segment_path  # noqa: F401 - segment_path: public here since the start
 from microbot.spec import I_MAX_DEFAULT, ROI
 
+from .arguments import MODES, check_args  # noqa: F401 - MODES: public here since the start
 from .recorder import RecorderConfig
 from .sink import Sink, open_sink
 
 _log = logging.getLogger("microbot.logging")
 
-MODES = ("train", "eval", "rig")
 DEFAULT_TRAIN_WORLDS = 4
 DEFAULT_CAMERAS = ("pixels_top", "pixels_side")
-
-
-def _check_args(mode, control_period_s, max_segment_bytes, process_every, image_every, world_spacing_m, worlds):
-    """``ValueError`` for a bad constructor argument, naming it and its unit."""
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if not (control_period_s > 0 and math.isfinite(control_period_s)):
-        raise ValueError(f"control_period_s must be a positive number of seconds, got {control_period_s!r}")
-    if max_segment_bytes is not None and max_segment_bytes < 2**16:
-        raise ValueError(f"max_segment_bytes must be at least 64 KiB (or None), got {max_segment_bytes}")
-    if process_every is not None and process_every < 1:
-        raise ValueError(f"process_every must be >= 1 step, got {process_every}")
-    if image_every < 1:
-        raise ValueError(f"image_every must be >= 1, got {image_every}")
-    if world_spacing_m < 0:
-        raise ValueError(f"world_spacing_m must be >= 0 m, got {world_spacing_m}")
-    if isinstance(worlds, str) and worlds != "all":
-        raise ValueError(f"worlds must be an int, a list of indices or 'all', got {worlds!r}")
-    if isinstance(worlds, int) and worlds < 1:
-        raise ValueError(f"worlds must sample at least 1 world, got {worlds!r}")
 
 
 def _values(arg) -> list:
@@ -121,6 +101,7 @@ class RolloutLogger:
             final after ``close()``. Starting the process takes a few seconds.
         live: also serve the messages to Foxglove/Lichtblick on ``"[HOST:]PORT"`` (host 127.0.0.1 unless given;
             a ``LiveAddress`` too); ``live_stats`` counts what was sent and dropped.
+        training: a training log: its live view serves ``/training`` from the start (default: ``mode == "train"``).
     """
 
     def __init__(
@@ -152,9 +133,10 @@ class RolloutLogger:
         background: bool = False,
         resume: bool = False,
         live: str | LiveAddress | None = None,
+        training: bool | None = None,
     ) -> None:
         self._worlds_arg = (DEFAULT_TRAIN_WORLDS if mode == "train" else "all") if worlds is None else worlds
-        _check_args(mode, control_period_s, max_segment_bytes, process_every, image_every, world_spacing_m,
+        check_args(mode, control_period_s, max_segment_bytes, process_every, image_every, world_spacing_m,
                     self._worlds_arg)
         for value in _values(obstacles):
             S.obstacle_primitives(value)  # bad obstacles fail here, not mid-run
@@ -177,7 +159,8 @@ class RolloutLogger:
             wall_clock=wall, start_ns=self._clock.start_ns, max_segment_bytes=max_segment_bytes,
             chunk_size=int(chunk_size), flush_interval_s=flush_interval_s, image_every=int(image_every),
             jpeg_quality=int(jpeg_quality), metadata={str(k): str(v) for k, v in (metadata or {}).items()},
-            live=live_at, cameras=self.cameras if mode == "rig" else ())
+            live=live_at, cameras=self.cameras if mode == "rig" else (),
+            training=(mode == "train") if training is None else bool(training))
         self.failed: LoggingError | None = None
         self.worlds: list[int] | None = None  # logged world indices, known after the first log()
         self._closed = self._disabled = False
@@ -217,6 +200,14 @@ class RolloutLogger:
                 self._drain(block=True)
         except LoggingError as e:
             self._fail(e)
+
+    def training(self, scalars: Mapping[str, float], skipped: int = 0) -> None:
+        """A training batch's scalars (the fields of ``microbot.TrainingBatch``) on ``/training`` at the log time,
+        after ``skipped`` control steps that ran unlogged (its rollout, if not sampled) moved the sim clock on."""
+        if skipped and not self._disabled:
+            self._frame += int(skipped)
+            self._clock.skip(self._frame)
+        self._guarded("training", dict(scalars))
 
     def set_obstacles(self, obstacles, world: int | None = None) -> None:
         """Obstacles in m (dicts, see ``scene.obstacle_primitives``): a list for every logged world (or just

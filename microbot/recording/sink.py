@@ -5,9 +5,9 @@
 (``microbot.recording.worker``) runs it in a writer process. Both have the same methods:
 
 ``send(name, *args)``: call ``Recorder.<name>(*args)`` (``setup``, ``block``, ``set_obstacles``, ``set_path``,
-``image``, ``message``, ``end_episodes``), in order; ``check()``: raise a failure reported so far; ``flush()``:
-everything sent is written and its chunk finished; ``close(t_ns)``: finish the file; ``abort()``: stop after a
-failure, raising nothing. ``paths``: segment files written (final after ``close``); ``live_stats``: the live
+``image``, ``message``, ``end_episodes``, ``training``), in order; ``check()``: raise a failure reported so far;
+``flush()``: everything sent is written and its chunk finished; ``close(t_ns)``: finish the file; ``abort()``: stop
+after a failure, raising nothing. ``paths``: segment files written (final after ``close``); ``live_stats``: the live
 view's counts (``live.LiveServer.stats``; final after ``close``, None without one). I/O failures raise ``LoggingError``.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ from .worker import BackgroundSink
 
 __all__ = ["BACKGROUND_CALLS", "InlineSink", "LoggingError", "Sink", "open_sink"]
 
-BACKGROUND_CALLS = ("setup", "block", "set_obstacles", "set_path", "image", "message", "end_episodes")
+BACKGROUND_CALLS = ("setup", "block", "set_obstacles", "set_path", "image", "message", "end_episodes", "training")
 
 
 class Sink(Protocol):

@@ -196,6 +196,8 @@ def _apply(rec: Recorder, msg: tuple, last_t: int) -> int:
         rec.writer.check()
         if name == "block":
             last_t = int(args[5][-1])  # times_next
+        elif name != "setup":  # every other call ends with its log time
+            last_t = max(last_t, int(args[-1]))
     elif kind == "sync":
         rec.flush()
     elif kind == "close":
