@@ -40,14 +40,21 @@ def log_scalars(tb, row: dict, frames: int) -> None:
 
 
 def record_batch(cfg: TrainConfig, state: dict, row: dict, batch, tb, mcap, checkpoint) -> None:
-    """What every learner keeps of a batch once it has learned from it: its history row and scalars, its rollout
-    every ``log.mcap_every`` batches (the first among them; the time it takes goes into ``state["log_s"]``) and
-    ``latest.pt`` every ``log.checkpoint_every`` batches (``checkpoint(name)`` writes it)."""
+    """What every learner keeps of a batch once it has learned from it: its history row and scalars (TensorBoard,
+    and one ``/training`` message in the MCAP log and its live view), its rollout every ``log.mcap_every`` batches
+    (the first among them; the others move the log's sim clock on; the time the log takes goes into
+    ``state["log_s"]``) and ``latest.pt`` every ``log.checkpoint_every`` batches (``checkpoint(name)`` writes it)."""
     state["history"].append(row)
     log_scalars(tb, row, state["frames"])
-    if mcap is not None and state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every:
+    if mcap is not None:
         t_log = time.perf_counter()
-        mcap.log(batch)
+        logged = state["batches"] % cfg.log.mcap_every == 1 % cfg.log.mcap_every
+        if logged:
+            mcap.log(batch)
+        fps = state["frames"] / state["wall_s"] if state["wall_s"] > 0 else float("nan")
+        # a batch is [worlds, steps]: one not logged moves the log's sim clock on by its steps
+        mcap.training({**row, "batch": state["batches"], "frames_per_s": fps},
+                      skipped=0 if logged else int(batch.batch_size[-1]))
         state["log_s"] += time.perf_counter() - t_log
     if state["batches"] % cfg.log.checkpoint_every == 0:
         checkpoint("latest.pt")
@@ -65,10 +72,11 @@ def tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
 
 
 def mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None, rig=None):
-    """The training log; a resumed run continues in the next free segment and keeps every earlier one; ``live``
-    serves it live too. On the rig every step is logged (mode ``rig``; stamped with the host clock on a real rig,
-    with the rig's own time on a virtual clock) by a writer process, handed each step as it is logged (none staged
-    here), which closes the file whole even when the trainer is killed."""
+    """The training log (with the ``/training`` scalars, one message per batch); a resumed run continues in the
+    next free segment and keeps every earlier one; ``live`` serves it live too. On the rig every step is logged
+    (mode ``rig``; stamped with the host clock on a real rig, with the rig's own time on a virtual clock) by a writer
+    process, handed each step as it is logged (none staged here), which closes the file whole even when the trainer
+    is killed."""
     if not cfg.log.mcap:
         return None
     base = env.base_env
@@ -80,7 +88,8 @@ def mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None
                              process_every=1 if rig is not None else None,  # ...with every step it was handed
                              control_period_s=cfg.env.control_period, roi=base.roi, floor_z=base.floor_z,
                              coil_poses=base.field_model.coil_poses(), i_max=cfg.env.i_max,
-                             required=cfg.log.required, overwrite=not resume, resume=resume, live=live)
+                             required=cfg.log.required, overwrite=not resume, resume=resume, live=live,
+                             training=True)
     except LoggingError:
         if cfg.log.required or live is not None:
             raise
@@ -98,7 +107,7 @@ def write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.device
         "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "frames": state["frames"], "wall_s": state["wall_s"],
         "frames_per_s": state["frames"] / state["wall_s"] if state["wall_s"] > 0 else None,
-        "mcap_log_s": state.get("log_s", 0.0),  # training-loop time spent in RolloutLogger.log (main thread)
+        "mcap_log_s": state.get("log_s", 0.0),  # training-loop time spent in the RolloutLogger (main thread)
         "train_final_distance_um_first": valid[0] if valid else None,
         "train_final_distance_um_last": valid[-1] if valid else None,
         "interrupted": interrupted, "ranks": distributed.world_size(),
