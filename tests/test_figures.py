@@ -169,10 +169,10 @@ def test_trajectory_waypoints_are_joined_in_order(drawn):
     assert _shown(fig, kwargs, fig._suptitle)
 
 
-def test_replay_plots_say_their_time_is_stitched_sampled_rollouts():
+def test_replay_plots_say_a_training_log_runs_on_the_training_s_sim_time():
     from microbot.logging.replay import time_axis
 
-    assert "sampled training rollouts, stitched end to end" in time_axis({"mode": "train", "clock": "sim"})
+    assert "training sim time (s) per world; sampled rollouts" in time_axis({"mode": "train", "clock": "sim"})
     assert time_axis({"mode": "eval", "clock": "sim"}) == "sim time (s)"
     assert "host clock" in time_axis({"mode": "rig", "clock": "wall"})
 

@@ -242,7 +242,8 @@ def write_plots(paths: Iterable[str | Path], out_dir: str | Path, world: int | N
     axis = time_axis(_metadata(paths[0]))
     fig, ax = plt.subplots(figsize=(9, 4))
     for w, s in sorted(series.items()):
-        ax.plot(s["time_s"], s["distance_mm"], lw=1, label=f"env{w}")
+        t, (d,) = break_gaps(s["time_s"], np.asarray(s["distance_mm"], dtype=float)[:, None])
+        ax.plot(t, d[:, 0], lw=1, label=f"env{w}")
     ax.set(xlabel=axis, ylabel="distance to target (mm)", title="MR-target distance")
     ax.legend(loc="upper right", fontsize="small", ncol=2)
     fig.tight_layout()
@@ -255,25 +256,43 @@ def write_plots(paths: Iterable[str | Path], out_dir: str | Path, world: int | N
 
 def time_axis(metadata: dict[str, str]) -> str:
     """What the plots' time axis is, from a file's ``microbot.run`` metadata (``mode``, ``clock``): a training log
-    holds sampled rollouts (a few worlds of one batch in ``log.mcap_every``) whose sim time runs on from one logged
-    batch to the next, so its axis is that stitched time, not the training's."""
+    holds sampled rollouts (a few worlds of one batch in ``log.mcap_every``) at the training's own sim time (per
+    world: the batches not logged move it on too, leaving gaps between the rollouts)."""
     if metadata.get("clock") == "wall":
         return "time since the start (s, host clock)"
     if metadata.get("mode") == "train":
-        return "sim time (s) of the sampled training rollouts, stitched end to end (not training time)"
+        return "training sim time (s) per world; sampled rollouts, one batch in log.mcap_every"
     return "sim time (s)"
 
 
+def step_of(t: np.ndarray) -> float:
+    """The control step of a series of times (s): the median of its positive differences (1 s without any)."""
+    d = np.diff(t)
+    return float(np.median(d[d > 0])) if (d > 0).any() else 1.0
+
+
+def break_gaps(time_s, values: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """``time_s`` (steps,) and ``values`` (steps, n) with a NaN row one step after each gap of more than 1.5 steps
+    (a training log's batches that were not logged), so a line or a strip shows the gap instead of bridging it."""
+    t = np.asarray(time_s, dtype=float)
+    dt = step_of(t)
+    after = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1
+    nan = np.full((len(after), values.shape[1]), np.nan)
+    return np.insert(t, after, t[after - 1] + dt), [np.insert(values, after, nan, axis=0)]
+
+
 def _currents_strip(plt, s: dict, world: int, path: Path, axis: str = "sim time (s)") -> None:
-    """The eight coil currents of one world as a heat strip: one row per coil over time, a diverging colour scale
-    symmetric about 0 A (eight step lines on one axis hide one another)."""
-    cur = np.asarray(s["currents_A"], dtype=float).T  # (coils, steps)
-    t = np.asarray(s["time_s"], dtype=float)
-    top = max(float(np.nanmax(np.abs(cur))) if cur.size else 0.0, 1e-3)
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    """The eight coil currents of one world as a heat strip: one row per coil over time (blank where nothing was
+    logged), a diverging colour scale symmetric about 0 A (eight step lines on one axis hide one another)."""
+    t0 = np.asarray(s["time_s"], dtype=float)
+    dt = step_of(t0)
+    t, (cur,) = break_gaps(t0, np.asarray(s["currents_A"], dtype=float).reshape(t0.size, -1))
+    cur = np.ma.masked_invalid(cur.T)  # (coils, steps)
+    top = max(float(np.abs(cur).max()) if cur.count() else 0.0, 1e-3)
     fig, ax = plt.subplots(figsize=(9, 3.2))
-    im = ax.imshow(cur, aspect="auto", cmap="RdBu_r", vmin=-top, vmax=top, interpolation="nearest",
-                   extent=(t[0] - dt / 2, t[-1] + dt / 2, cur.shape[0] - 0.5, -0.5))
+    edges = np.append(t - dt / 2, t[-1] + dt / 2)
+    im = ax.pcolormesh(edges, np.arange(cur.shape[0] + 1) - 0.5, cur, cmap="RdBu_r", vmin=-top, vmax=top)
+    ax.invert_yaxis()
     ax.set_yticks(range(cur.shape[0]), [f"coil {c}" for c in range(cur.shape[0])], fontsize=7)
     ax.set(xlabel=axis, title=f"coil currents, env{world} (each cell: one control step)")
     fig.colorbar(im, ax=ax, label="current (A)")
