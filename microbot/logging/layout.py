@@ -1,6 +1,8 @@
 """The Foxglove/Lichtblick layouts shipped in ``assets/foxglove/`` (regenerate: ``python -m microbot.logging.layout``):
 ``microbot-layout.json`` for simulated runs (train, eval, follow, navigate) and ``microbot-rig-layout.json`` for the
-rig (the same panels plus both camera views), so no panel waits for a topic its kind of file never has.
+rig (the same panels plus both camera views), so no camera panel waits for a topic its kind of file never has. The
+simulated runs' layout also plots the training's scalars (``/training``, one message per batch: final distance and
+return), beside the log; those two panels stay empty for the other runs, whose files have no training.
 
 Every key is one the viewer's panels read: the 3D panel's ``RendererConfig`` (``cameraState``, ``followTf``,
 ``followMode``, ``scene`` with ``scene.transforms.axisScale``, per-frame settings under the top-level
@@ -34,6 +36,7 @@ from .schemas import (
     TOPIC_SCENE_OBSTACLES,
     TOPIC_SCENE_PATH,
     TOPIC_SCENE_STATIC,
+    TOPIC_TRAINING,
     camera_topic,
     env_frame,
     plot_topic,
@@ -55,8 +58,8 @@ def _titled(cfg: dict[str, Any], title: str) -> dict[str, Any]:
     return {**cfg, **dict.fromkeys(TITLE_KEYS, title)}
 
 
-def _series(field: str, label: str, color: str) -> dict[str, Any]:
-    return {"value": f"{plot_topic(WORLD)}.{field}", "enabled": True, "color": color, "label": label,
+def _series(field: str, label: str, color: str, topic: str = plot_topic(WORLD)) -> dict[str, Any]:
+    return {"value": f"{topic}.{field}", "enabled": True, "color": color, "label": label,
             "timestampMethod": "receiveTime"}
 
 
@@ -90,9 +93,20 @@ def three_d_config(roi: ROI | None = None) -> dict[str, Any]:
     }, "Workspace")
 
 
+def training_configs() -> dict[str, dict[str, Any]]:
+    """The training's scalars, one point per batch (``/training``) on the log's time: the batch's mean final
+    distance and return of the episodes that ended in it (a line over the training, as frames go by)."""
+    return {
+        "Plot!train_distance": _plot("Training: final distance (um) per batch", [
+            _series("final_distance_um", "final distance (um)", "#2ca02c", TOPIC_TRAINING)]),
+        "Plot!train_return": _plot("Training: episode return per batch", [
+            _series("episode_return", "return", "#9467bd", TOPIC_TRAINING)]),
+    }
+
+
 def panel_configs(roi: ROI | None = None, cameras: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
-    """Panel id -> config (an ``Image!<camera>`` panel per name in ``cameras``); the id's prefix before ``!`` is
-    the panel type."""
+    """Panel id -> config (an ``Image!<camera>`` panel per name in ``cameras``, the training's plots without
+    cameras); the id's prefix before ``!`` is the panel type."""
     env = f"env{WORLD}"
     return {
         "3D!workspace": three_d_config(roi),
@@ -105,16 +119,19 @@ def panel_configs(roi: ROI | None = None, cameras: tuple[str, ...] = ()) -> dict
         "Plot!reward": _plot(f"Reward per step, {env}", [_series("reward", "reward", "#ff7f0e")]),
         "RosOut!log": _titled({"searchTerms": [], "minLogLevel": 1, "topicToRender": TOPIC_LOG}, "Log"),
     } | {f"Image!{c}": _titled({"imageMode": {"imageTopic": camera_topic(WORLD, c)}}, f"Camera ({c}), {env}")
-         for c in cameras}
+         for c in cameras} | (training_configs() if not cameras else {})
 
 
 def build_layout(roi: ROI | None = None, cameras: tuple[str, ...] = ()) -> dict[str, Any]:
     """The layout as Foxglove and Lichtblick import it; ``cameras`` (e.g. ``RIG_CAMERAS``) adds their views beside
-    the log."""
+    the log, or without them the training's plots are there."""
     plots = {"first": "Plot!distance", "second": {
         "first": "Plot!currents", "second": {"first": "Plot!field", "second": "Plot!reward", "direction": "column"},
         "direction": "column", "splitPercentage": 40}, "direction": "column", "splitPercentage": 25}
     bottom: Any = "RosOut!log"
+    if not cameras:
+        bottom = {"first": "RosOut!log", "second": {"first": "Plot!train_distance", "second": "Plot!train_return",
+                                                    "direction": "row"}, "direction": "row", "splitPercentage": 40}
     for i, c in enumerate(cameras):
         bottom = {"first": bottom, "second": f"Image!{c}", "direction": "row",
                   "splitPercentage": round(100 * (i + 1) / (i + 2))}
