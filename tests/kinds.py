@@ -26,13 +26,19 @@ def with_observed(td):
 
 
 def write_project_files(d: Path) -> dict[str, list[Path]]:
-    """kind -> its segment files, written under ``d``: train (sampled worlds, writer process), segments (size
-    rollover), resumed, eval, follower, navigation (moving obstacles), rig (wall clock, cameras, tracker)."""
+    """kind -> its segment files, written under ``d``: train (sampled worlds, writer process, one batch in two
+    logged, the training's scalars), segments (size rollover), resumed, eval, follower, navigation (moving
+    obstacles), rig (wall clock, cameras, tracker)."""
     files: dict[str, list[Path]] = {}
     env = ContractEnv(num_worlds=16, max_steps=25, seed=1)
     with RolloutLogger(d / "train.mcap", mode="train", background=True) as lg:
-        for _ in range(3):
-            lg.log(env.rollout(40, break_when_any_done=False))
+        for b in range(1, 6):
+            rollout = env.rollout(40, break_when_any_done=False)
+            if b % 2:  # as training logs one batch in log.mcap_every: the others move the clock on
+                lg.log(rollout)
+            lg.training({"frames": 640 * b, "batch": b, "final_distance_um": 900.0 / b, "episode_return": -3.0 + b,
+                         "loss_objective": 0.1 / b, "loss_critic": float("nan"), "lr": 3e-4, "frames_per_s": 5e3},
+                        skipped=0 if b % 2 else 40)
         lg.warn("a warning from the training loop")
     files["train"] = lg.paths
     with RolloutLogger(d / "segments.mcap", mode="train", max_segment_bytes=64 * 1024, chunk_size=16 * 1024) as lg:

@@ -6,6 +6,7 @@ blocks the producer: messages are dropped and counted instead.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import socket
@@ -24,7 +25,7 @@ from microbot.live.server import STATIC_EVERY_S, TIME_EVERY_S, LiveServer
 from microbot.logging import LoggingError
 from microbot.logging.check import check_file, check_seek
 from microbot.logging.contract_env import ContractEnv
-from microbot.logging.schemas import TOPIC_LOG, TOPIC_SCENE_STATIC, TOPIC_TF, TOPIC_TF_STATIC
+from microbot.logging.schemas import TOPIC_LOG, TOPIC_SCENE_STATIC, TOPIC_TF, TOPIC_TF_STATIC, TOPIC_TRAINING
 from microbot.recording import RolloutLogger
 from tests.live.client import SUBPROTOCOLS, FoxgloveClient, Panel
 
@@ -156,6 +157,38 @@ def test_a_live_client_gets_what_the_run_writes_to_its_mcap(tmp_path):
     assert any(m["event"] == "end" for _, m in client.decoded("/episodes"))
     tfs = client.decoded(TOPIC_TF)[-1][1]
     assert {tf.child_frame_id for tf in tfs.transforms} == {f"env{w}/{f}" for w in range(3) for f in ("mr", "target")}
+
+
+def test_a_training_log_serves_its_scalars_each_batch_stamped_with_its_own_time(tmp_path):
+    env = ContractEnv(num_worlds=4, max_steps=12, seed=5)
+    path = tmp_path / "train.mcap"
+    lg = RolloutLogger(path, mode="train", live="127.0.0.1:0")
+    lg.log(env.reset())
+    client = FoxgloveClient(lg.live_stats["address"])
+    try:
+        client.wait(lambda: TOPIC_TRAINING in client.topics and lg.live_stats["subscriptions"] == len(client.topics),
+                    what="subscriptions")
+        for b in range(1, 7):  # one batch in three logged, as training logs one in log.mcap_every
+            rollout = env.rollout(5, break_when_any_done=False)
+            if b % 3 == 1:
+                lg.log(rollout)
+            lg.training({"frames": 20 * b, "batch": b, "loss_objective": 0.5 / b, "lr": 1e-3, "rig_faults": 0},
+                        skipped=0 if b % 3 == 1 else 5)
+            time.sleep(0.03)  # a batch takes longer than this
+        lg.flush()
+        client.wait(lambda: all_sent(client, lg), what="messages")
+    finally:
+        lg.close()
+        client.close()
+    written = file_messages(path)[TOPIC_TRAINING]
+    assert len(written) == 6 and client.received(TOPIC_TRAINING) == written  # byte for byte, one a batch
+    assert [m["batch"] for _, m in client.decoded(TOPIC_TRAINING)] == [1, 2, 3, 4, 5, 6]
+    assert "rig_faults" not in client.decoded(TOPIC_TRAINING)[0][1]  # only the schema's fields
+    # one batch after another, 5 steps of 50 ms apart: a line on the viewer's time axis. The viewer stamps each with
+    # the server's clock, its own time or (the SDK sends time and data on two queues) at most one batch before
+    assert [b - a for a, b in itertools.pairwise(t for t, _ in written)] == [250_000_000] * 5
+    stamps = client.stamps(TOPIC_TRAINING)
+    assert stamps == sorted(stamps) and all(0 <= t - s <= 250_000_000 for s, (t, _) in zip(stamps, written))
 
 
 def test_a_viewer_that_connects_late_gets_the_scene_and_can_place_every_frame(tmp_path):

@@ -15,7 +15,7 @@ from microbot.logging.check import check_file
 from microbot.logging.contract_env import ContractEnv, synthetic_rollout
 from microbot.logging.layout import ASSET, RIG_ASSET, RIG_CAMERAS, build_layout, layout_topics, render
 from microbot.logging.replay import summarize, write_plots
-from microbot.logging.schemas import STEP_PLOT_SCHEMA
+from microbot.logging.schemas import STEP_PLOT_SCHEMA, TOPIC_TRAINING, TRAINING_BATCH_SCHEMA
 from microbot.recording import RolloutLogger
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,11 +107,18 @@ def test_layout_assets_are_current_and_read_only_logged_topics(tmp_path):
         lg.log_image("side", np.zeros((16, 16), np.uint8))  # the rig's second camera
     written = set(check_file(path).by_topic)
     assert layout_topics(layout) <= written
-    fields = set(STEP_PLOT_SCHEMA["properties"])
-    for cfg in layout["configById"].values():
-        for p in cfg.get("paths", []):
-            field = p["value"].split(".", 1)[1].split("[", 1)[0]
-            assert field in fields, p["value"]
+    train = tmp_path / "train.mcap"  # the simulated runs' layout: its training plots read what training writes
+    with RolloutLogger(train, mode="train") as lg:
+        lg.log(env.rollout(3))
+        lg.training({"frames": 6, "batch": 1, "final_distance_um": 800.0, "episode_return": -2.0})
+    assert TOPIC_TRAINING in layout_topics(sim) and TOPIC_TRAINING not in layout_topics(layout)
+    assert layout_topics(sim) <= written | set(check_file(train).by_topic)
+    schemas = {TOPIC_TRAINING: TRAINING_BATCH_SCHEMA, "/env0/plot": STEP_PLOT_SCHEMA}
+    for lay in (sim, layout):
+        for cfg in lay["configById"].values():
+            for p in cfg.get("paths", []):
+                topic, field = p["value"].split(".", 1)
+                assert field.split("[", 1)[0] in schemas[topic]["properties"], p["value"]
 
 
 def test_overhead_benchmark_runs(tmp_path):

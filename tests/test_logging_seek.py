@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 
 from microbot.logging.check import CheckError, check_file, check_seek
 from microbot.logging.contract_env import synthetic_rollout
-from microbot.logging.schemas import EPISODE_EVENT_SCHEMA, STEP_PLOT_SCHEMA
+from microbot.logging.schemas import JSON_SCHEMAS
 from microbot.recording import RolloutLogger
 from tests.kinds import write_project_files
 
@@ -39,8 +39,7 @@ def test_every_kind_of_file_places_every_frame_at_every_seek_time(project_files)
 
 def test_every_message_validates_strictly_against_its_own_schema(project_files):
     validators = {name: jsonschema.Draft202012Validator(s, format_checker=jsonschema.FormatChecker())
-                  for name, s in (("microbot.StepPlot", STEP_PLOT_SCHEMA), ("microbot.EpisodeEvent",
-                                                                            EPISODE_EVENT_SCHEMA))}
+                  for name, s in JSON_SCHEMAS.items()}
     counted = 0
     for paths in project_files.values():
         for p in paths:
@@ -48,12 +47,28 @@ def test_every_message_validates_strictly_against_its_own_schema(project_files):
                 for schema, channel, msg in make_reader(f).iter_messages():
                     if channel.message_encoding != "json":
                         continue
-                    assert json.loads(schema.data) == (STEP_PLOT_SCHEMA if schema.name == "microbot.StepPlot"
-                                                       else EPISODE_EVENT_SCHEMA)
+                    assert json.loads(schema.data) == JSON_SCHEMAS[schema.name]
                     errors = list(validators[schema.name].iter_errors(json.loads(msg.data)))
                     assert not errors, (p, channel.topic, msg.log_time, errors[0].message)
                     counted += 1
     assert counted > 1000
+
+
+def test_a_training_log_has_one_scalars_message_a_batch_on_the_training_s_sim_time(project_files):
+    (path,) = project_files["train"]
+    with open(path, "rb") as f:
+        got = [(c.topic, m.log_time, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages(
+            topics=["/training", "/env0/plot"], log_time_order=True)]
+    train = [(t, m) for topic, t, m in got if topic == "/training"]
+    assert [m["batch"] for _, m in train] == [1, 2, 3, 4, 5] and [m["frames"] for _, m in train][-1] == 3200
+    start = train[0][0] - int(2e9)  # batch 1's 40 steps of 50 ms end at 2 s
+    # one point per batch, each at the end of its 40 steps, logged or not: a line on the time axis, not a stack
+    assert [t - start for t, _ in train] == [int(2e9) * b for b in range(1, 6)]
+    assert all(m["time_s"] == pytest.approx((t - start) * 1e-9) for t, m in train)
+    assert "loss_critic" not in train[0][1] and train[0][1]["loss_objective"] == pytest.approx(0.1)  # NaN left out
+    rows = [t - start for topic, t, _ in got if topic == "/env0/plot"]
+    # the logged batches (1, 3, 5) at the time they ran; the others left gaps
+    assert min(rows) == 0 and max(rows) == int(10e9) and not [t for t in rows if 2e9 < t < 4e9 or 6e9 < t < 8e9]
 
 
 def test_the_log_panel_shows_every_episode_start_and_end_as_it_happens(project_files):

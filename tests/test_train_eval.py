@@ -37,6 +37,55 @@ def test_run_directory(run_dir):
     assert load_recipe(run_dir / "config.yaml").env.num_worlds == 8  # the resolved config is a valid recipe
 
 
+def training_messages(path) -> list[tuple[int, dict]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(m.log_time, json.loads(m.data)) for _, _, m in make_reader(f).iter_messages(topics=["/training"])]
+
+
+def test_the_training_s_scalars_are_in_its_mcap_one_message_a_batch(run_dir):
+    import jsonschema
+
+    from microbot.logging.schemas import TRAINING_BATCH_SCHEMA
+
+    s = json.loads((run_dir / "summary.json").read_text())
+    got = training_messages(run_dir / "rollouts" / "train.mcap")
+    assert [m["frames"] for _, m in got] == [h["frames"] for h in s["history"]] == [32, 64]
+    assert [m["batch"] for _, m in got] == [1, 2]
+    for (_, m), h in zip(got, s["history"], strict=True):
+        jsonschema.Draft202012Validator(TRAINING_BATCH_SCHEMA).validate(m)
+        assert m["loss_objective"] == h["loss_objective"] and m["loss_critic"] == h["loss_critic"]
+        assert m["lr"] == h["lr"] and m["frames_per_s"] > 0
+    # each batch at the end of its 4 steps of 50 ms on the log's sim clock, as its rollout's rows
+    assert got[1][0] - got[0][0] == 4 * 50_000_000 and got[1][1]["time_s"] == pytest.approx(0.4)
+
+
+def test_batches_not_logged_move_the_log_s_clock_and_still_send_their_scalars(tmp_path):
+    from microbot.apps.training.records import record_batch
+    from microbot.logging.contract_env import ContractEnv
+    from microbot.recording import RolloutLogger
+
+    cfg = load_recipe("quickstart", [*TINY, "log.mcap_every=2"])
+    env, state = ContractEnv(num_worlds=4, max_steps=50, seed=0), {"history": [], "batches": 0, "frames": 0,
+                                                                    "wall_s": 0.0, "log_s": 0.0}
+    with RolloutLogger(tmp_path / "train.mcap", mode="train", training=True) as lg:
+        for b in range(1, 5):
+            state.update(batches=b, frames=16 * b, wall_s=0.5 * b)
+            row = {"frames": 16 * b, "final_distance_um": float("nan"), "episode_return": -1.0, "lr": 1e-3}
+            record_batch(cfg, state, row, env.rollout(4, break_when_any_done=False), None, lg, lambda name: None)
+    got = training_messages(lg.paths[0])
+    assert [m["time_s"] for _, m in got] == pytest.approx([0.2, 0.4, 0.6, 0.8])  # a line, batch by batch
+    assert [m["frames_per_s"] for _, m in got] == pytest.approx([32.0] * 4)
+    assert all("final_distance_um" not in m for _, m in got)  # no episode ended: left out, not NaN
+    from microbot.logging.check import check_file
+
+    rows = check_file(lg.paths[0]).decoded["/env0/plot"]
+    # batches 1 and 3 (a reset, then 4 steps each) at the time they ran; nothing of batch 2 between them
+    assert sorted({round(m["time_s"], 2) for _, m in rows}) == [0.0, 0.05, 0.1, 0.15, 0.2, 0.4, 0.45, 0.5, 0.55, 0.6]
+    assert state["log_s"] > 0
+
+
 def test_training_changes_the_policy(run_dir):
     ck = load_checkpoint(run_dir)
     torch.manual_seed(0)
