@@ -70,11 +70,13 @@ def compare_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), l
                 read_json(fitted / "sysid.json"), read_json(back / "rig_eval.json"), read_json(comp / "rig_eval.json"))
 
 
-def compensate_seed(out: Path, seed: int, policy: str, overrides: list[str] = ()) -> dict:
+def compensate_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), plant: str | None = None) -> dict:
     """Path 3 alone for ``seed`` (no rig training): ``policy`` on the rig (``out/before-s<seed>``, its episodes
     logged), ``microbot sysid`` on that log (``sysid-s<seed>``), the same targets again with the delay compensation
-    (``comp-s<seed>``). Resumable like ``compare_seed``; returns one row of its keys (the training paths None)."""
+    (``comp-s<seed>``). ``plant``: a named plant of the virtual rig (None: the realistic mismatch). Resumable like
+    ``compare_seed``; returns one row of its keys (the training paths None)."""
     before, fitted, comp = (out / f"{k}-s{seed}" for k in ("before", "sysid", "comp"))
+    spec = VIRTUAL if plant is None else RigSpec("virtual", virtual_args=[*VIRTUAL.virtual_args, "--plant", plant])
     evaluation = load_recipe("rig/rig_stage4_fixed_distance", [f"seed={seed}", f"init_from={policy}", *overrides])
     for folder, compensate in ((before, None), (comp, fitted / "sysid.json")):
         if folder == comp:
@@ -82,7 +84,7 @@ def compensate_seed(out: Path, seed: int, policy: str, overrides: list[str] = ()
             if (fitted / "failed.json").is_file():
                 break
         if not (folder / "rig_eval.json").is_file():
-            with open_rig_session(VIRTUAL, field_model=evaluation.env.field_model, seed=evaluation.eval.seed) as s:
+            with open_rig_session(spec, field_model=evaluation.env.field_model, seed=evaluation.eval.seed) as s:
                 result = rig_evaluation(policy, s, evaluation, mcap_path=folder / "rig_eval.mcap",
                                         compensate=compensate)
             write_json(folder / "rig_eval.json", {"rig": s.info, **result})
