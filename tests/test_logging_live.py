@@ -213,6 +213,25 @@ def test_a_viewer_that_connects_late_gets_the_scene_and_can_place_every_frame(tm
     check_seek(frame_index(client, client.messages), max(t for t, _ in client.received(TOPIC_TF)), "live view")
 
 
+def test_a_viewer_that_connects_between_sampled_rollouts_places_every_world_at_once(tmp_path):
+    """Issue 42: between a training's sampled rollouts no /tf is sent; a viewer that connected then showed "Missing
+    transform env*/mr -> world" until the next one (10 s or more). The newest /tf is kept and sent to it."""
+    env = ContractEnv(num_worlds=2, max_steps=50, seed=4)
+    lg = RolloutLogger(tmp_path / "gap.mcap", mode="train", worlds="all", live="127.0.0.1:0")
+    step_env(env, env.reset(), lg, 5)
+    lg.flush()
+    client = FoxgloveClient(lg.live_stats["address"])
+    try:  # no step after the client connects
+        client.wait(lambda: client.messages.get(TOPIC_TF) and client.messages.get(TOPIC_TF_STATIC),
+                    what="the newest /tf without a new step")
+    finally:
+        lg.close()
+        client.close()
+    newest = max(t for t, _ in client.received(TOPIC_TF))
+    assert newest == max(t for t, _ in file_messages(tmp_path / "gap.mcap")[TOPIC_TF])  # the last step's transforms
+    check_seek(frame_index(client, client.messages), newest, "between rollouts")
+
+
 def test_a_viewer_in_lichtblick_order_places_every_world_and_shows_sim_time(tmp_path):
     """The README's order in Lichtblick: connect (its default 3D panel subscribes to the transforms and the scene),
     then import the layout. The layout's new 3D panel needs topics the viewer subscribed already, so it subscribes

@@ -22,7 +22,9 @@ steps a second (training), steps within one ``TIME_EVERY_S`` share a stamp.
 Static data (``STATIC_TOPICS``: the scene, ``/tf_static``, obstacles, path): the newest message of each is kept and
 sent again whenever a client subscribes to its topic and every ``static_every_s`` seconds (wall clock) while one
 does, with its original log time: a viewer panel added after its topic was subscribed (a layout imported after
-connecting) gets it too, although the viewer does not subscribe again.
+connecting) gets it too, although the viewer does not subscribe again. The newest ``/tf`` is kept and sent again
+the same way (the recorder publishes it as static): a viewer that connects between a training's sampled rollouts
+places every world at once instead of showing "Missing transform" until the next one.
 
 Log replay: the last ``LOG_REPLAY`` lines of ``/log`` (episode starts, outcomes, warnings) are kept and sent again
 to a client that subscribes to ``/log`` while no other client does (the SDK cannot address one client of a

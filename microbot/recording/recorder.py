@@ -279,8 +279,9 @@ class Recorder:
                 else:
                     self._last_tf[frame] = (xyz, q)
                 tfs.append(_tf(ef, frame, ts, xyz, q))
-        if tfs:
-            self._emit(TOPIC_TF, self.writer.tf, FrameTransforms(transforms=tfs), t_ns)
+        if tfs:  # kept for the live view (static): a viewer that connects between sampled rollouts places every
+            # world at once, from the newest transforms, and not only at the next sampled rollout
+            self._emit(TOPIC_TF, self.writer.tf, FrameTransforms(transforms=tfs), t_ns, static=True)
 
     def _steps(self, nxt: R.NextSide, t: int, tn: int) -> None:
         """Next-state transforms, every logged world's plot row, warnings and episode ends of step ``t``."""
