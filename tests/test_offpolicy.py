@@ -20,6 +20,7 @@ from microbot.apps.training.learners import train
 from microbot.apps.training.offpolicy import REPLAY_FILE, Learner
 from microbot.apps.training.train import train as train_ppo
 from microbot.commands import main as cli
+from microbot.control.offpolicy import make_qvalue
 from microbot.control.ppo import make_actor
 from microbot.errors import ConfigError
 from microbot.recipes import load_recipe
@@ -82,7 +83,7 @@ def test_the_zoo_takes_an_off_policy_run(sac_run, tmp_path):
     assert load_policy(entry).config.algo == "sac"
 
 
-@pytest.mark.parametrize("algo", ["td3", "crossq", "redq"])
+@pytest.mark.parametrize("algo", ["td3", "td3bc", "crossq", "redq"])
 def test_every_learner_trains_the_same_actor(algo, tmp_path):
     run = train(tiny(algo, "log.mcap=false", "offpolicy.policy_delay=2", "offpolicy.num_critics=3"),
                 run=tmp_path / algo, progress=False)
@@ -93,7 +94,7 @@ def test_every_learner_trains_the_same_actor(algo, tmp_path):
     net = [k for k in fresh if "log_std" not in k]
     assert any(not torch.equal(ck["actor"][k], fresh[k]) for k in net)
     log_std = next(k for k in fresh if "log_std" in k)
-    if algo == "td3":  # TD3 explores with added noise: the actor's own std is not trained
+    if algo in ("td3", "td3bc"):  # TD3 explores with added noise: the actor's own std is not trained
         assert torch.equal(ck["actor"][log_std], fresh[log_std])
     s = json.loads((run / "summary.json").read_text())
     assert s["history"][-1]["grad_steps"] == 48 and s["frames"] == 48
@@ -185,19 +186,88 @@ def test_ppo_s_own_loop_refuses_an_off_policy_recipe(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-def test_an_off_policy_learner_is_refused_on_the_rig_before_anything_is_written(tmp_path):
-    """Its loop has no pause between batches and no homing count: the rig takes PPO only (checked before the rig's
-    session is touched: any object stands for it here)."""
-    cfg = load_recipe("rig/rig_stage4_fixed_distance", ["algo=sac"])
-    with pytest.raises(ConfigError, match="algo: sac does not train on the rig"):
+def test_random_currents_are_refused_on_the_rig_before_anything_is_written(tmp_path):
+    """An off-policy learner trains on the rig from its starting policy: ``init_random_frames`` would drive the
+    coils with uniform random currents first (checked before the rig's session is touched: any object stands for
+    it here)."""
+    cfg = load_recipe("rig/rig_offpolicy", ["offpolicy.init_random_frames=100"])
+    with pytest.raises(ConfigError, match="offpolicy.init_random_frames .100. would drive the rig"):
         train(cfg, run=tmp_path / "r", progress=False, rig=object())
     assert not (tmp_path / "r").exists()
+    with pytest.raises(ConfigError, match="offpolicy.steps_per_batch .30. must be a multiple of stage.max_steps"):
+        train(load_recipe("rig/rig_offpolicy", ["offpolicy.steps_per_batch=30"]), run=tmp_path / "r", rig=object())
+
+
+def _transitions(n: int, reward: float) -> TensorDict:
+    """``n`` one-step transitions of one world whose reward is ``reward`` (a mark of where they came from)."""
+    return TensorDict({"observation": torch.zeros(1, n, 9), "action": torch.zeros(1, n, 8),
+                       ("next", "observation"): torch.zeros(1, n, 9), ("next", "reward"): torch.full((1, n, 1), reward),
+                       ("next", "done"): torch.zeros(1, n, 1, dtype=torch.bool),
+                       ("next", "terminated"): torch.zeros(1, n, 1, dtype=torch.bool),
+                       ("next", "truncated"): torch.zeros(1, n, 1, dtype=torch.bool)}, [1, n])
+
+
+PRIOR = ["init_from=zoo:quickstart-s0", "offpolicy.prior_frames=64", "offpolicy.batch_size=40"]
+
+
+def test_a_minibatch_takes_its_prior_fraction_from_the_prior_buffer():
+    """RLPD's symmetric sampling: ``prior_fraction`` of every minibatch from the starting policy's simulated
+    transitions, the rest from the collected ones; all from the prior while nothing is collected yet."""
+    learner = Learner(tiny("td3bc", *PRIOR, "offpolicy.prior_fraction=0.25"), torch.device("cpu"))
+    assert learner.add(_transitions(64, 1.0), prior=True) == 64
+    assert bool((learner.sample()["next", "reward"] == 1).all())  # nothing collected yet
+    learner.add(_transitions(64, 0.0))
+    for _ in range(3):
+        sample = learner.sample()
+        assert sample.numel() == 40 and int((sample["next", "reward"] == 1).sum()) == 10
+    assert len(learner.buffer) == 64 and len(learner.prior) == 64  # each kept apart
+
+
+def test_the_critics_pretrain_on_the_prior_with_the_actor_held(tmp_path):
+    """``critic_pretrain_steps`` move the critics (their loss falls on a fixed reward) and leave the actor as it
+    started; the critics are layer-normed with ``critic_layer_norm``."""
+    cfg = tiny("td3bc", *PRIOR, "offpolicy.critic_layer_norm=true", "offpolicy.critic_pretrain_steps=1",
+               "offpolicy.gamma=0.5")
+    norms = [m for m in make_qvalue(cfg.offpolicy, "td3bc", "cpu", 9).modules() if isinstance(m, torch.nn.LayerNorm)]
+    assert len(norms) == len(cfg.offpolicy.critic_hidden)
+    learner = Learner(cfg, torch.device("cpu"))
+    learner.add(_transitions(64, 1.0), prior=True)
+    actor = {k: v.clone() for k, v in learner.actor.state_dict().items()}
+    first = learner.pretrain_critic(1)
+    last = learner.pretrain_critic(300)
+    assert last < first / 10
+    assert all(torch.equal(v, learner.actor.state_dict()[k]) for k, v in actor.items())
+    with pytest.raises(ValueError, match="critic_pretrain_steps needs prior_frames"):
+        tiny("td3bc", "offpolicy.critic_pretrain_steps=5")
+    with pytest.raises(ValueError, match="offpolicy.prior_frames are the starting policy's transitions"):
+        tiny("td3bc", "offpolicy.prior_frames=64")
+
+
+def test_td3bc_with_a_strong_cloning_term_stays_near_the_data_s_actions():
+    """TD3+BC's actor loss holds the actor to the buffer's actions, by ``bc_alpha`` against the critic: with a small
+    alpha the actions it learns are the data's (here all -0.5), with a large one the critic moves them away."""
+    def action_after(alpha: float) -> torch.Tensor:
+        torch.manual_seed(0)
+        learner = Learner(tiny("td3bc", *PRIOR, f"offpolicy.bc_alpha={alpha}", "offpolicy.policy_delay=1"),
+                          torch.device("cpu"))
+        data = _transitions(64, 0.0)
+        data["observation"] = torch.randn(1, 64, 9)
+        data["action"] = torch.full((1, 64, 8), -0.5)
+        learner.add(data, prior=True)
+        learner.learn(300, 0)
+        with torch.no_grad():
+            return learner.trained(TensorDict({"observation": data["observation"][0]}, [64]))["loc"].tanh()
+
+    held, free = (float((action_after(alpha) + 0.5).abs().mean()) for alpha in (1e-3, 1e3))
+    assert held < 0.06 and free > 3 * held
 
 
 def test_the_memory_estimate_counts_the_replay_buffer():
     small, big = (memory.estimate(tiny("sac", f"offpolicy.buffer_size={n}"), "cpu") for n in (1000, 1_001_000))
     assert big.parts["replay buffer"] - small.parts["replay buffer"] == 1_000_000 * memory.transition_bytes(9)
     assert "replay buffer" not in memory.estimate(tiny("ppo"), "cpu").parts
+    prior = memory.estimate(tiny("td3bc", "offpolicy.buffer_size=1000", *PRIOR), "cpu")
+    assert prior.parts["replay buffer"] - small.parts["replay buffer"] == 64 * memory.transition_bytes(9)
 
 
 def test_threads_hold_while_training_and_are_restored(tmp_path, monkeypatch):

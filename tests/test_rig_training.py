@@ -241,3 +241,45 @@ def test_the_compensation_path_alone_reuses_what_it_measured(tmp_path):
     assert before.stat().st_mtime_ns == stamp
     text = table([row])
     assert "| fine-tuned on the rig | not run | - |" in text and "delay compensation" in text
+
+
+def test_an_off_policy_learner_on_the_rig_learns_between_whole_episodes_with_the_coils_off(tmp_path, monkeypatch):
+    """``rig/rig_offpolicy`` (TD3+BC, RLPD-style) on a lock-step virtual rig: the prior is filled and the critics
+    pretrained in the sim before the first rig episode; each batch is one whole episode; every gradient step comes
+    after the coils were switched off; the rig's counters and the prior's pretraining are in summary.json, and the
+    trained actor loads as any policy."""
+    from microbot.apps.rig.compare import VIRTUAL
+    from microbot.apps.rig.train import train_on_rig
+    from microbot.apps.rig_session import RigSession
+    from microbot.apps.training.offpolicy import Learner
+    from microbot.recipes import load_recipe
+
+    events: list[str] = []
+    after, learn, fill = RigSession.after_batch, Learner.learn, Learner.fill_prior
+
+    def spy_after(self, counters, batch):
+        events.append("pause")
+        return after(self, counters, batch)
+
+    def spy_learn(self, steps, first):
+        events.append("learn")
+        return learn(self, steps, first)
+
+    def spy_fill(self, env, report=print):
+        events.append("prior")
+        return fill(self, env, report)
+
+    monkeypatch.setattr(RigSession, "after_batch", spy_after)
+    monkeypatch.setattr(Learner, "learn", spy_learn)
+    monkeypatch.setattr(Learner, "fill_prior", spy_fill)
+    cfg = load_recipe("rig/rig_offpolicy", [
+        "stage.max_steps=5", "offpolicy.steps_per_batch=5", "offpolicy.total_frames=15", "offpolicy.prior_frames=20",
+        "offpolicy.prior_worlds=2", "offpolicy.critic_pretrain_steps=4", "offpolicy.batch_size=8",
+        "rig.eval_before=false", "log.tensorboard=false", "eval.n=1", "eval.steps=5"])
+    run = train_on_rig(cfg, VIRTUAL, run=tmp_path / "r", progress=False, evaluate=False)
+    assert events == ["prior", "pause", "learn", "pause", "learn", "pause", "learn"]
+    s = json.loads((run / "summary.json").read_text())
+    assert s["frames"] == 15 and [h["frames"] for h in s["history"]] == [5, 10, 15]
+    assert s["history"][-1]["grad_steps"] == 15 and s["rig"]["episodes"] == 3
+    assert s["critic_pretrain"]["steps"] == 4 and math.isfinite(s["critic_pretrain"]["loss_qvalue"])
+    assert load_policy(run).config.algo == "td3bc"

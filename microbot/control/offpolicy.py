@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.modules import AdditiveGaussianModule, BatchRenorm1d, ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import CrossQLoss, LossModule, REDQLoss, SACLoss, SoftUpdate, TD3Loss
+from torchrl.modules import MLP, AdditiveGaussianModule, BatchRenorm1d, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import CrossQLoss, LossModule, REDQLoss, SACLoss, SoftUpdate, TD3BCLoss, TD3Loss
 from torchrl.objectives.utils import ValueEstimators
 
 from microbot import config
@@ -28,10 +28,11 @@ from microbot import spec as S
 from microbot.control.deploy import deterministic_actor
 from microbot.control.ppo import _mlp
 
-ALGOS = ("ppo", "sac", "td3", "crossq", "redq")
+ALGOS = ("ppo", "sac", "td3", "td3bc", "crossq", "redq")
 OFF_POLICY = ALGOS[1:]
 ENTROPY_LEARNERS = ("sac", "crossq", "redq")  # the ones with an entropy coefficient (alpha)
-TARGET_LEARNERS = ("sac", "td3", "redq")  # the ones with target critics, moved by SoftUpdate
+TARGET_LEARNERS = ("sac", "td3", "td3bc", "redq")  # the ones with target critics, moved by SoftUpdate
+DETERMINISTIC = ("td3", "td3bc")  # a deterministic actor that explores with added Gaussian noise
 
 
 @dataclass
@@ -60,13 +61,23 @@ class OffPolicyConfig:
     alpha_init: float = config.bounded(0.1, gt=0)  # initial entropy coefficient (sac, crossq, redq)
     target_entropy: float | None = None  # per step, nats; None: -8 (minus the action's dimension)
     policy_delay: int = config.bounded(1, gt=0)  # the actor steps once every this many critic steps (td3: 2, crossq: 3)
-    exploration_noise: float = config.bounded(0.1, ge=0)  # td3: std of the Gaussian noise added to the action
+    exploration_noise: float = config.bounded(0.1, ge=0)  # td3, td3bc: std of the Gaussian noise added to the action
+    bc_alpha: float = config.bounded(2.5, gt=0)  # td3bc: the Q term's weight against behaviour cloning (Fujimoto 2021)
     policy_noise: float = config.bounded(0.2, ge=0)  # td3: std of the target policy's smoothing noise
     noise_clip: float = config.bounded(0.5, ge=0)  # td3: bound of that noise
     batch_renorm_warmup: int = config.bounded(10_000, gt=0)  # crossq: gradient steps before BatchRenorm's running stats
     loss_function: str = "l2"  # the critics' regression loss: l2 | smooth_l1
     state_std: bool = False  # sac, crossq, redq: a state-dependent std while training (see training_actor)
     anneal_lr: bool = False  # lr falls linearly to 0 over total_frames
+    critic_layer_norm: bool = False  # LayerNorm after every hidden layer of the critics (RLPD; not crossq)
+    # RLPD-style fine-tuning from ``init_from`` (Ball et al., ICML 2023): ``prior_frames`` transitions of the starting
+    # policy in its nominal simulation (``prior_worlds`` worlds, no randomisation; no rig time) kept in a second
+    # buffer, ``prior_fraction`` of every minibatch drawn from it, and ``critic_pretrain_steps`` critic-only steps on
+    # it before the first collected frame (the starting actor held fixed: a fresh critic learns its values first)
+    prior_frames: int = config.bounded(0, ge=0)
+    prior_worlds: int = config.bounded(64, ge=1)
+    prior_fraction: float = config.bounded(0.5, ge=0, le=1)
+    critic_pretrain_steps: int = config.bounded(0, ge=0)
 
     def __post_init__(self) -> None:
         config.check_bounds(self)
@@ -78,6 +89,8 @@ class OffPolicyConfig:
             raise ValueError(f"critic_hidden must be layer sizes >= 1, got {list(self.critic_hidden)}")
         if self.buffer_size < self.batch_size:
             raise ValueError(f"buffer_size ({self.buffer_size}) must hold at least one batch ({self.batch_size})")
+        if self.critic_pretrain_steps and not self.prior_frames:
+            raise ValueError("critic_pretrain_steps needs prior_frames > 0 (the transitions it pretrains on)")
 
 
 class QNet(nn.Module):
@@ -146,11 +159,21 @@ def summarise_std(actor: ProbabilisticActor, trained: ProbabilisticActor, observ
         actor.module[0].module.log_std.copy_(scale.mean(0).log())
 
 
+def _layer_norm_mlp(in_features: int, hidden: list[int], device) -> nn.Module:
+    """RLPD's critic: an MLP (ReLU) with LayerNorm after every hidden Linear layer."""
+    return MLP(in_features=in_features, out_features=1, num_cells=hidden, activation_class=nn.ReLU,
+               norm_class=nn.LayerNorm, norm_kwargs=[{"normalized_shape": h} for h in hidden], device=device)
+
+
 def make_qvalue(cfg: OffPolicyConfig, algo: str, device: torch.device | str, in_features: int) -> ValueOperator:
     """One critic of ``algo`` (the loss copies it ``num_critics`` times); ``in_features``: the observation width."""
     width = int(in_features) + S.NUM_COILS
-    net = (_renorm_mlp(width, list(cfg.critic_hidden), cfg.batch_renorm_warmup, device) if algo == "crossq"
-           else _mlp(1, list(cfg.critic_hidden), device, width))
+    if algo == "crossq":
+        net = _renorm_mlp(width, list(cfg.critic_hidden), cfg.batch_renorm_warmup, device)
+    elif cfg.critic_layer_norm:
+        net = _layer_norm_mlp(width, list(cfg.critic_hidden), device)
+    else:
+        net = _mlp(1, list(cfg.critic_hidden), device, width)
     return ValueOperator(QNet(net), in_keys=[S.OBS_KEY, S.ACTION_KEY])
 
 
@@ -169,10 +192,12 @@ def make_loss(algo: str, actor: ProbabilisticActor, qvalue: ValueOperator, cfg: 
         loss = REDQLoss(actor, qvalue, **common, **entropy, sub_sample_len=cfg.redq_subsample, delay_qvalue=True)
     elif algo == "crossq":
         loss = CrossQLoss(actor, qvalue, **common, **entropy)
-    elif algo == "td3":
+    elif algo in DETERMINISTIC:
         device = next(actor.parameters()).device
-        loss = TD3Loss(deterministic_actor(actor), qvalue, **common, action_spec=S.action_spec(torch.Size([]), device),
-                       policy_noise=cfg.policy_noise, noise_clip=cfg.noise_clip, delay_actor=True, delay_qvalue=True)
+        kind, extra = (TD3Loss, {}) if algo == "td3" else (TD3BCLoss, {"alpha": cfg.bc_alpha})
+        loss = kind(deterministic_actor(actor), qvalue, **common, action_spec=S.action_spec(torch.Size([]), device),
+                    policy_noise=cfg.policy_noise, noise_clip=cfg.noise_clip, delay_actor=True, delay_qvalue=True,
+                    **extra)
     else:
         raise ValueError(f"algo must be one of {', '.join(OFF_POLICY)} here, got {algo!r}")
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
@@ -182,7 +207,7 @@ def make_loss(algo: str, actor: ProbabilisticActor, qvalue: ValueOperator, cfg: 
 def exploration_policy(algo: str, actor: ProbabilisticActor, cfg: OffPolicyConfig) -> TensorDictModule:
     """What collects: the stochastic actor (sac, crossq, redq), or TD3's deterministic action plus Gaussian noise of
     std ``exploration_noise``, clipped to the currents' bounds."""
-    if algo != "td3":
+    if algo not in DETERMINISTIC:
         return actor
     device = next(actor.parameters()).device
     noise = AdditiveGaussianModule(spec=S.action_spec(torch.Size([]), device), sigma_init=float(cfg.exploration_noise),
@@ -219,14 +244,15 @@ def set_lr(optim: torch.optim.Optimizer, cfg: OffPolicyConfig, fraction: float) 
 
 
 def make_update(algo: str, loss: LossModule, optim: torch.optim.Optimizer, cfg: OffPolicyConfig):
-    """``update(sample, step) -> dict``: one gradient step on a sampled minibatch. The critics step every time; the
-    actor (and, for TD3, the targets) every ``policy_delay``-th step; the entropy coefficient with the actor."""
+    """``update(sample, step, critic_only=False) -> dict``: one gradient step on a sampled minibatch. The critics
+    step every time; the actor (and, for TD3, the targets) every ``policy_delay``-th step unless ``critic_only``; the
+    entropy coefficient with the actor."""
     updater = target_updater(algo, loss, cfg)
 
-    def update(sample, step: int) -> dict:
-        actor_step = step % cfg.policy_delay == 0
+    def update(sample, step: int, critic_only: bool = False) -> dict:
+        actor_step = step % cfg.policy_delay == 0 and not critic_only
         optim.zero_grad(set_to_none=True)
-        if algo == "td3":
+        if algo in DETERMINISTIC:
             out = _td3_losses(loss, sample, actor_step)
         else:
             out = loss(sample)
@@ -235,16 +261,17 @@ def make_update(algo: str, loss: LossModule, optim: torch.optim.Optimizer, cfg: 
             total = total + out["loss_actor"] + (out["loss_alpha"] if "loss_alpha" in out.keys() else 0.0)  # noqa: SIM118 - a TensorDict
         total.backward()  # the targets are computed without gradients: a critic step leaves the actor's grads None
         optim.step()  # and Adam leaves a tensor without a gradient as it is
-        if updater is not None and (actor_step or algo != "td3"):
+        if updater is not None and (actor_step or critic_only or algo not in DETERMINISTIC):
             updater.step()
         return {k: out[k].item() for k in ("loss_qvalue", "loss_actor", "alpha", "entropy") if k in out.keys()}  # noqa: SIM118 - a TensorDict
 
     return update
 
 
-def _td3_losses(loss: TD3Loss, sample, actor_step: bool) -> dict:
-    """TD3's critic loss, and its actor loss on the steps that train the actor."""
-    out = {"loss_qvalue": loss.value_loss(sample)[0]}
+def _td3_losses(loss: TD3Loss | TD3BCLoss, sample, actor_step: bool) -> dict:
+    """TD3's (or TD3+BC's) critic loss, and its actor loss on the steps that train the actor."""
+    critic = loss.value_loss if isinstance(loss, TD3Loss) else loss.qvalue_loss
+    out = {"loss_qvalue": critic(sample)[0]}
     if actor_step:
         out["loss_actor"] = loss.actor_loss(sample)[0]
     return out

@@ -145,6 +145,10 @@ class TrainConfig:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
         if self.offpolicy.state_std and self.algo not in ("sac", "crossq", "redq"):
             raise ValueError(f"offpolicy.state_std is for the entropy learners (sac, crossq, redq), not {self.algo}")
+        if self.offpolicy.critic_layer_norm and self.algo == "crossq":
+            raise ValueError("offpolicy.critic_layer_norm: crossq's critics have batch renormalisation instead")
+        if self.offpolicy.prior_frames and not self.init_from and self.algo != "ppo":
+            raise ValueError("offpolicy.prior_frames are the starting policy's transitions: set init_from")
         roi = self.env.roi
         half_diagonal = float(roi.half().norm())
         for key, target, distance in (("stage.target_distance", self.stage.target, self.stage.target_distance),
@@ -168,13 +172,19 @@ class TrainConfig:
 
 
 def check_rig_stage(cfg: TrainConfig) -> None:
-    """A stage trained on the rig: whole episodes per batch, no randomisation (the rig is what it is). Checked when
+    """A stage trained on the rig: whole episodes per batch, no randomisation (the rig is what it is), no random
+    currents (an off-policy learner's ``init_random_frames``). Checked when
     it trains (``microbot.apps.training.train``), not for the configs evaluation derives from it."""
     if cfg.randomize.active:
         raise ValueError("rig.enabled: randomize does not apply on the rig (its physics is what it is); remove it")
-    if cfg.ppo.rollout_steps % cfg.stage.max_steps:
-        raise ValueError(f"rig.enabled: ppo.rollout_steps ({cfg.ppo.rollout_steps}) must be a multiple of "
-                         f"stage.max_steps ({cfg.stage.max_steps}): a rig batch holds whole episodes")
+    steps, key = ((cfg.ppo.rollout_steps, "ppo.rollout_steps") if cfg.algo == "ppo"
+                  else (cfg.offpolicy.steps_per_batch, "offpolicy.steps_per_batch"))
+    if steps % cfg.stage.max_steps:
+        raise ValueError(f"rig.enabled: {key} ({steps}) must be a multiple of stage.max_steps "
+                         f"({cfg.stage.max_steps}): a rig batch holds whole episodes")
+    if cfg.algo != "ppo" and cfg.offpolicy.init_random_frames:
+        raise ValueError(f"rig.enabled: offpolicy.init_random_frames ({cfg.offpolicy.init_random_frames}) would "
+                         "drive the rig with random currents: set it to 0 (the starting policy collects)")
 
 
 def check_wall_contacts_off(cfg: TrainConfig) -> None:

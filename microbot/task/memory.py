@@ -14,8 +14,9 @@ The estimate (bytes) is a sum of named parts:
   widest layer of the critic: its input, its linear and its ReLU output), and one minibatch through the actor and
   critic with their saved activations. On the CPU the two come one after the other (the larger counts); on a GPU the
   update's CUDA graph keeps the minibatch's memory, so both count;
-- ``replay buffer`` (an off-policy ``algo``): ``offpolicy.buffer_size`` transitions (:func:`transition_bytes`), the
-  storage being allocated whole when the first batch goes in;
+- ``replay buffer`` (an off-policy ``algo``): ``offpolicy.buffer_size`` + ``prior_frames`` transitions
+  (:func:`transition_bytes`; the prior's, if any, in a second buffer), each storage allocated whole when its first
+  batch goes in;
 - ``runtime``: what does not grow with the worlds (networks, Adam, loaded kernels, allocator slack):
   ``RUNTIME_BYTES`` for the device type.
 
@@ -127,7 +128,8 @@ def estimate(cfg: TrainConfig, device_type: str, num_worlds: int | None = None, 
         batch = cfg.offpolicy.batch_size if off else ppo.minibatch_size
         parts["learner"] = _learner(cfg, device_type, frames, min(minibatch or batch, frames), frame)
     if learner and off:
-        parts["replay buffer"] = cfg.offpolicy.buffer_size * transition_bytes(env.obs.width)
+        op = cfg.offpolicy
+        parts["replay buffer"] = (op.buffer_size + op.prior_frames) * transition_bytes(env.obs.width)
     return Estimate(worlds, parts)
 
 

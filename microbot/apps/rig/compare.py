@@ -23,7 +23,7 @@ from microbot.apps.rig.evaluate import evaluate_on_rig, same_in_sim
 from microbot.apps.rig.sysid import fit, load_samples, to_recipe_yaml
 from microbot.apps.rig.train import BEFORE_LOG, rig_evaluation, train_on_rig
 from microbot.apps.rig_session import RigSpec, open_rig_session
-from microbot.apps.training.train import train
+from microbot.apps.training.learners import train
 from microbot.files.fragments import fragment_overrides
 from microbot.files.jsonio import read_json, write_json
 from microbot.magnetics import load_field_model

@@ -11,8 +11,8 @@ from pathlib import Path
 from microbot.apps.rig.evaluate import evaluate_on_rig, same_in_sim
 from microbot.apps.rig_session import RigSession, RigSpec, guarded, open_rig_session
 from microbot.apps.training.chain import plan_chain, train_chain
+from microbot.apps.training.learners import train
 from microbot.apps.training.start import adopt_start_shape, check_rig, plan_start
-from microbot.apps.training.train import train
 from microbot.curriculum.delay import DelayCompensation, LoopModel
 from microbot.errors import UserError
 from microbot.files.jsonio import read_json, write_json

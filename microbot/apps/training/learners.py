@@ -21,13 +21,15 @@ from microbot.runs import distributed
 
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
           overwrite: bool = False, origin: dict | None = None,
-          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None) -> Path:
+          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None,
+          planned: dict | None = None) -> Path:
     """Train ``cfg`` with its ``algo`` and ``threads``; the arguments are ``microbot.apps.training.train.train``'s. A
     resumed
-    run continues with the algorithm that made it; an off-policy learner runs in one process (torchrun: PPO only)
-    and not on the rig (``rig``: PPO only)."""
+    run continues with the algorithm that made it; an off-policy learner runs in one process (torchrun: PPO only),
+    in the sim or on the rig (``rig``: one episode per batch, the coils off while it updates; ``planned``: what
+    ``plan_start`` checked before the rig was opened)."""
     kwargs = {"run": run, "resume": resume, "progress": progress, "overwrite": overwrite, "origin": origin,
-              "on_run_dir": on_run_dir, "live": live, "rig": rig}
+              "on_run_dir": on_run_dir, "live": live, "rig": rig, "planned": planned}
     if resume and run is not None:
         offpolicy.check_resumable(cfg, Path(run))
     if cfg.algo != "ppo" and distributed.world_size() > 1:

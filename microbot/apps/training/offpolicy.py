@@ -14,9 +14,9 @@ resume from a checkpoint without a matching buffer (a crash) refills it from the
 from __future__ import annotations
 
 import math
-import signal
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -27,8 +27,15 @@ from tqdm import tqdm
 
 from microbot import config
 from microbot import spec as S
+from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS
 from microbot.apps.training.records import close_all, mcap_logger, record_batch, tensorboard, write_summary
-from microbot.apps.training.train import Interrupted, TrainingDiverged, _finite, _history_row, _stop_on_signals
+from microbot.apps.training.train import (
+    TrainingDiverged,
+    _finite,
+    _history_row,
+    _stop_on_signals,
+    raise_if_stopped,
+)
 from microbot.control.offpolicy import (
     exploration_policy,
     make_loss,
@@ -40,6 +47,7 @@ from microbot.control.offpolicy import (
     training_actor,
 )
 from microbot.control.ppo import make_actor
+from microbot.curriculum.randomize import RandomizeConfig
 from microbot.errors import ConfigError
 from microbot.files import atomic
 from microbot.recipes import TrainConfig
@@ -47,6 +55,7 @@ from microbot.runs import checkpoint_config, load_checkpoint, load_widened, save
 from microbot.task import build_env
 
 REPLAY_FILE = "replay.pt"
+PRIOR_SEED = 7919  # the prior's simulation: seeded apart from the run's own env
 # what a transition keeps: the step's observation and action, the next observation, reward and end flags
 KEYS = (S.OBS_KEY, S.ACTION_KEY, ("next", S.OBS_KEY), ("next", "reward"), ("next", "done"), ("next", "terminated"),
         ("next", "truncated"))
@@ -65,9 +74,12 @@ class Learner:
         self.loss = make_loss(cfg.algo, self.trained, make_qvalue(op, cfg.algo, device, width), op)
         self.optim = make_optimizer(cfg.algo, self.loss, op)
         self.update = make_update(cfg.algo, self.loss, self.optim, op)
-        self.buffer = ReplayBuffer(storage=LazyTensorStorage(op.buffer_size, device=device), batch_size=op.batch_size)
+        self.buffer = ReplayBuffer(storage=LazyTensorStorage(op.buffer_size, device=device))  # sampled by size
         self.n_step = MultiStepTransform(op.n_step, op.gamma) if op.n_step > 1 else None
         self.policy = exploration_policy(cfg.algo, self.trained, op)
+        prior = LazyTensorStorage(op.prior_frames, device=device) if op.prior_frames else None
+        self.prior = ReplayBuffer(storage=prior) if prior is not None else None  # the starting policy's, in the sim
+        self._prior_n_step = MultiStepTransform(op.n_step, op.gamma) if op.n_step > 1 else None
 
     def state_dict(self) -> dict:
         return {"actor": self.actor.state_dict(), "learner": self.loss.state_dict(), "optim": self.optim.state_dict()}
@@ -92,22 +104,50 @@ class Learner:
         if same and "learner" in ck:
             self.loss.load_state_dict(ck["learner"])  # its actor is the checkpoint's actor, loaded above
 
-    def add(self, batch) -> int:
-        """Put a collected batch ``[W, T]`` into the buffer (as n-step transitions if ``n_step`` > 1); returns how
-        many transitions went in."""
-        data = batch.select(*KEYS)
-        if self.n_step is not None:
-            # the transform gathers every "next" entry from the window's last step except the end flags; a copy of
-            # ``terminated`` under another name is gathered, so a window that ends on an ROI exit is not bootstrapped
-            data.set(("next", ENDED), data.get(("next", "terminated")))
-            data = self.n_step.inv(data)
-            if data is None:  # the transform still holds fewer than n_step steps of every world
-                return 0
-            data.set(("next", "terminated"), data.get(("next", ENDED)))
-            del data["next", ENDED]
-        data = data.reshape(-1)
-        self.buffer.extend(data)
+    def add(self, batch, prior: bool = False) -> int:
+        """Put a collected batch ``[W, T]`` into the buffer (``prior``: the prior buffer), as n-step transitions if
+        ``n_step`` > 1; returns how many transitions went in."""
+        data = _transitions(batch, self._prior_n_step if prior else self.n_step)
+        if data is None:
+            return 0
+        (self.prior if prior else self.buffer).extend(data)
         return data.numel()
+
+    def sample(self):
+        """One minibatch: ``prior_fraction`` of it from the prior buffer (all of it while the online one is
+        empty), the rest from the online buffer (RLPD's symmetric sampling)."""
+        n = self.op.batch_size
+        if self.prior is None or len(self.prior) == 0:
+            return self.buffer.sample(n)
+        k = n if len(self.buffer) == 0 else round(n * self.op.prior_fraction)
+        parts = [self.prior.sample(k)] if k else []
+        if k < n:
+            parts.append(self.buffer.sample(n - k))
+        return torch.cat(parts) if len(parts) > 1 else parts[0]
+
+    def fill_prior(self, env, report=print) -> int:
+        """``prior_frames`` transitions of the exploration policy (the starting one) in ``env``; returns how many."""
+        op = self.op
+        per_batch = env.batch_size.numel() * op.steps_per_batch
+        report(f"prior: {op.prior_frames} transitions of the starting policy in the simulation "
+               f"({env.batch_size.numel()} worlds; no rig time)")
+        collector = Collector(env, self.policy, frames_per_batch=per_batch,
+                              total_frames=-(-op.prior_frames // per_batch) * per_batch,
+                              auto_register_policy_transforms=False)
+        added = 0
+        try:
+            for batch in collector:
+                added += self.add(batch, prior=True)
+        finally:
+            collector.shutdown()
+        return added
+
+    def pretrain_critic(self, steps: int) -> float:
+        """``steps`` critic-only gradient steps on the prior buffer (the actor fixed); the last critic loss."""
+        loss = float("nan")
+        for k in range(steps):
+            loss = self.update(self.prior.sample(self.op.batch_size), k, critic_only=True)["loss_qvalue"]
+        return loss
 
     def learn(self, steps: int, first: int) -> tuple[dict, bool]:
         """``steps`` gradient steps (numbered from ``first``, for the actor's delay): the mean of each metric (NaN
@@ -115,7 +155,7 @@ class Learner:
         sums: dict[str, list[float]] = {}
         sample = None
         for k in range(steps):
-            sample = self.buffer.sample()
+            sample = self.sample()
             for key, v in self.update(sample, first + k).items():
                 sums.setdefault(key, []).append(v)
         if sample is not None:
@@ -139,13 +179,29 @@ class Learner:
         return saved.get("frames") == frames
 
 
+def _transitions(batch, n_step: MultiStepTransform | None):
+    """A collected batch ``[W, T]`` as flat transitions of ``KEYS`` (n-step ones through ``n_step``; None while the
+    transform still holds fewer than n steps of every world)."""
+    data = batch.select(*KEYS)
+    if n_step is not None:
+        # the transform gathers every "next" entry from the window's last step except the end flags; a copy of
+        # ``terminated`` under another name is gathered, so a window that ends on an ROI exit is not bootstrapped
+        data.set(("next", ENDED), data.get(("next", "terminated")))
+        data = n_step.inv(data)
+        if data is None:
+            return None
+        data.set(("next", "terminated"), data.get(("next", ENDED)))
+        del data["next", ENDED]
+    return data.reshape(-1)
+
+
 def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict,
-          live: str | None = None) -> Path:
+          live: str | None = None, rig=None) -> Path:
     """The off-policy training proper (``microbot.apps.training.train.train``'s learner): the same run folder,
-    checkpoints,
-    summary and logs as PPO's ``_train``."""
+    checkpoints, summary and logs as PPO's ``_train``. ``rig`` (a ``microbot.apps.rig_session.RigSession``): the
+    transitions come from the rig, one episode per batch, and the coils are off while the learner updates."""
     torch.manual_seed(cfg.seed)
-    env = build_env(cfg, device, num_worlds=cfg.env.num_worlds, seed=cfg.seed)
+    env = build_env(cfg, device, num_worlds=cfg.env.num_worlds, seed=cfg.seed) if rig is None else rig.stage_env(cfg)
     atomic.write_text(run / "config.yaml", config.to_yaml(cfg))
     learner = Learner(cfg, device)
     state = {"frames": 0, "batches": 0, "grad_steps": 0, "grad_debt": 0.0, "wall_s": 0.0, "history": [],
@@ -158,6 +214,11 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
                           stacklevel=2)
     elif "init" in start:
         learner.start_from(start["init"], cfg.init_from)
+    _prior(cfg, learner, device, state, pretrain="resume" not in start, report=rig.log if rig else tqdm.write)
+    if rig is not None:  # the rig's time carries over a resume; its info is this one's
+        state["rig"] = {**state.get("rig", {}), "info": rig.info}
+        if rig.before is not None:
+            state["rig"]["before"] = rig.before
 
     def checkpoint(name: str) -> None:
         if not _finite(learner.loss):
@@ -167,15 +228,19 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
                     run / "checkpoints" / name)
 
     tb = tensorboard(cfg, run)
-    mcap = mcap_logger(cfg, run, env, resume="resume" in start, live=live)
-    stopped = 0
+    mcap = mcap_logger(cfg, run, env, resume="resume" in start, live=live, rig=rig)
+    stopped, fault = 0, None
     closers = [mcap.close if mcap is not None else None, tb.close if tb is not None else None,
                lambda: write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                       live=mcap.live_stats if mcap is not None else None)]
     try:
-        with _stop_on_signals() as flag:
-            _loop(cfg, env, learner, state, checkpoint, tb, mcap, progress, device, flag)
-            stopped = flag["signum"]
+        with _stop_on_signals(rig.request_stop if rig else None, initial=rig.signum if rig else 0) as flag:
+            try:
+                _loop(cfg, env, learner, state, checkpoint, tb, mcap, progress, device, flag, rig)
+            except RIG_FAULTS as e:  # coils at 0 A already; the weights are the last complete batch's
+                stopped, fault = flag["raised"] or rig.signum or -1, e
+            else:
+                stopped = flag["signum"]
         state["segments"] = mcap.segment_count if mcap is not None else state["segments"]
         checkpoint("latest.pt")
         if stopped:
@@ -186,49 +251,61 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
         close_all(closers, quiet=True)
         raise
     close_all(closers, quiet=False)
-    if stopped:
-        raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames; "
-                          f"continue with microbot train --resume {run}", stopped)
+    raise_if_stopped(state, run, stopped, fault, rig)
     return run
 
 
-def _loop(cfg: TrainConfig, env, learner: Learner, state: dict, checkpoint, tb, mcap, progress: bool,
-          device: torch.device, flag: dict) -> None:
-    """Collect-store-learn iterations until ``offpolicy.total_frames`` (or a signal sets ``flag``)."""
+def _prior(cfg: TrainConfig, learner: Learner, device: torch.device, state: dict, pretrain: bool,
+           report=tqdm.write) -> None:
+    """The prior buffer filled in the nominal simulation (``cfg`` without its randomisation: the starting policy's
+    own world) and, for a fresh run, the critics pretrained on it (``state["critic_pretrain"]``). A resume refills
+    the prior (it is not saved; the same seed) and keeps the critics it saved."""
     op = cfg.offpolicy
-    per_batch = cfg.env.num_worlds * op.steps_per_batch
-    remaining = max(op.total_frames - state["frames"], 0)
-    if remaining == 0:
+    if learner.prior is None:
         return
+    nominal = replace(cfg, randomize=RandomizeConfig())
+    sim = build_env(nominal, device, num_worlds=op.prior_worlds, seed=cfg.seed + PRIOR_SEED)
+    learner.fill_prior(sim, report=report)
+    if pretrain and op.critic_pretrain_steps:
+        t0 = time.perf_counter()
+        loss = learner.pretrain_critic(op.critic_pretrain_steps)
+        state["critic_pretrain"] = {"steps": op.critic_pretrain_steps, "loss_qvalue": loss,
+                                    "s": round(time.perf_counter() - t0, 1)}
+        report(f"prior: critics pretrained, {op.critic_pretrain_steps} steps, loss {loss:.3g}")
+
+
+def _loop(cfg: TrainConfig, env, learner: Learner, state: dict, checkpoint, tb, mcap, progress: bool,
+          device: torch.device, flag: dict, rig=None) -> None:
+    """Collect-store-learn iterations until ``offpolicy.total_frames`` (or a signal sets ``flag``). On the rig each
+    batch starts with a reset (homing) and the coils are off while the learner updates."""
+    op = cfg.offpolicy
+    per_batch = (cfg.env.num_worlds if rig is None else 1) * op.steps_per_batch
+    remaining = max(op.total_frames - state["frames"], 0)
+    if remaining == 0 or flag["signum"]:
+        return
+    if rig is not None:
+        rig.mark()  # the rig's time from here on is training's
     collector = Collector(env, learner.policy, frames_per_batch=per_batch,
                           total_frames=-(-remaining // per_batch) * per_batch, device=device, storing_device=device,
                           init_random_frames=max(op.init_random_frames - state["frames"], 0),
-                          auto_register_policy_transforms=False)
+                          auto_register_policy_transforms=False, reset_at_each_iter=rig is not None)
     bar = tqdm(total=op.total_frames, initial=state["frames"], unit="frames", unit_scale=True, disable=not progress,
                dynamic_ncols=True)
     t_prev = time.perf_counter()
     try:
         for batch in collector:
-            t_learn = time.perf_counter()
-            lr = op.lr * (max(1.0 - state["frames"] / op.total_frames, 0.0) if op.anneal_lr else 1.0)
-            set_lr(learner.optim, op, lr / op.lr)
-            learner.add(batch)
-            state["frames"] += batch.numel()
-            steps = _grad_steps(op, state, batch.numel())
-            metrics, finite = learner.learn(steps, state["grad_steps"])
-            state["grad_steps"] += steps
-            if not finite:
-                raise TrainingDiverged(f"non-finite loss after {state['frames']} frames ({metrics}): kept the last "
-                                       "good checkpoint (checkpoints/latest.pt)")
+            if rig is not None:
+                rig.after_batch(state["rig"], batch)  # coils off before learning
+            row = _learn_batch(cfg, learner, state, batch, t_prev)
             collector.update_policy_weights_()
-            now = time.perf_counter()
-            state["batches"] += 1
-            state["wall_s"] += now - t_prev
-            row = _history_row(batch, state, lr, t_learn - t_prev, now - t_learn,
-                               {**metrics, "grad_steps": state["grad_steps"]})
+            if rig is not None:
+                row.update({f"rig_{k}": state["rig"][k] for k in RIG_COUNTERS if k in state["rig"]})
             record_batch(cfg, state, row, batch, tb, mcap, checkpoint)
             bar.update(batch.numel())
-            bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}", grads=state["grad_steps"])
+            if rig is not None:
+                bar.set_postfix(rig.postfix(state["rig"], [h["final_distance_um"] for h in state["history"]]))
+            else:
+                bar.set_postfix(final_um=f"{row['final_distance_um']:.0f}", grads=state["grad_steps"])
             t_prev = time.perf_counter()
             flag["signum"] = flag["raised"]
             if flag["signum"]:
@@ -236,6 +313,27 @@ def _loop(cfg: TrainConfig, env, learner: Learner, state: dict, checkpoint, tb, 
     finally:
         bar.close()
         collector.shutdown()
+
+
+def _learn_batch(cfg: TrainConfig, learner: Learner, state: dict, batch, t_prev: float) -> dict:
+    """Store ``batch`` and take the gradient steps it earns; the batch's history row."""
+    op = cfg.offpolicy
+    t_learn = time.perf_counter()
+    lr = op.lr * (max(1.0 - state["frames"] / op.total_frames, 0.0) if op.anneal_lr else 1.0)
+    set_lr(learner.optim, op, lr / op.lr)
+    learner.add(batch)
+    state["frames"] += batch.numel()
+    steps = _grad_steps(op, state, batch.numel())
+    metrics, finite = learner.learn(steps, state["grad_steps"])
+    state["grad_steps"] += steps
+    if not finite:
+        raise TrainingDiverged(f"non-finite loss after {state['frames']} frames ({metrics}): kept the last "
+                               "good checkpoint (checkpoints/latest.pt)")
+    now = time.perf_counter()
+    state["batches"] += 1
+    state["wall_s"] += now - t_prev
+    metrics["grad_steps"] = state["grad_steps"]
+    return _history_row(batch, state, lr, t_learn - t_prev, now - t_learn, metrics)
 
 
 def _grad_steps(op, state: dict, frames: int) -> int:

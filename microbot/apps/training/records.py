@@ -115,7 +115,7 @@ def write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.device
     }
     if live is not None:
         summary["live"] = live  # the live view: clients, messages sent and dropped
-    for key in ("rig", "critic_warmup"):  # the rig's time and where it ran; the fresh critic's fit
+    for key in ("rig", "critic_warmup", "critic_pretrain"):  # the rig's time and where it ran; the fresh critics' fit
         if key in state:
             summary[key] = state[key]
     path = run / "summary.json"

@@ -30,9 +30,6 @@ def check_rig(cfg: TrainConfig, rig) -> None:
                           "rig.enabled=true)")
     if rig is not None and distributed.world_size() > 1:
         raise ConfigError("training on the rig runs in one process: not under torchrun")
-    if rig is not None and cfg.algo != "ppo":
-        raise ConfigError(f"algo: {cfg.algo} does not train on the rig yet (its loop has no pause between batches, "
-                          "no homing count): use algo=ppo")
     if cfg.rig.enabled:
         try:
             check_rig_stage(cfg)

@@ -110,7 +110,7 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
         origin = origin or {"recipe": cfg.name, "overrides": None}
         now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
         if learner is not None:
-            return learner(cfg, device, run, start, progress, now, live)
+            return learner(cfg, device, run, start, progress, now, live, rig)
         return _train(cfg, device, run, start, progress, now, live, rig)
     except (WriteError, LoggingError) as e:  # a full disk, a read-only or vanished folder: one line, what is kept
         frames = space.latest_frames(run)  # read back once: what is kept decides how to go on
@@ -248,16 +248,23 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         close_all(closers, quiet=True)  # the first failure is the one to tell: a full disk fails these again
         raise
     close_all(closers, quiet=False)
+    raise_if_stopped(state, run, stopped, fault, rig)
+    return run
+
+
+def raise_if_stopped(state: dict, run: Path, stopped: int, fault: BaseException | None, rig=None) -> None:
+    """A training that a signal (``stopped`` > 0, its number) or a rig fault (``stopped`` < 0, ``fault``) ended
+    early raises what says so, with the command that continues it; a finished one (0) returns."""
+    if not stopped:
+        return
     again = rig.resume_hint(run) if rig is not None else f"microbot train --resume {run}"
     if stopped > 0:
         where = " (in the critic's warm-up)" if (state.get("critic_warmup") or {}).get("stopped") else ""
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames{where}"
                           f"{'; the coils are at 0 A' if rig is not None else ''}; continue with {again}", stopped)
-    if stopped:
-        raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
-                         f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "
-                         f"complete batch; continue with {again}")
-    return run
+    raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
+                     f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "
+                     f"complete batch; continue with {again}")
 
 
 WARMUP_REPORT_S = 5.0  # the critic's warm-up says how far it is at most this often (and at its end)
