@@ -37,6 +37,7 @@ from microbot.envs.clock import RealClock, VirtualClock
 from microbot.envs.loop_stats import LoopStats, TrackStats
 from microbot.envs.recovery import Recovery
 from microbot.envs.rig_config import RealEASConfig, RecoveryFailed, RigInterrupted, RigSafeStop
+from microbot.envs.seen_frames import SeenFrames
 from microbot.hw.driver import CoilDriver, CoilDriverError
 from microbot.magnetics import FieldModel, load_field_model
 from microbot.vision.calibration import RigCalibration, calibrate_view
@@ -61,6 +62,10 @@ class RealEAS(Recovery, EnvBase):
     operator: ``f(reason)`` called when recovery fails (e.g. asks a human to place the MR), then recovery is
     tried once more. pixels: also put the frames under ``pixels_top``/``pixels_side`` (uint8, the
     RolloutLogger's default camera keys); this adds them to the observation spec.
+    record: for a run's log (``microbot.envs.seen_frames``): number every observation (``frame_seq``, int64) and,
+    on a virtual clock, report the MR's true position at the observation (``mr_pos_true``, m), both keys joining
+    the observation spec; ``seen`` (a ``SeenFrames``) keeps the frames the tracker used while its ``every`` is set
+    (``seen.recording(k)``), for ``RolloutLogger(tracked_frames=env.seen)``.
     """
 
     batch_locked = True
@@ -69,7 +74,7 @@ class RealEAS(Recovery, EnvBase):
                  field_model: FieldModel | None = None, roi: S.ROI | None = None, tracker=None,
                  homing: Homing | None = None, operator: Callable[[str], None] | None = None,
                  seed: int | None = None, pixels: bool = False, device: str | torch.device = "cpu",
-                 clock: RealClock | VirtualClock | None = None):
+                 clock: RealClock | VirtualClock | None = None, record: bool = False):
         super().__init__(device=torch.device(device), batch_size=torch.Size([1]))
         if len(cameras) != 2:
             raise ValueError(f"RealEAS needs two cameras [top, side], got {len(cameras)}")
@@ -80,6 +85,8 @@ class RealEAS(Recovery, EnvBase):
         self.homing = homing
         self.operator = operator
         self.pixels = pixels
+        self.seen = SeenFrames() if record else None
+        self._seq = 0  # observations emitted (numbered with ``record``)
         self.stats = LoopStats()
         self.clock = clock or RealClock()
         self.track = TrackStats()  # tracked vs true positions (virtual clock only)
@@ -112,6 +119,7 @@ class RealEAS(Recovery, EnvBase):
         self._last_wake = None  # the period is measured between consecutive ticks of one schedule
         self.last_fix = None
         self.last_frames: dict[str, np.ndarray] = {}
+        self._captures: dict[str, float] = {}  # view -> capture time (the clock's stamp time, s) of last_frames
         self._make_specs()
         self.set_seed(seed if seed is not None else int(torch.seed() % (2**31)))
 
@@ -145,12 +153,18 @@ class RealEAS(Recovery, EnvBase):
             w, h = self.calibration.image_size
             for key in ("pixels_top", "pixels_side"):
                 self.observation_spec[key] = Unbounded(shape=(*bs, h, w), dtype=torch.uint8, device=self.device)
+        if self.seen is not None:
+            self.observation_spec["frame_seq"] = Unbounded(shape=(*bs, 1), dtype=torch.int64, device=self.device)
+            if self.clock.virtual:
+                self.observation_spec["mr_pos_true"] = Unbounded(shape=(*bs, 3), dtype=torch.float32,
+                                                                 device=self.device)
 
     # --- rig I/O --------------------------------------------------------------------------------------------
     def _grab(self) -> dict[str, np.ndarray]:
         """Latest frame of both cameras; a lost camera is a safe stop."""
         frames = self._read_virtual() if self.clock.virtual else self._read_real()
-        self._frame_t = min(f.t_capture for f in frames.values())
+        self._captures = {v: f.t_capture for v, f in frames.items()}
+        self._frame_t = min(self._captures.values())
         self._frame_age = self.clock.stamp_now() - self._frame_t
         if self.clock.virtual and self._frame_age > self.cfg.max_frame_age_s:
             self._safe_stop(f"camera lost: the latest frame is {self._frame_age * 1e3:.0f} ms old "
@@ -350,7 +364,21 @@ class RealEAS(Recovery, EnvBase):
         if self.pixels:
             for view in ("top", "side"):
                 td[f"pixels_{view}"] = torch.from_numpy(np.ascontiguousarray(self.last_frames[view]))[None]
+        if self.seen is not None:
+            td |= self._record(start=currents is None)
         return TensorDict(td, batch_size=self.batch_size, device=self.device)
+
+    def _record(self, start: bool) -> dict[str, torch.Tensor]:
+        """This observation's number (and true MR position, virtual clock), keeping its frames where wanted: each
+        view's image with its age (s) now, the observation's time."""
+        seq, self._seq = self._seq, self._seq + 1
+        if self.seen.wanted(seq, start):
+            now = self.clock.stamp_now()
+            self.seen.keep(seq, {v: (img, now - self._captures[v]) for v, img in self.last_frames.items()})
+        out = {"frame_seq": torch.tensor([[seq]], dtype=torch.int64)}
+        if self.clock.virtual:
+            out["mr_pos_true"] = torch.as_tensor(self.truth_position, dtype=torch.float32).reshape(1, 3)
+        return out
 
     # --- lifecycle ------------------------------------------------------------------------------------------
     def close_rig(self) -> None:
