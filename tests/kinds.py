@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from microbot.envs.seen_frames import SeenFrames
 from microbot.logging.contract_env import ContractEnv, synthetic_rollout
 from microbot.recording import RolloutLogger
 
@@ -25,10 +26,27 @@ def with_observed(td):
     return td
 
 
+def tracked_rollout(steps: int = 12) -> tuple:
+    """A virtual rig's rollout as ``RealEAS(record=True)`` emits it (``frame_seq``; ``mr_pos_true`` 0.1 mm along x
+    from the track) and the frames its tracker kept (every 4th observation and the start, 30 ms old at the
+    observation), for ``RolloutLogger(tracked_frames=...)``."""
+    td = with_observed(synthetic_rollout(1, steps, seed=2))
+    seq = torch.arange(steps + 1).reshape(1, -1, 1)
+    td["frame_seq"], td["next", "frame_seq"] = seq[:, :-1], seq[:, 1:]
+    shift = torch.tensor([1e-4, 0.0, 0.0])
+    td["mr_pos_true"], td["next", "mr_pos_true"] = td["mr_pos_observed"] + shift, td["next", "mr_pos_observed"] + shift
+    seen = SeenFrames(4)
+    for n in range(steps + 1):
+        if seen.wanted(n, start=n == 0):
+            seen.keep(n, {v: (np.full((30, 40), 10 * n, np.uint8), 0.03) for v in ("top", "side")})
+    return td, seen
+
+
 def write_project_files(d: Path) -> dict[str, list[Path]]:
     """kind -> its segment files, written under ``d``: train (sampled worlds, writer process, one batch in two
     logged, the training's scalars), segments (size rollover), resumed, eval, follower, navigation (moving
-    obstacles), rig (wall clock, cameras, tracker)."""
+    obstacles), rig (wall clock, cameras, tracker; and a virtual rig's: its sim clock, the frames its tracker used,
+    the true MR)."""
     files: dict[str, list[Path]] = {}
     env = ContractEnv(num_worlds=16, max_steps=25, seed=1)
     with RolloutLogger(d / "train.mcap", mode="train", background=True) as lg:
@@ -83,5 +101,8 @@ def write_project_files(d: Path) -> dict[str, list[Path]]:
             lg.log(with_observed(stepped))
         for w in (0, 1):  # the rig's second camera
             lg.log_image("side", np.full((24, 32, 3), 90, np.uint8), world=w)
-    files["rig"] = lg.paths
+    td, seen = tracked_rollout()
+    with RolloutLogger(d / "rig_virtual.mcap", mode="rig", wall_clock=False, tracked_frames=seen) as virtual:
+        virtual.log(td)
+    files["rig"] = [*lg.paths, *virtual.paths]
     return files

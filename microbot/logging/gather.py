@@ -19,7 +19,8 @@ from tensordict import TensorDictBase
 ROOT_FLOATS = [("mr_pos", "mr_pos", 3), ("target_pos", "target_pos", 3), ("currents", "currents", 8),
                ("distance", "distance", 1)]
 ROOT_FLOATS_OPT = [("mr_axis", "mr_axis", 3), ("field", "field", 3),
-                   ("mr_pos_observed", "mr_pos_observed", 3)]  # m, what the camera/tracker reported
+                   ("mr_pos_observed", "mr_pos_observed", 3),  # m, what the camera/tracker reported
+                   ("mr_pos_true", "mr_pos_true", 3)]  # m, the true MR where a rig knows it (a virtual rig)
 NEXT_FLOATS = [(n, ("next", k), w) for n, k, w in ROOT_FLOATS] + [("reward", ("next", "reward"), 1)]
 NEXT_FLOATS_OPT = [(n, ("next", k), w) for n, k, w in ROOT_FLOATS_OPT] + [("action", "action", 8)]
 ROOT_BOOLS_OPT: list = []  # out_of_roi at an episode start is recomputed from mr_pos: one key less per step
@@ -165,6 +166,7 @@ class Staged:
     times_next: np.ndarray  # (T,) int ns
     first_frame: int = 0
     images: dict = field(default_factory=dict)  # key -> (T, k, H, W[, C]) uint8
+    seen: list = field(default_factory=list)  # a rig tracker's frames: (t, j, view, image, ns), see ``seen_frames``
 
     def ready(self) -> bool:
         return self.event is None or self.event.query()
@@ -192,10 +194,13 @@ def merge(blocks: list[Staged]) -> tuple[Staged, np.ndarray, np.ndarray, np.ndar
     for key in blocks[0].images:
         if all(key in b.images for b in blocks):
             images[key] = np.concatenate([b.images[key] for b in blocks], 0)
-    b0 = blocks[0]
+    b0, seen, off = blocks[0], [], 0
+    for b in blocks:  # rows renumbered from the merged block's first step
+        seen += [(t + off, *rest) for t, *rest in b.seen]
+        off += b.steps
     st = Staged(b0.floats, b0.bools, b0.ints, None, b0.cols, sum(b.steps for b in blocks),
                 np.concatenate([b.times_root for b in blocks]), np.concatenate([b.times_next for b in blocks]),
-                b0.first_frame, images)
+                b0.first_frame, images, seen)
     return st, floats, bools, ints
 
 
@@ -273,3 +278,25 @@ def gather_images(td: TensorDictBase, cols: Columns, layout: str, sel) -> dict[s
         x = x[sel] if not isinstance(sel, torch.Tensor) else x.index_select(0, sel)
         out[key] = x.cpu().numpy().swapaxes(0, 1)  # (T, k, ...) frames
     return out
+
+
+def seen_frames(td: TensorDictBase, layout: str, sel, store, times_root: np.ndarray,
+                times_next: np.ndarray) -> list[tuple[int, int, str, np.ndarray, int]]:
+    """The frames a rig's tracker used for the states of ``td`` that ``store`` kept (``envs.seen_frames``; found by
+    the states' ``frame_seq``), taken from it: ``(t, j, view, image, ns)`` with ``t`` the step, ``j`` the logged
+    world's slot and ``ns`` the frame's capture time on the log's time base (the state's log time minus the frame's
+    age). An episode start's frames belong to the step's root state, the others to its ``next`` state."""
+    out = []
+    for key, times in (("frame_seq", times_root), (("next", "frame_seq"), times_next)):
+        seq = td.get(key, None)
+        if seq is None:
+            continue
+        seq = as_wtf(seq.reshape(*td.batch_size, -1), layout)
+        if layout in ("W", "WT"):
+            seq = seq[sel] if not isinstance(sel, torch.Tensor) else seq.index_select(0, sel)
+        seq = seq.cpu().numpy()
+        for (j, t), s in np.ndenumerate(seq[..., 0]):
+            got = store.take(int(s))
+            if got is not None:
+                out += [(t, j, view, img, int(times[t]) - round(age * 1e9)) for view, (img, age) in got.views.items()]
+    return sorted(out, key=lambda f: (f[0], f[4]))

@@ -34,7 +34,8 @@ def compact(msg: dict) -> dict:
 
 class Side:
     """One side of a block: ``pos``, ``tgt``, ``cur``, ``dist``, ``oor`` always; ``axis``, ``quat``, ``field``,
-    ``fmag``, ``observed`` (the tracker's ``mr_pos_observed``) or None when the env does not report them."""
+    ``fmag``, ``observed`` (the tracker's ``mr_pos_observed``), ``true`` (a rig's true MR, ``mr_pos_true``) or None
+    when the env does not report them."""
 
     def __init__(self, F: np.ndarray, B: np.ndarray, cols, prefix: str, roi, finite: bool) -> None:
         f, b = cols.f, cols.b
@@ -60,6 +61,8 @@ class Side:
         self.field = L(field) if field is not None else None
         self.fmag = L(np.linalg.norm(field, axis=-1) * 1e3) if field is not None else None
         self.observed = L(observed) if observed is not None else None
+        true = col("mr_pos_true")
+        self.true = L(true) if true is not None else None
 
     def state(self) -> np.ndarray:
         """(T, k, 6): MR position and target position, m (raw floats, NaN kept)."""

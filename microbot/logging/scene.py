@@ -2,7 +2,8 @@
 
 All geometry is in m in the frame of one world (``env<w>``, origin at the ROI centre). The MR and the target are
 drawn once, frame-locked to their own frames (``env<w>/mr``, ``env<w>/target``); each step only moves those
-frames with a FrameTransform, which keeps the per-step messages small.
+frames with a FrameTransform, which keeps the per-step messages small. A rig's log also draws the MR where its
+tracker placed it (``tracked``: a yellow marker on ``env<w>/mr_tracked``) beside the MR itself.
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ from foxglove.messages import (
 from microbot.magnetics import CoilSystem, field_model_path
 from microbot.spec import ROI
 
-from .schemas import env_frame, mr_frame, target_frame
+from .schemas import env_frame, mr_frame, mr_tracked_frame, target_frame
 
 MR_LENGTH = 800e-6  # m, the paper's cylindrical NdFeB magnet
 MR_DIAMETER = 400e-6  # m
@@ -47,6 +48,7 @@ CROSSHAIR_HALF = 1.0e-3  # m, half length of the target's crosshair lines (drawn
 LABEL_FRACTION = 0.04  # world label height as a fraction of the largest ROI side (world units: scales with zoom)
 # coil i is drawn in the colour of its line in the layout's coil-current plot (no text labels: at a workspace-wide
 # view they covered the panel)
+TRACKED_RGB = (1.0, 0.84, 0.0)  # the tracked MR's marker: yellow, unlike every world's colour and the coils'
 COIL_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"]
 
 # one colour per logged world (tab10), RGB 0..1
@@ -278,13 +280,28 @@ def _crosshair(half: float) -> list[Point3]:
 
 
 def static_scene(worlds: Sequence[int], roi: ROI, floor_z: float, coils: list[CoilPose], t_ns: int,
-                 target: bool = True, tiled: bool = False) -> SceneUpdate:
+                 target: bool = True, tiled: bool = False, tracked: bool = False) -> SceneUpdate:
     """Every logged world's static entities (``world_entities``) in one update; worlds drawn in one workspace
-    (not ``tiled``) share one label, the first world's, instead of stacking theirs on one corner."""
+    (not ``tiled``) share one label, the first world's, instead of stacking theirs on one corner. ``tracked``: also
+    each world's tracked-MR marker (``tracked_entity``)."""
     ents = []
     for slot, w in enumerate(worlds):
         ents += world_entities(w, slot, roi, floor_z, coils, t_ns, target, label=tiled or slot == 0)
+        if tracked:
+            ents.append(tracked_entity(w, t_ns))
     return SceneUpdate(entities=ents)
+
+
+def tracked_entity(world: int, t_ns: int) -> SceneEntity:
+    """The MR where a rig's tracker placed it: a yellow crosshair (scale-invariant lines, 1 mm across) and a
+    translucent sphere of the MR's length (0.8 mm), frame-locked to ``env<w>/mr_tracked``."""
+    return SceneEntity(
+        timestamp=ns_to_timestamp(t_ns), frame_id=mr_tracked_frame(world), id=f"env{world}/mr_tracked",
+        frame_locked=True,
+        spheres=[SpherePrimitive(pose=pose(), size=Vector3(x=MR_LENGTH, y=MR_LENGTH, z=MR_LENGTH),
+                                 color=color(TRACKED_RGB, 0.35))],
+        lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, thickness=2, scale_invariant=True,
+                             points=_crosshair(CROSSHAIR_HALF / 2), color=color(TRACKED_RGB, 0.95))])
 
 
 def obstacles_update(per_world: Mapping[int, Sequence[Mapping]], t_ns: int) -> SceneUpdate:

@@ -15,6 +15,7 @@ TOPIC_SCENE_STATIC = "/scene/static"  # workspace, floor, coils, MR and target b
 TOPIC_SCENE_OBSTACLES = "/scene/obstacles"
 TOPIC_SCENE_PATH = "/scene/path"
 TOPIC_TF = "/tf"  # foxglove.FrameTransforms: env<w> -> env<w>/mr, env<w>/target of every logged world, per step
+# (a rig's log also env<w> -> env<w>/mr_tracked)
 TOPIC_TF_STATIC = "/tf_static"  # foxglove.FrameTransforms: world -> env<w> of every logged world, once per segment
 TOPIC_LOG = "/log"  # foxglove.Log: episode starts/ends, warnings
 TOPIC_EPISODES = "/episodes"  # microbot.EpisodeEvent
@@ -28,6 +29,12 @@ def env_frame(world: int) -> str:
 
 def mr_frame(world: int) -> str:
     return f"env{world}/mr"
+
+
+def mr_tracked_frame(world: int) -> str:
+    """Frame of the MR where a rig's tracker placed it (rig logs only; ``env<w>/mr`` is then the true MR where the
+    rig knows it, a virtual rig, else the tracked one too)."""
+    return f"env{world}/mr_tracked"
 
 
 def target_frame(world: int) -> str:

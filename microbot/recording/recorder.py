@@ -10,6 +10,11 @@ step one ``/tf`` message moving the MR and target frames of every logged world a
 logged world; episode starts and ends on ``/episodes`` and ``/log``; warnings on ``/log``; camera frames as JPEG on
 ``/env<w>/camera/<name>``; a training log's scalars on ``/training``, one message per batch.
 
+A rig's log (mode ``rig``) also moves ``env<w>/mr_tracked`` (the tracker's ``mr_pos_observed``, drawn as a marker)
+beside ``env<w>/mr`` (the true MR where the rig reports it, ``mr_pos_true``: a virtual rig; else the tracked one),
+and logs the frames its tracker used (``gather.seen_frames``) at their capture time, never before the segment's
+first message (its static scene).
+
 A viewer that seeks keeps the newest message of each topic: so every ``/tf`` message moves every logged world's
 frames (a frame whose position is not finite keeps its last known place), and ``/tf_static`` holds every
 ``world -> env<w>``; the frames of every entity then reach the display frame at any time. With ``cfg.live`` each
@@ -47,6 +52,7 @@ from microbot.logging.schemas import (
     camera_topic,
     env_frame,
     mr_frame,
+    mr_tracked_frame,
     plot_topic,
     target_frame,
 )
@@ -119,6 +125,7 @@ class Recorder:
         self.obstacles: dict[int, list] = {}
         self.paths_by_world: dict[int, np.ndarray] = {}
         self._static_written = False
+        self._segment_t0 = 0  # ns: the open segment's first message (its static scene)
         self._last_flush = time.monotonic()
         self._last_tf: dict[str, tuple] = {}  # frame -> (translation, rotation) of its newest finite transform
 
@@ -134,6 +141,7 @@ class Recorder:
         """The env's world count and the logged world indices (known at the first ``log``)."""
         self.num_worlds, self.worlds = num_worlds, list(worlds)
         self.frames = [(env_frame(w), mr_frame(w), target_frame(w)) for w in self.worlds]
+        self.tracked = [mr_tracked_frame(w) for w in self.worlds] if self.cfg.mode == "rig" else None
         self.plots = [self.writer.plot(w) for w in self.worlds]
         self.tracker = EpisodeTracker(len(self.worlds))
         if self.cfg.live is not None and self.live is None:
@@ -187,18 +195,25 @@ class Recorder:
                 self._end(j, t_ns, True, False, outcome=str(outcomes[w]))
         self.writer.check()
 
-    def block(self, cols, F, B, I, times_root, times_next, first_frame: int, images: dict) -> None:  # noqa: E741
-        """All messages of a block of T steps x k worlds (arrays (T, k, columns), times (T,) ns)."""
+    def block(self, cols, F, B, I, times_root, times_next, first_frame: int, images: dict,  # noqa: E741
+              seen: list = ()) -> None:
+        """All messages of a block of T steps x k worlds (arrays (T, k, columns), times (T,) ns); ``seen``: a rig
+        tracker's frames, ``(t, j, view, image, ns)`` (``gather.seen_frames``)."""
         finite = bool(np.isfinite(F).all())
         root = R.Side(F, B, cols, "r.", self.cfg.roi, finite)
         nxt = R.NextSide(F, B, I, cols, self.cfg.roi, finite, self.cfg.i_max) if cols.has_next else None
         root_sc = nxt.step_count - 1 if nxt is not None and nxt.step_count is not None else None
         start = self.tracker.starts(root.state(), nxt.state() if nxt else None, root_sc,
                                     nxt.done_raw if nxt else None)
+        by_step: dict[int, list] = {}
+        for t, *frame in seen:
+            by_step.setdefault(int(t), []).append(frame)
         for t in range(F.shape[0]):
             tr, tn = int(times_root[t]), int(times_next[t])
             fresh = self._segment_start(tr)
             self._roots(root, root_sc, t, tr, np.flatnonzero(start[t]).tolist(), fresh)
+            for j, view, img, t_ns in by_step.get(t, ()):
+                self.image(view, self.worlds[j], img, max(int(t_ns), self._segment_t0))
             if nxt is not None:
                 self._steps(nxt, t, tn)
             self._images(images, t, first_frame, tn if nxt is not None else tr, every=nxt is not None)
@@ -270,8 +285,12 @@ class Recorder:
         ts = S.ns_to_timestamp(t_ns)
         tfs = []
         for j, (ef, mf, gf) in enumerate(self.frames):
-            for frame, xyz, q in ((mf, side.pos[t][j], side.quat[t][j] if side.quat else S.IDENTITY),
-                                  (gf, side.tgt[t][j], S.IDENTITY)):
+            mr = side.true[t][j] if side.true is not None else side.pos[t][j]
+            placed = [(mf, mr, side.quat[t][j] if side.quat else S.IDENTITY), (gf, side.tgt[t][j], S.IDENTITY)]
+            if self.tracked is not None:
+                seen = side.observed[t][j] if side.observed is not None else side.pos[t][j]
+                placed.append((self.tracked[j], seen, S.IDENTITY))
+            for frame, xyz, q in placed:
                 if None in xyz:  # not finite: keep its last known place, so the frame stays reachable
                     xyz, q = self._last_tf.get(frame, (None, None))
                     if xyz is None:
@@ -337,9 +356,10 @@ class Recorder:
                for slot, w in enumerate(self.worlds)]
         self._emit(TOPIC_TF_STATIC, self.writer.tf_static, FrameTransforms(transforms=tfs), t_ns, static=True)
         self._emit(TOPIC_SCENE_STATIC, self.writer.static,
-                   S.static_scene(self.worlds, cfg.roi, cfg.floor_z, cfg.coils, t_ns, tiled=cfg.world_spacing_m > 0),
+                   S.static_scene(self.worlds, cfg.roi, cfg.floor_z, cfg.coils, t_ns, tiled=cfg.world_spacing_m > 0,
+                                  tracked=self.tracked is not None),
                    t_ns, static=True)
-        self._static_written = True
+        self._static_written, self._segment_t0 = True, t_ns
         if self.obstacles:
             self._emit(TOPIC_SCENE_OBSTACLES, self.writer.obstacles, S.obstacles_update(self.obstacles, t_ns), t_ns,
                        static=True)

@@ -102,6 +102,9 @@ class RolloutLogger:
         live: also serve the messages to Foxglove/Lichtblick on ``"[HOST:]PORT"`` (host 127.0.0.1 unless given;
             a ``LiveAddress`` too); ``live_stats`` counts what was sent and dropped.
         training: a training log: its live view serves ``/training`` from the start (default: ``mode == "train"``).
+        tracked_frames: a rig's ``RealEAS.seen`` (``microbot.envs.seen_frames``): the frames its tracker used for
+            the logged states it kept, logged as JPEG on ``/env<w>/camera/<view>`` at their capture time (the
+            state's log time minus the frame's age); the states need the env's ``frame_seq``.
     """
 
     def __init__(
@@ -134,6 +137,7 @@ class RolloutLogger:
         resume: bool = False,
         live: str | LiveAddress | None = None,
         training: bool | None = None,
+        tracked_frames=None,
     ) -> None:
         self._worlds_arg = (DEFAULT_TRAIN_WORLDS if mode == "train" else "all") if worlds is None else worlds
         check_args(mode, control_period_s, max_segment_bytes, process_every, image_every, world_spacing_m,
@@ -147,6 +151,7 @@ class RolloutLogger:
         self.roi = roi or ROI()
         live_at = parse_address(live) if isinstance(live, (str, int)) else live
         self.cameras, self._live = tuple(cameras), live_at is not None
+        self._seen = tracked_frames
         self.process_every = int(process_every) if process_every is not None else (1 if live_at else 64)
         self.flush_interval_s = flush_interval_s
         wall = (mode == "rig") if wall_clock is None else bool(wall_clock)
@@ -375,7 +380,9 @@ class RolloutLogger:
         steps = G.num_steps(td, layout)
         root_t, next_t = self._clock.block(self._frame, steps, cols.has_next)
         images = G.gather_images(td, cols, layout, self._sel) if cols.cameras else {}
-        self._staged.append(G.Staged(floats, bools, ints, ev, cols, steps, root_t, next_t, self._frame, images))
+        seen = G.seen_frames(td, layout, self._sel, self._seen, root_t, next_t) if self._seen is not None else []
+        self._staged.append(G.Staged(floats, bools, ints, ev, cols, steps, root_t, next_t, self._frame, images,
+                                     seen))
         if cols.has_next:
             self._frame += steps
 
@@ -399,7 +406,7 @@ class RolloutLogger:
 
     def _hand_over(self, group: list[G.Staged]) -> None:
         st, F, B, I = G.merge(group)  # noqa: E741
-        self._sink.send("block", st.cols, F, B, I, st.times_root, st.times_next, st.first_frame, st.images)
+        self._sink.send("block", st.cols, F, B, I, st.times_root, st.times_next, st.first_frame, st.images, st.seen)
 
 
 def _close_at_exit(ref) -> None:
