@@ -134,7 +134,7 @@ def _opened(spec: RigSpec, field_model: str, config: dict | None, seed: int):
             port, cameras, label = spec.target, spec.cameras, ("virtual" if link is not None else "real")
         clock = link.clock() if link is not None else None
         rcfg = RealEASConfig(field_model=field_model, **(config or {}))
-        env = open_rig(port, cameras, spec.calibration, config=rcfg, seed=seed, clock=clock,
+        env = open_rig(port, cameras, spec.calibration, config=rcfg, seed=seed, clock=clock, record=True,
                        operator=ask_operator if spec.operator == "stdin" else None)
     except RIG_FAULTS + (OSError, RuntimeError, TimeoutError, ValueError) as e:
         if rig is not None:
@@ -196,6 +196,13 @@ class RigSession:
         """The command that continues ``run`` on this rig, as it can be copied: the rig flags that were given."""
         flags = self.spec.flags if self.spec is not None else []
         return shlex.join(["microbot", "train", "--resume", str(run), *flags])
+
+    def recording(self, every: int):
+        """A context in which the rig keeps the frames its tracker used every ``every``-th control period (and at
+        every episode start; 0: none) for a log (``RolloutLogger(tracked_frames=...)``); yields the store (None
+        for an env opened without ``record``)."""
+        seen = self.env.seen
+        return seen.recording(every) if seen is not None else contextlib.nullcontext()
 
     def mark(self) -> None:
         """Count the rig's time from now on (``after_batch`` adds what passed since)."""

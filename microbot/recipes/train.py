@@ -94,6 +94,10 @@ class LogConfig:
     required: bool = False  # if False, a logging failure warns and training goes on
     tensorboard: bool = True
     checkpoint_every: int = config.bounded(10, ge=1)  # batches
+    # a rig run's logs: both camera views as the tracker saw them, every this many control periods (and at every
+    # episode start; 0: none), as JPEG of this quality (1-100). 10 and 50: ~6 MB more for a 50-episode evaluation
+    rig_camera_every: int = config.bounded(10, ge=0)
+    rig_jpeg_quality: int = config.bounded(50, ge=1, le=100)
 
     def __post_init__(self) -> None:
         config.check_bounds(self)

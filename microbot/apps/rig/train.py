@@ -138,10 +138,11 @@ def _rig_log(session: RigSession, cfg, path):
         yield None
         return
     env = session.env
-    with RolloutLogger(path, mode="rig", control_period_s=env.cfg.control_period, roi=env.roi,
-                       floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(), i_max=env.cfg.i_max,
-                       wall_clock=session.info["clock"] == "real", overwrite=True, background=True,
-                       process_every=1) as log:
+    with session.recording(cfg.log.rig_camera_every) as seen, \
+            RolloutLogger(path, mode="rig", control_period_s=env.cfg.control_period, roi=env.roi,
+                          floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(), i_max=env.cfg.i_max,
+                          wall_clock=session.info["clock"] == "real", overwrite=True, background=True,
+                          process_every=1, tracked_frames=seen, jpeg_quality=cfg.log.rig_jpeg_quality) as log:
         yield log
 
 

@@ -76,10 +76,13 @@ def mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None
     next free segment and keeps every earlier one; ``live`` serves it live too. On the rig every step is logged
     (mode ``rig``; stamped with the host clock on a real rig, with the rig's own time on a virtual clock) by a writer
     process, handed each step as it is logged (none staged here), which closes the file whole even when the trainer
-    is killed."""
+    is killed; both camera views as the tracker saw them every ``log.rig_camera_every`` control periods."""
     if not cfg.log.mcap:
         return None
     base = env.base_env
+    seen = rig.env.seen if rig is not None else None
+    if seen is not None:  # kept for this log from now on (the session's next log sets its own rate)
+        seen.set_every(cfg.log.rig_camera_every)
     try:
         return RolloutLogger(run / "rollouts" / "train.mcap", mode="rig" if rig is not None else "train",
                              worlds=None if rig is not None else cfg.log.mcap_worlds,
@@ -89,12 +92,17 @@ def mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None
                              control_period_s=cfg.env.control_period, roi=base.roi, floor_z=base.floor_z,
                              coil_poses=base.field_model.coil_poses(), i_max=cfg.env.i_max,
                              required=cfg.log.required, overwrite=not resume, resume=resume, live=live,
-                             training=True)
+                             training=True, **_rig_images(cfg, seen))
     except LoggingError:
         if cfg.log.required or live is not None:
             raise
         warnings.warn(f"MCAP logging disabled: cannot write under {run / 'rollouts'}", stacklevel=2)
         return None
+
+
+def _rig_images(cfg: TrainConfig, seen) -> dict:
+    """The logger's arguments for the frames a rig's tracker used (none off the rig)."""
+    return {} if seen is None else {"tracked_frames": seen, "jpeg_quality": cfg.log.rig_jpeg_quality}
 
 
 def write_summary(cfg: TrainConfig, run: Path, state: dict, device: torch.device, origin: dict,
