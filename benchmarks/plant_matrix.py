@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
                 _append(a.out, {"kind": "compensated", "policy": policy, "plant": plant, "n": a.n,
                                 "before_um": r["before_um"], "compensated_um": r["sysid_compensated_um"],
                                 "sim_um": r["sim_same_targets_um"], "sysid_delay_periods": r["sysid_delay_periods"],
-                                "sysid_error": r["sysid_error"]})
+                                "sysid_error": r["sysid_error"], "compensation_refused": r["compensation_refused"]})
     return 0
 
 

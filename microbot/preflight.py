@@ -1,7 +1,8 @@
 """The checks a command runs on its input before it imports torch and the simulator (about 0.3 s instead of ~10 s):
 recipes and trajectories that resolve, override keys that exist (with the closest keys when one does not), values
 of the right kind and within their declared range (``config.bounded``), ``env.i_max`` within its field model's
-rating, a device that is there, MCAP files that are MCAP, and a run, checkpoint or zoo policy that is there. Each
+rating, a device that is there, MCAP files that are MCAP, a run, checkpoint or zoo policy that is there, and a
+sysid fit that rests on enough to compensate with (``check_compensation``). Each
 failure is the same one-line :class:`~microbot.errors.UserError` the full loaders would raise later; what only the
 config classes can judge (checks that span several keys) is still checked by them.
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import math
 import os
 from collections.abc import Mapping, Sequence
 from functools import cache
@@ -262,3 +264,55 @@ def check_positive(**values: float | None) -> None:
     for name, v in values.items():
         if v is not None and not v > 0:
             raise UserError(f"--{name.replace('_', '-')} must be > 0, got {v:g}")
+
+
+# what a sysid fit must rest on to compensate with (--compensate): the usable transitions it fitted (``samples``) and
+# its velocity residual relative to the RMS speed (``residual_rel``). The fit that halved chain_fast's error on the
+# realistic virtual rig came from 50 episodes (~1 000 transitions) at a 33 % residual (BENCHMARKS.md, session 10);
+# one from 5 episodes (37 transitions, 35 %) made it 7x worse: its delay and gains are noise.
+MIN_SYSID_TRANSITIONS = 200  # 10 episodes of 20 steps
+MAX_SYSID_RESIDUAL = 0.5
+SYSID_KEYS = ("alpha", "beta", "field_gain", "samples", "residual_rel")
+
+
+def check_compensation(path: str | Path, what: str = "--compensate") -> dict:
+    """A ``microbot sysid`` result (``sysid.json``) to compensate the loop's delay with (``eval --rig --compensate``,
+    ``microbot.apps.rig.compare``) that rests on enough data to act on: at least ``MIN_SYSID_TRANSITIONS``
+    transitions fitted and a residual of at most ``MAX_SYSID_RESIDUAL`` of the RMS speed; returns the fit. A
+    UserError (one line starting with ``what`` and the file; exit 2) otherwise, before the rig is touched."""
+    path = Path(path)
+    where = f"{what} {path}"
+    if not path.is_file():
+        raise UserError(f"{where}: no such file (microbot sysid writes sysid.json)")
+    try:
+        fit = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise UserError(f"{where}: not a microbot sysid result (not JSON: {e})") from None
+    missing = [k for k in SYSID_KEYS if not isinstance(fit, dict) or k not in fit]
+    if missing:
+        raise UserError(f"{where}: not a microbot sysid result (no {', '.join(missing)}); microbot sysid writes "
+                        "sysid.json")
+    _check_fit_values(fit, where)
+    return fit
+
+
+def _check_fit_values(fit: Mapping[str, Any], where: str) -> None:
+    """A sysid fit's numbers: physical, from enough transitions, with a small enough residual (see above)."""
+    try:
+        alpha, beta, n, rel = float(fit["alpha"]), float(fit["beta"]), int(fit["samples"]), float(fit["residual_rel"])
+        gains = [float(g) for g in fit["field_gain"]]
+        delay = float((fit.get("extra") or {}).get("latency_steps", 0.0))
+    except (TypeError, ValueError):
+        raise UserError(f"{where}: not a microbot sysid result (a value that is not a number)") from None
+    if not all(math.isfinite(v) for v in (alpha, beta, rel, delay, *gains)) or not (alpha > 0 and beta < 0) \
+            or not 0 <= delay <= 10:
+        raise UserError(f"{where}: the fit is not physical (|m|/s = {alpha:.3g}, (B - W)/s = {beta:.3g}, delay "
+                        f"{delay:g} periods)")
+    if n < MIN_SYSID_TRANSITIONS:
+        raise UserError(f"{where}: the fit rests on {n} transitions, fewer than the {MIN_SYSID_TRANSITIONS} it needs "
+                        "to compensate with (its delay and gains would be noise): fit a longer log, e.g. the "
+                        f"episodes of microbot eval POLICY --rig ... (eval.n >= {-(-MIN_SYSID_TRANSITIONS // 20)})")
+    if rel > MAX_SYSID_RESIDUAL:
+        raise UserError(f"{where}: the fit's residual is {rel:.0%} of the RMS speed, above the "
+                        f"{MAX_SYSID_RESIDUAL:.0%} it may have to compensate with (the model does not explain the "
+                        "motion): fit a log with more excitation")

@@ -9,7 +9,9 @@
   closed with its index, the helper processes (virtual rig, MCAP writers: sessions of their own) stopped by the
   trainer, and a printed command that goes on, run here exactly as printed. A tiny run on the virtual rig's
   lock-step clock.
-- A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line.
+- A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line; the
+  sim-vs-rig comparison (``microbot.apps.rig.compare``) checks its own sysid fit the same way and skips the
+  compensated evaluation of one that rests on too little, saying why.
 """
 from __future__ import annotations
 
@@ -100,6 +102,46 @@ def test_a_compensation_file_is_checked_before_the_rig(tmp_path, monkeypatch, ca
     with pytest.raises(_Reached):  # a fit that rests on enough: the rig is next
         cli_main(["eval", "zoo:chain_fast-s0", "--rig", "virtual", "--compensate", str(path), "--out",
                   str(tmp_path / "ok")])
+
+
+def _write(path: Path, data) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(data if isinstance(data, str) else json.dumps(data))
+
+
+def test_the_rig_comparison_checks_its_sysid_fit_before_the_rig(tmp_path, monkeypatch):
+    """compare_seed and compensate_seed (``microbot reproduce --only rig_training``, benchmarks/plant_matrix.py): a
+    fit from 37 transitions is refused with --compensate's own line, no rig opened for the compensated evaluation;
+    the row and the table say so."""
+    import microbot.apps.rig.compare as compare
+
+    def no_rig(*a, **k):
+        raise _Reached
+
+    monkeypatch.setattr(compare, "open_rig_session", no_rig)
+    um = {"n": 2, "mean": 90.0, "std": 1.0}
+    evaluation = {"rig": {"clock": "virtual", "plant": "realistic"}, "final_true_um": um, "sim_same_targets_um": um,
+                  "rig_periods": 80}
+    fit = {"alpha": 1e-9, "beta": -1e-6, "field_gain": [1.0] * 8, "samples": 37, "residual_rel": 0.35,
+           "extra": {"latency_steps": 1.1}}
+    for out in (tmp_path / "alone", tmp_path / "all"):  # what measuring left: the rig's first episodes, sysid's fit
+        _write(out / "sysid-s0" / "sysid.json", fit)
+        _write(out / "sysid-s0" / "sysid.yaml", "randomize: {}\n")
+    _write(tmp_path / "alone" / "before-s0" / "rig_eval.json", evaluation)
+    _write(tmp_path / "all" / "rig-s0" / "rig_eval.json", {**evaluation, "before": evaluation, "after": evaluation})
+    _write(tmp_path / "all" / "rig-s0" / "summary.json", {"rig": {"periods": 100, "homing_periods": 30, "episodes": 5},
+                                                          "history": [{"learn_s": 1.0}], "wall_s": 9.0})
+    _write(tmp_path / "all" / "sim-s0" / "checkpoints" / "final.pt", "")
+    _write(tmp_path / "all" / "simeval-s0" / "rig_eval.json", evaluation)
+    told = []
+    rows = [compare.compensate_seed(tmp_path / "alone", 0, "zoo:chain_fast-s0", ["eval.n=2"], log=told.append),
+            compare.compare_seed(tmp_path / "all", 0, "zoo:chain_fast-s0", ["eval.n=2"], log=told.append)]
+    for row in rows:
+        assert row["sysid_compensated_um"] is None, row
+        assert "rests on 37 transitions, fewer than the 200" in row["compensation_refused"], row
+    assert len(told) == 2 and all("compensated evaluation is skipped" in t for t in told), told
+    assert not (tmp_path / "alone" / "comp-s0").exists() and not (tmp_path / "all" / "comp-s0").exists()
+    assert "not compensated (sysid's fit refused)" in compare.table(rows[1:])
 
 
 def _start(cmd: list[str]) -> subprocess.Popen:

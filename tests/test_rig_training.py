@@ -235,7 +235,9 @@ def test_the_compensation_path_alone_reuses_what_it_measured(tmp_path):
     assert row["rig_trained_um"] is None and row["sysid_retrained_um"] is None
     fitted = (tmp_path / "sysid-s0" / "sysid.json").is_file()
     assert fitted != (row["sysid_error"] is not None)  # fitted, or the row says why not
-    assert (row["sysid_compensated_um"] is not None) == fitted
+    # a fit from 2 episodes of 6 steps rests on too little to compensate with (preflight.check_compensation)
+    assert (row["sysid_compensated_um"] is not None) == (fitted and not row["compensation_refused"])
+    assert not fitted or "transitions, fewer than the 200" in row["compensation_refused"]
     stamp = before.stat().st_mtime_ns
     assert compensate_seed(tmp_path, 0, "zoo:chain_fast-s0", tiny) == row
     assert before.stat().st_mtime_ns == stamp

@@ -371,8 +371,10 @@ def rig_training(ctx: Context):
 
 def _sysid_cell(got: list[dict], key: str, before: str, minutes: float) -> str:
     fitted = [r[key]["mean"] for r in got if r[key] is not None]
+    refused = got[0].get("compensation_refused") if key == "sysid_compensated_um" else None
     if not fitted:
-        return f"not fitted: {got[0]['sysid_error']}"
+        return f"not compensated: {refused}" if refused and not got[0]["sysid_error"] else \
+            f"not fitted: {got[0]['sysid_error']}"
     return f"{before} → {mean_std(fitted)} µm; {minutes:.1f} min of rig time a seed (the fitted log)"
 
 

@@ -24,9 +24,11 @@ from microbot.apps.rig.sysid import fit, load_samples, to_recipe_yaml
 from microbot.apps.rig.train import BEFORE_LOG, rig_evaluation, train_on_rig
 from microbot.apps.rig_session import RigSpec, open_rig_session
 from microbot.apps.training.train import train
+from microbot.errors import UserError
 from microbot.files.fragments import fragment_overrides
 from microbot.files.jsonio import read_json, write_json
 from microbot.magnetics import load_field_model
+from microbot.preflight import check_compensation
 from microbot.recipes import load_recipe
 from microbot.runs import load_policy
 from microbot.virtual_rig.plant import NAMED, loop_delay_periods
@@ -60,17 +62,18 @@ def compare_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), l
         cfg = load_recipe("rig/sim_retrain", [*fragment_overrides(fitted / "sysid.yaml"), *start])
         train(cfg, run=sim, overwrite=True, progress=False)
     evaluation = load_recipe("rig/rig_stage4_fixed_distance", start)  # its eval section: n, steps, distance
+    refused = _refusal(fitted, log)
     for folder, source, compensate in ((back, sim, None), (comp, policy, fitted / "sysid.json")):
-        if not (folder / "rig_eval.json").is_file():
-            with open_rig_session(VIRTUAL, field_model=evaluation.env.field_model, seed=evaluation.eval.seed) as s:
-                result = rig_evaluation(source, s, evaluation, mcap_path=folder / "rig_eval.mcap",
-                                        compensate=compensate)
-            write_json(folder / "rig_eval.json", {"rig": s.info, **result})
-    return _row(seed, policy, read_json(rig / "rig_eval.json"), read_json(rig / "summary.json"),
-                read_json(fitted / "sysid.json"), read_json(back / "rig_eval.json"), read_json(comp / "rig_eval.json"))
+        if not (folder / "rig_eval.json").is_file() and not (compensate is not None and refused):
+            _evaluate(VIRTUAL, source, evaluation, folder, compensate)
+    row = _row(seed, policy, read_json(rig / "rig_eval.json"), read_json(rig / "summary.json"),
+               read_json(fitted / "sysid.json"), read_json(back / "rig_eval.json"),
+               None if refused else read_json(comp / "rig_eval.json"))
+    return {**row, "compensation_refused": refused}
 
 
-def compensate_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), plant: str | None = None) -> dict:
+def compensate_seed(out: Path, seed: int, policy: str, overrides: list[str] = (), plant: str | None = None,
+                    log=print) -> dict:
     """Path 3 alone for ``seed`` (no rig training): ``policy`` on the rig (``out/before-s<seed>``, its episodes
     logged), ``microbot sysid`` on that log (``sysid-s<seed>``), the same targets again with the delay compensation
     (``comp-s<seed>``). ``plant``: a named plant of the virtual rig (None: the realistic mismatch). Resumable like
@@ -78,17 +81,16 @@ def compensate_seed(out: Path, seed: int, policy: str, overrides: list[str] = ()
     before, fitted, comp = (out / f"{k}-s{seed}" for k in ("before", "sysid", "comp"))
     spec = VIRTUAL if plant is None else RigSpec("virtual", virtual_args=[*VIRTUAL.virtual_args, "--plant", plant])
     evaluation = load_recipe("rig/rig_stage4_fixed_distance", [f"seed={seed}", f"init_from={policy}", *overrides])
+    refused = None
     for folder, compensate in ((before, None), (comp, fitted / "sysid.json")):
         if folder == comp:
             _fit(fitted, before / "rig_eval.mcap")
-            if (fitted / "failed.json").is_file():
+            refused = None if (fitted / "failed.json").is_file() else _refusal(fitted, log)
+            if (fitted / "failed.json").is_file() or refused:
                 break
         if not (folder / "rig_eval.json").is_file():
-            with open_rig_session(spec, field_model=evaluation.env.field_model, seed=evaluation.eval.seed) as s:
-                result = rig_evaluation(policy, s, evaluation, mcap_path=folder / "rig_eval.mcap",
-                                        compensate=compensate)
-            write_json(folder / "rig_eval.json", {"rig": s.info, **result})
-    r, c = read_json(before / "rig_eval.json"), read_json(comp / "rig_eval.json")
+            _evaluate(spec, policy, evaluation, folder, compensate)
+    r, c = read_json(before / "rig_eval.json"), None if refused else read_json(comp / "rig_eval.json")
     fitted_values = read_json(fitted / "sysid.json") or read_json(fitted / "failed.json")
     return {"seed": seed, "policy": policy, "clock": r["rig"]["clock"], "plant": r["rig"].get("plant"),
             "before_um": r["final_true_um"], "sim_same_targets_um": r["sim_same_targets_um"],
@@ -96,7 +98,28 @@ def compensate_seed(out: Path, seed: int, policy: str, overrides: list[str] = ()
             "sysid_compensated_um": c["final_true_um"] if c else None, "sysid_error": fitted_values.get("error"),
             "sysid_rig_periods": r["rig_periods"],
             "sysid_fit": {k: fitted_values[k] for k in ("moment", "drag_scale", "field_gain") if k in fitted_values},
-            "sysid_delay_periods": fitted_values.get("extra", {}).get("latency_steps")}
+            "sysid_delay_periods": fitted_values.get("extra", {}).get("latency_steps"),
+            "compensation_refused": refused}
+
+
+def _refusal(fitted: Path, log=print) -> str | None:
+    """Why sysid's fit in ``fitted`` may not compensate the loop's delay (``preflight.check_compensation``'s line:
+    too few transitions, a large residual, not physical), told to ``log``; None if it may. Asked before the rig is
+    opened for the compensated evaluation, which a refused fit skips."""
+    try:
+        check_compensation(fitted / "sysid.json", what="compensating with")
+    except UserError as e:
+        log(f"{e}; the compensated evaluation is skipped")
+        return str(e)
+    return None
+
+
+def _evaluate(spec: RigSpec, policy, evaluation, folder: Path, compensate: Path | None) -> None:
+    """``policy`` on a rig of ``spec`` (``rig_evaluation`` with ``evaluation``'s eval section, ``compensate``) into
+    ``folder``'s rig_eval.json and rig_eval.mcap."""
+    with open_rig_session(spec, field_model=evaluation.env.field_model, seed=evaluation.eval.seed) as session:
+        result = rig_evaluation(policy, session, evaluation, mcap_path=folder / "rig_eval.mcap", compensate=compensate)
+    write_json(folder / "rig_eval.json", {"rig": session.info, **result})
 
 
 def _fit(fitted: Path, log: Path) -> None:
@@ -135,6 +158,8 @@ def table(rows: list[dict]) -> str:
     """The side-by-side table (markdown) of ``compare_seed`` rows."""
     def ms(key: str) -> str:
         v = [r[key]["mean"] for r in rows if r.get(key) is not None]
+        if not v and key == "sysid_compensated_um" and any(r.get("compensation_refused") for r in rows):
+            return "not compensated (sysid's fit refused)"
         if not v:
             return "not fitted" if key.startswith("sysid") else "not run"
         return f"{statistics.mean(v):.1f} ± {statistics.stdev(v):.1f}" if len(v) > 1 else f"{v[0]:.1f}"
