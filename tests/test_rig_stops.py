@@ -2,7 +2,8 @@
 
 - A starting policy of another network shape is taken as it is (its ``ppo.hidden`` and observation), or, where the
   command line set a shape that differs, refused with one line before the rig is opened (no virtual rig started, no
-  run folder). The run folder is printed first, before any rig time.
+  run folder). The run folder is printed first, before any rig time. Every stage of a chain is checked against the
+  policy it starts from (the stage before it trains) before the rig is opened.
 - A signal to the trainer's whole process group in every phase — SIGTERM (a scheduler's stop) in the first homing
   of the evaluation before training, the critic's warm-up and the evaluation after training, SIGINT (Ctrl-C in its
   terminal) in training — ends with one line that names the signal (not a fault), exit 143 or 130, every MCAP
@@ -72,6 +73,38 @@ def test_another_shape_is_taken_or_refused_before_the_rig(tmp_path, monkeypatch,
     with pytest.raises(_Reached):
         cli_main(["train", str(recipe), "--rig", "virtual", "--run-dir", str(chain)])
     assert capsys.readouterr().out.splitlines()[0] == f"out: {chain}" and chain.is_dir()
+
+
+def test_every_stage_of_a_rig_chain_is_checked_against_what_it_starts_from_before_the_rig(tmp_path, monkeypatch,
+                                                                                         capsys):
+    """A later stage whose network or observation does not fit the policy the stage before it trains is one line
+    naming the stage, what differs and the fix, before the rig is opened or the chain's folder made."""
+    import microbot.apps.rig.train as rig_train
+
+    def no_rig(*a, **k):
+        raise _Reached
+
+    monkeypatch.setattr(rig_train, "open_rig_session", no_rig)
+    monkeypatch.setattr("microbot.apps.rig_session.VirtualRigProcess", no_rig)
+    sim = "stage1_sim: [env.num_worlds=4, ppo.rollout_steps=5, ppo.minibatch_size=20]"
+    cases = {"ppo.hidden=[32,32]": ("hidden [128, 256, 256, 128]", "ppo.hidden=[32, 32]"),
+             "env.obs.terms=[mr_pos,target_pos]": ("target_error 3", "observation [mr_pos 3, target_pos 3]")}
+    for k, (change, says) in enumerate(cases.items()):
+        recipe, chain = tmp_path / f"chain{k}.yaml", tmp_path / f"c{k}"
+        recipe.write_text(f"name: chain{k}\nchain: [stage1_sim, rig/rig_stage3_3d, rig/rig_stage4_fixed_distance]\n"
+                          "overrides: ['env.obs.terms=[mr_pos,target_pos,target_error]']\n"
+                          f"stage_overrides:\n  {sim}\n  rig/rig_stage4_fixed_distance: ['{change}']\n")
+        code = cli_main(["train", str(recipe), "--rig", "virtual", "--run-dir", str(chain)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and not chain.exists(), err
+        assert "stage 3 (rig/rig_stage4_fixed_distance) starts from the policy of stage 2 (rig/rig_stage3_3d)" \
+            in err[0] and all(x in err[0] for x in says) and "same ppo.hidden and env.obs" in err[0], err
+    recipe = tmp_path / "from_zoo.yaml"  # the first stage against its init_from
+    recipe.write_text("name: from_zoo\nchain: [rig/rig_stage3_3d, rig/rig_stage4_fixed_distance]\n"
+                      "overrides: [init_from=zoo:quickstart-s1]\n")
+    assert cli_main(["train", str(recipe), "--rig", "virtual", "--run-dir", str(tmp_path / "z")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "stage 1 (rig/rig_stage3_3d): init_from=zoo:quickstart-s1: its actor (hidden [64, 64]" in err, err
 
 
 def test_a_compensation_file_is_checked_before_the_rig(tmp_path, monkeypatch, capsys):

@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from microbot.apps.training.learners import train
+from microbot.apps.training.start import check_stage_starts
 from microbot.errors import RunDirError, WriteError
 from microbot.recipes import ChainConfig, stage_configs
 from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir, space
@@ -53,11 +54,13 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
 
 def plan_chain(chain: ChainConfig, run: Path | None, resume: bool, overwrite: bool,
                on_run_dir: Callable[[Path], None] | None = None) -> tuple[list, Path, list]:
-    """The checks of ``train_chain`` (every stage's config, whether it fits in memory), then the chain folder (made,
-    told to ``on_run_dir``): ``(configs, root, todo)``, what ``train_chain(planned=...)`` takes."""
+    """The checks of ``train_chain`` (every stage's config, whether it fits in memory, whether it fits the policy it
+    starts from), then the chain folder (made, told to ``on_run_dir``): ``(configs, root, todo)``, what
+    ``train_chain(planned=...)`` takes."""
     configs = stage_configs(chain)  # every stage checked before anything is written
     for cfg in configs:  # and whether it fits in memory
         memory.check_training(cfg, distributed.rank_device(resolve_device(cfg.env.device)))
+    check_stage_starts(chain, configs)  # and the policy each starts from (before a rig is opened)
     root, todo = distributed.on_main(_plan, chain, configs, run, resume, overwrite, on_run_dir)
     return configs, root, todo
 

@@ -1,7 +1,8 @@
 """What a training run starts from, checked before anything is written (or, on the rig, before the rig is
 touched): the recipe against the rig (``check_rig``), the checkpoint to resume or to start from (``check_start``),
-the starting policy's network shape taken where the command line set none (``adopt_start_shape``), and all of a rig
-run's checks in one call (``plan_start``, for ``microbot.apps.rig.train``)."""
+the starting policy's network shape taken where the command line set none (``adopt_start_shape``), all of a rig
+run's checks in one call (``plan_start``, for ``microbot.apps.rig.train``), and every stage of a chain against the
+policy it starts from (``check_stage_starts``, before the chain's first stage)."""
 from __future__ import annotations
 
 import warnings
@@ -14,7 +15,7 @@ from microbot import config
 from microbot.control.ppo import make_actor
 from microbot.errors import ConfigError, RunDirError, UserError
 from microbot.files.folders import check_run_dir
-from microbot.recipes import TrainConfig
+from microbot.recipes import ChainConfig, TrainConfig
 from microbot.recipes.train import check_rig_stage
 from microbot.runs import checkpoint_config, distributed, load_checkpoint, load_widened
 from microbot.task import memory, resolve_device
@@ -92,17 +93,50 @@ def check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.
     if cfg.init_from:
         ck = load_checkpoint(cfg.init_from, map_location=device)
         own = checkpoint_config(ck, cfg.init_from)
-        src = own.env.obs.layout()
-        try:  # a mismatch is an error now, not after the run folder exists (or the rig's time is spent)
-            load_widened(make_actor(cfg.ppo, "cpu", cfg.env.obs.width), {k: v.cpu() for k, v in ck["actor"].items()},
-                         src, cfg.env.obs.layout())
-        except (RuntimeError, ValueError):
+        # a mismatch is an error now, not after the run folder exists (or the rig's time is spent)
+        if not _fits(cfg, {k: v.cpu() for k, v in ck["actor"].items()}, own.env.obs.layout()):
             raise UserError(f"init_from={cfg.init_from}: its actor (hidden {list(own.ppo.hidden)}, observation "
                             f"{own.env.obs.terms}) does not fit this recipe's (ppo.hidden={list(cfg.ppo.hidden)}, "
                             f"env.obs.terms={cfg.env.obs.terms}): set ppo.hidden and env.obs.terms to the "
-                            "policy's") from None
+                            "policy's")
         return {"init": ck}
     return {}
+
+
+def check_stage_starts(chain: ChainConfig, configs: list[TrainConfig]) -> None:
+    """Every stage of ``chain`` (``configs``: ``stage_configs(chain)``) fits the policy it starts from, checked
+    before the first stage trains (or a rig is opened): the first stage its ``init_from``, each later one the policy
+    the stage before it trains (that stage's ``ppo.hidden`` and ``env.obs``; a later stage may add observation
+    terms, not drop or resize one). A UserError naming the stage, what differs and the fix otherwise."""
+    names = [f"stage {k + 1} ({stage})" for k, stage in enumerate(chain.chain)]
+    if configs and configs[0].init_from:
+        try:
+            check_start(configs[0], None, False, torch.device("cpu"))
+        except UserError as e:
+            raise UserError(f"chain {chain.name!r}, {names[0]}: {e}") from None
+    for k in range(1, len(configs)):
+        was, cfg = configs[k - 1], configs[k]
+        if not _fits(cfg, make_actor(was.ppo, "cpu", was.env.obs.width).state_dict(), was.env.obs.layout()):
+            raise UserError(f"chain {chain.name!r}, {names[k]} starts from the policy of {names[k - 1]} (hidden "
+                            f"{list(was.ppo.hidden)}, observation {_layout(was)}), which does not fit its own "
+                            f"(ppo.hidden={list(cfg.ppo.hidden)}, observation {_layout(cfg)}): give every stage the "
+                            "same ppo.hidden and env.obs (the chain's overrides, or key=value on the command line, "
+                            "which every stage takes)")
+
+
+def _fits(cfg: TrainConfig, actor: dict, layout: list[tuple[str, int]]) -> bool:
+    """Whether an actor's weights ``actor`` (trained on observation ``layout``) load into ``cfg``'s actor, as
+    ``train`` loads a starting policy (``load_widened``: terms may be added, not dropped or resized)."""
+    try:
+        load_widened(make_actor(cfg.ppo, "cpu", cfg.env.obs.width), actor, layout, cfg.env.obs.layout())
+    except (RuntimeError, ValueError):
+        return False
+    return True
+
+
+def _layout(cfg: TrainConfig) -> str:
+    """``cfg``'s observation as a line shows it: its terms and their floats, e.g. ``[mr_pos 3, target_pos 3]``."""
+    return "[" + ", ".join(f"{term} {n}" for term, n in cfg.env.obs.layout()) + "]"
 
 
 def _warn_changes(own: TrainConfig, cfg: TrainConfig, run: Path) -> None:
