@@ -9,7 +9,7 @@
   terminal) in training — ends with one line that names the signal (not a fault), exit 143 or 130, every MCAP
   closed with its index, the helper processes (virtual rig, MCAP writers: sessions of their own) stopped by the
   trainer, and a printed command that goes on, run here exactly as printed. A tiny run on the virtual rig's
-  lock-step clock.
+  lock-step clock. A signal while the rig is being opened ends the same way (the command that starts again).
 - A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line; the
   sim-vs-rig comparison (``microbot.apps.rig.compare``) checks its own sysid fit the same way and skips the
   compensated evaluation of one that rests on too little, saying why.
@@ -135,6 +135,45 @@ def test_a_compensation_file_is_checked_before_the_rig(tmp_path, monkeypatch, ca
     with pytest.raises(_Reached):  # a fit that rests on enough: the rig is next
         cli_main(["eval", "zoo:chain_fast-s0", "--rig", "virtual", "--compensate", str(path), "--out",
                   str(tmp_path / "ok")])
+
+
+class _SignalledRig:
+    """A virtual rig that, while it starts, gets the signal a scheduler sends (a stand-in: no rig process)."""
+
+    port, cameras, plant = "/dev/null", [], "realistic"
+    started: list = []
+
+    def __init__(self, args):
+        self.closed = False
+        self.started.append(self)
+        os.kill(os.getpid(), signal.SIGTERM)  # the session's handler keeps it
+
+    def clock(self):
+        return None
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_a_signal_while_the_rig_opens_says_how_to_start_again(tmp_path, monkeypatch, capsys):
+    """SIGTERM while the rig is being opened (the virtual rig starting): one line naming it, the coils at 0 A and
+    the command that starts the run again into its folder (rig flags included), exit 143, the rig closed."""
+    import microbot.apps.rig_session as rig_session
+
+    env = type("Env", (), {"periods": 0, "homing_periods": 0, "keep_open": False, "close": lambda self: None,
+                           "request_stop": lambda self, why: None})()
+    monkeypatch.setattr(rig_session, "VirtualRigProcess", _SignalledRig)
+    monkeypatch.setattr(rig_session, "open_rig", lambda *a, **k: env)
+    run = tmp_path / "r"
+    code = cli_main(["train", RECIPE, *TINY, "init_from=zoo:quickstart-s1", "--rig", "virtual", "--rig-clock",
+                     "virtual", "--run-dir", str(run)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 143 and len(err) == 1, err
+    assert "stopped by SIGTERM while the rig opened; the coils are at 0 A; nothing trained yet: start again with " \
+           "microbot train rig/rig_stage4_fixed_distance" in err[0], err
+    again = shlex.split(err[0].rsplit(" with ", 1)[1])
+    assert again[-4:] == ["--rig", "virtual", "--run-dir", str(run)] and "init_from=zoo:quickstart-s1" in again
+    assert [r.closed for r in _SignalledRig.started] == [True]
 
 
 def _write(path: Path, data) -> None:

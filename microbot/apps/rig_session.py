@@ -108,17 +108,18 @@ class _Signals:
 
 @contextlib.contextmanager
 def open_rig_session(spec: RigSpec, field_model: str = "paper", config: dict | None = None,
-                      seed: int = 0, log=print) -> Iterator[RigSession]:
+                      seed: int = 0, log=print, then: str = "") -> Iterator[RigSession]:
     """The rig of ``spec`` opened for training (homing with the paper's PID, the run's field model and start
     region, ``config`` more RealEASConfig fields), closed afterwards (coils 0 A, the virtual rig stopped). From the
     start SIGINT/SIGTERM are the session's: one that comes while the rig opens ends it as soon as it is open
-    (``RigSignalled``), one later stops the rig's loop at once (``RigSession.signum``)."""
+    (``RigSignalled``, its line ending with ``then``: how to go on), one later stops the rig's loop at once
+    (``RigSession.signum``)."""
     with _Signals() as signals, _opened(spec, field_model, config, seed) as (env, info, link):
         signals.env = env
         session = RigSession(env, info, link, spec=spec, signals=signals, log=log)
         if signals.signum:
             raise RigSignalled(f"stopped by {signal.Signals(signals.signum).name} while the rig opened; the "
-                               "coils are at 0 A", signals.signum)
+                               f"coils are at 0 A{f'; {then}' if then else ''}", signals.signum)
         yield session
 
 

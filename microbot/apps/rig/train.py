@@ -61,8 +61,9 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
             announce(run)
     first = on_rig[0]
     config = {"start_half": tuple(first.rig.start_half), "recovery_timeout_s": first.rig.recovery_timeout_s}
-    with open_rig_session(spec, field_model=first.env.field_model, config=config, seed=first.seed,
-                          log=log) as session:
+    opening = _go_on(kwargs.get("origin"), spec, planned[1] if chain else run, resume, chain)  # a stop meanwhile
+    with open_rig_session(spec, field_model=first.env.field_model, config=config, seed=first.seed, log=log,
+                          then=opening) as session:
         log(f"rig: {session.info['rig']} ({session.info['clock']} clock) on {session.info['port']}")
         before = None
         if evaluate and not chain and cfg.rig.eval_before and cfg.init_from and not resume:
@@ -100,6 +101,16 @@ def _trained_not_evaluated(run) -> bool:
     if run is None or not (Path(run) / "checkpoints" / "final.pt").is_file():
         return False
     return not ((read_json(Path(run) / "rig_eval.json") or {}).get("after"))
+
+
+def _go_on(origin: dict | None, spec: RigSpec, run: Path, resume: bool, chain: bool) -> str:
+    """How to go on after a stop before anything is trained here (while the rig opens): the same command into the
+    same folder ``run``, or the ``--resume`` that was given (a chain's names its recipe and overrides)."""
+    if not resume:
+        return f"nothing trained yet: start again with {_start_again(origin, spec, run)}"
+    origin = origin or {}
+    recipe = [str(origin.get("recipe") or ""), *(origin.get("overrides") or [])] if chain else []
+    return f"continue with {shlex.join(['microbot', 'train', *recipe, '--resume', str(run), *spec.flags])}"
 
 
 def _start_again(origin: dict | None, spec: RigSpec, run: Path) -> str:
