@@ -176,6 +176,40 @@ def test_a_signal_while_the_rig_opens_says_how_to_start_again(tmp_path, monkeypa
     assert [r.closed for r in _SignalledRig.started] == [True]
 
 
+def test_a_sigterm_to_a_reproduction_in_a_rig_item_is_one_line_that_says_how_to_go_on(tmp_path, monkeypatch,
+                                                                                       capsys):
+    """``microbot reproduce`` stopped by SIGTERM in a rig item, on the rig (an evaluation's episode) and off it
+    (loading the policy): one line naming the signal (and the coils at 0 A after the rig), how to go on (the same
+    reproduction in its folder: finished items are kept), exit 143; the item is not recorded as done."""
+    import microbot.apps.rig.compare as compare
+
+    def stray(signum, frame):  # SIGTERM's default would end pytest itself
+        raise AssertionError("SIGTERM reached no handler of the reproduction")
+
+    previous = signal.signal(signal.SIGTERM, stray)
+    try:
+        for where, name in (("on the rig", "evaluate_on_rig"), ("off the rig", "load_policy")):
+            real = getattr(compare, name)
+
+            def signalled(*a, real=real, **k):
+                os.kill(os.getpid(), signal.SIGTERM)
+                return real(*a, **k)
+
+            monkeypatch.setattr(compare, name, signalled)
+            out = tmp_path / name
+            code = cli_main(["reproduce", "--scale", "smoke", "--zoo", "--only", "rig_plants", "--out", str(out)])
+            err = capsys.readouterr().err
+            monkeypatch.setattr(compare, name, real)
+            line = err.strip().splitlines()[-1]
+            assert code == 143 and "Traceback" not in err, (where, err[-3000:])
+            assert line.startswith("microbot reproduce: rig_plants: stopped by SIGTERM"), (where, line)
+            assert ("the coils are at 0 A" in line) == (where == "on the rig"), (where, line)
+            assert line.endswith(f"continue with microbot reproduce --scale smoke --only rig_plants --out {out} --zoo")
+            assert not (out / "items" / "rig_plants.json").exists()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _write(path: Path, data) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(data if isinstance(data, str) else json.dumps(data))

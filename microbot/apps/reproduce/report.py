@@ -4,18 +4,27 @@ smoke report checks the pipeline only and sets nothing beside the paper).
 
 Under ``torchrun`` the runs the items need (``RUNS``) are trained first on every rank; then the process group is
 closed and rank 0 alone runs the items, which find their runs trained (the other ranks return None). ``OUT`` must
-then be one folder that every rank sees (one machine, or a shared file system)."""
+then be one folder that every rank sees (one machine, or a shared file system).
+
+SIGINT/SIGTERM in an item (on a virtual rig or off it) end the reproduction with one line (``ReproductionStopped``):
+the signal, the coils at 0 A if a rig stopped, and the same reproduction in ``OUT``, which keeps the finished items."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import shlex
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from microbot.apps.reproduce.base import ZOO_ENTRIES, Context, fill_hint, trains_here
 from microbot.apps.reproduce.items import ITEMS
 from microbot.apps.reproduce.plan import RUNS, SCALES, Scale, refusal
-from microbot.errors import RunDirError
+from microbot.apps.rig_session import RigSignalled
+from microbot.apps.training.train import Interrupted
+from microbot.errors import RunDirError, UserError
 from microbot.files import atomic
 from microbot.files.jsonio import read_json, write_json
 from microbot.runs import distributed, new_run_dir, space, zoo
@@ -66,9 +75,67 @@ def reproduce(scale: str = "smoke", out: Path | None = None, only: list[str] | N
         distributed.shutdown()  # the items run in one process
         if not main:
             return None
-    for name in todo:
-        _item(ctx, name, force)
+    again = _again(scale, only, out, flags, device)
+    with _raise_on_sigterm():
+        for name in todo:
+            with _stop_told(name, again):
+                _item(ctx, name, force)
     return write_report(ctx)
+
+
+class ReproductionStopped(UserError):
+    """A reproduction stopped by SIGINT/SIGTERM in an item (any rig it had open closed with the coils at 0 A): the
+    items finished before are kept, the same command with ``--out`` goes on; exit 128 + the signal."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
+
+
+class _Terminated(BaseException):
+    """SIGTERM in an item, raised where the item is (as SIGINT raises KeyboardInterrupt)."""
+
+    signum = signal.SIGTERM
+
+
+def _again(scale: str, only: list[str] | None, out: Path, flags: str, device: str) -> str:
+    """The command that goes on with this reproduction in ``out`` (its finished items kept; no ``--force``)."""
+    return " ".join(["microbot reproduce --scale", scale, *(["--only", *only] if only else []), "--out",
+                     shlex.quote(str(out))]) + flags + (f" --device {device}" if device != "cpu" else "")
+
+
+@contextlib.contextmanager
+def _raise_on_sigterm() -> Iterator[None]:
+    """SIGTERM stops the items as SIGINT does (an exception where they are, so every file and rig they hold is
+    closed, and one line is told); the rig sessions and trainings inside handle both themselves while they run."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise _Terminated
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def _stop_told(item: str, again: str) -> Iterator[None]:
+    """A signal that stops ``item`` (on a rig: ``RigSignalled``, training's ``Interrupted``; off it: SIGINT's
+    KeyboardInterrupt, SIGTERM's ``_Terminated``) ends as one ``ReproductionStopped`` line: the signal, the coils at
+    0 A if a rig stopped, and ``again``, how to go on (not the rig command's own resume, which the report's folder
+    does not need)."""
+    try:
+        yield
+    except (RigSignalled, Interrupted, _Terminated, KeyboardInterrupt) as e:
+        signum = getattr(e, "signum", signal.SIGINT)
+        rig = isinstance(e, RigSignalled) or getattr(e, "on_rig", False)
+        raise ReproductionStopped(f"{item}: stopped by {signal.Signals(signum).name}"
+                                  f"{'; the coils are at 0 A' if rig else ''}; the items finished before are kept: "
+                                  f"continue with {again}", signum) from None
 
 
 def check(scale: str, only: list[str] | None, runs: Path | None, seeds: list[int] | None,

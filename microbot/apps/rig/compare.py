@@ -15,14 +15,16 @@ whose plants differ from the sim in one respect each (where the gap comes from).
 """
 from __future__ import annotations
 
+import contextlib
 import statistics
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 
 from microbot.apps.rig.evaluate import evaluate_on_rig, same_in_sim
 from microbot.apps.rig.sysid import fit, load_samples, to_recipe_yaml
 from microbot.apps.rig.train import BEFORE_LOG, rig_evaluation, train_on_rig
-from microbot.apps.rig_session import RigSpec, open_rig_session
+from microbot.apps.rig_session import RigSession, RigSpec, guarded, open_rig_session
 from microbot.apps.training.train import train
 from microbot.errors import UserError
 from microbot.files.fragments import fragment_overrides
@@ -114,10 +116,19 @@ def _refusal(fitted: Path, log=print) -> str | None:
     return None
 
 
+@contextlib.contextmanager
+def _on_rig(spec: RigSpec, what: str, **kwargs) -> Iterator[RigSession]:
+    """A rig of ``spec`` opened for one evaluation (``kwargs``: ``open_rig_session``'s), ``guarded``: a signal or a
+    fault on it ends as one line (coils at 0 A) instead of a traceback."""
+    with open_rig_session(spec, **kwargs) as session, guarded(session, what):
+        yield session
+
+
 def _evaluate(spec: RigSpec, policy, evaluation, folder: Path, compensate: Path | None) -> None:
     """``policy`` on a rig of ``spec`` (``rig_evaluation`` with ``evaluation``'s eval section, ``compensate``) into
     ``folder``'s rig_eval.json and rig_eval.mcap."""
-    with open_rig_session(spec, field_model=evaluation.env.field_model, seed=evaluation.eval.seed) as session:
+    with _on_rig(spec, f"evaluating {policy} on the rig", field_model=evaluation.env.field_model,
+                 seed=evaluation.eval.seed) as session:
         result = rig_evaluation(policy, session, evaluation, mcap_path=folder / "rig_eval.mcap", compensate=compensate)
     write_json(folder / "rig_eval.json", {"rig": session.info, **result})
 
@@ -187,7 +198,7 @@ def plant_row(policy: str, plant: str, n: int = 30, log=print) -> dict:
         raise ValueError(f"plant {plant!r}: not a named plant (named: {', '.join(NAMED)})")
     source = load_policy(policy, "cpu")
     spec = RigSpec("virtual", virtual_args=["--clock", "virtual", "--plant", plant])
-    with open_rig_session(spec, field_model=source.field_model) as session:
+    with _on_rig(spec, f"{policy} on the {plant} plant", field_model=source.field_model) as session:
         r = evaluate_on_rig(source, session.env, n=n)
     sim = same_in_sim(source, r.pop("starts"), r.pop("targets"))
     row = {"policy": policy, "plant": plant, "delay_periods": round(loop_delay_periods(NAMED[plant]), 3), "n": n,
@@ -203,7 +214,8 @@ def gap_rows(policy: str, n: int = 20, log=print) -> list[dict]:
     out = []
     for label, flags in GAP_PLANTS.items():
         spec = RigSpec("virtual", virtual_args=["--clock", "virtual", *flags])
-        with open_rig_session(spec, field_model=source.field_model) as session:
+        with _on_rig(spec, f"{policy} on a virtual rig whose plant differs in {label}",
+                     field_model=source.field_model) as session:
             r = evaluate_on_rig(source, session.env, n=n)
         sim = same_in_sim(source, r.pop("starts"), r.pop("targets"))
         out.append({"plant": label, "true_um": r["final_true_um"], "tracked_um": r["final_tracked_um"], "sim_um": sim,

@@ -68,11 +68,12 @@ from microbot.task import build_env, memory, resolve_device
 
 
 class Interrupted(UserError):
-    """Training stopped on a signal after writing a checkpoint; ``--resume`` the run folder to continue."""
+    """Training stopped on a signal after writing a checkpoint; ``--resume`` the run folder to continue. ``on_rig``:
+    it trained on a rig (its coils are at 0 A)."""
 
-    def __init__(self, message: str, signum: int):
+    def __init__(self, message: str, signum: int, on_rig: bool = False):
         super().__init__(message)
-        self.signum = signum
+        self.signum, self.on_rig = signum, on_rig
 
 
 class TrainingDiverged(UserError):
@@ -252,7 +253,8 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
     if stopped > 0:
         where = " (in the critic's warm-up)" if (state.get("critic_warmup") or {}).get("stopped") else ""
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames{where}"
-                          f"{'; the coils are at 0 A' if rig is not None else ''}; continue with {again}", stopped)
+                          f"{'; the coils are at 0 A' if rig is not None else ''}; continue with {again}", stopped,
+                          on_rig=rig is not None)
     if stopped:
         raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
                          f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "
