@@ -2,14 +2,17 @@
 
 - A starting policy of another network shape is taken as it is (its ``ppo.hidden`` and observation), or, where the
   command line set a shape that differs, refused with one line before the rig is opened (no virtual rig started, no
-  run folder). The run folder is printed first, before any rig time.
+  run folder). The run folder is printed first, before any rig time. Every stage of a chain is checked against the
+  policy it starts from (the stage before it trains) before the rig is opened.
 - A signal to the trainer's whole process group in every phase — SIGTERM (a scheduler's stop) in the first homing
   of the evaluation before training, the critic's warm-up and the evaluation after training, SIGINT (Ctrl-C in its
   terminal) in training — ends with one line that names the signal (not a fault), exit 143 or 130, every MCAP
   closed with its index, the helper processes (virtual rig, MCAP writers: sessions of their own) stopped by the
   trainer, and a printed command that goes on, run here exactly as printed. A tiny run on the virtual rig's
-  lock-step clock.
-- A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line.
+  lock-step clock. A signal while the rig is being opened ends the same way (the command that starts again).
+- A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line; the
+  sim-vs-rig comparison (``microbot.apps.rig.compare``) checks its own sysid fit the same way and skips the
+  compensated evaluation of one that rests on too little, saying why.
 """
 from __future__ import annotations
 
@@ -72,6 +75,38 @@ def test_another_shape_is_taken_or_refused_before_the_rig(tmp_path, monkeypatch,
     assert capsys.readouterr().out.splitlines()[0] == f"out: {chain}" and chain.is_dir()
 
 
+def test_every_stage_of_a_rig_chain_is_checked_against_what_it_starts_from_before_the_rig(tmp_path, monkeypatch,
+                                                                                         capsys):
+    """A later stage whose network or observation does not fit the policy the stage before it trains is one line
+    naming the stage, what differs and the fix, before the rig is opened or the chain's folder made."""
+    import microbot.apps.rig.train as rig_train
+
+    def no_rig(*a, **k):
+        raise _Reached
+
+    monkeypatch.setattr(rig_train, "open_rig_session", no_rig)
+    monkeypatch.setattr("microbot.apps.rig_session.VirtualRigProcess", no_rig)
+    sim = "stage1_sim: [env.num_worlds=4, ppo.rollout_steps=5, ppo.minibatch_size=20]"
+    cases = {"ppo.hidden=[32,32]": ("hidden [128, 256, 256, 128]", "ppo.hidden=[32, 32]"),
+             "env.obs.terms=[mr_pos,target_pos]": ("target_error 3", "observation [mr_pos 3, target_pos 3]")}
+    for k, (change, says) in enumerate(cases.items()):
+        recipe, chain = tmp_path / f"chain{k}.yaml", tmp_path / f"c{k}"
+        recipe.write_text(f"name: chain{k}\nchain: [stage1_sim, rig/rig_stage3_3d, rig/rig_stage4_fixed_distance]\n"
+                          "overrides: ['env.obs.terms=[mr_pos,target_pos,target_error]']\n"
+                          f"stage_overrides:\n  {sim}\n  rig/rig_stage4_fixed_distance: ['{change}']\n")
+        code = cli_main(["train", str(recipe), "--rig", "virtual", "--run-dir", str(chain)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and not chain.exists(), err
+        assert "stage 3 (rig/rig_stage4_fixed_distance) starts from the policy of stage 2 (rig/rig_stage3_3d)" \
+            in err[0] and all(x in err[0] for x in says) and "same ppo.hidden and env.obs" in err[0], err
+    recipe = tmp_path / "from_zoo.yaml"  # the first stage against its init_from
+    recipe.write_text("name: from_zoo\nchain: [rig/rig_stage3_3d, rig/rig_stage4_fixed_distance]\n"
+                      "overrides: [init_from=zoo:quickstart-s1]\n")
+    assert cli_main(["train", str(recipe), "--rig", "virtual", "--run-dir", str(tmp_path / "z")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "stage 1 (rig/rig_stage3_3d): init_from=zoo:quickstart-s1: its actor (hidden [64, 64]" in err, err
+
+
 def test_a_compensation_file_is_checked_before_the_rig(tmp_path, monkeypatch, capsys):
     """--compensate: a file that is not a sysid result, or a fit that rests on too little (transitions, residual),
     is one line naming the number that decides it, exit 2, before the rig is opened or a folder made."""
@@ -100,6 +135,119 @@ def test_a_compensation_file_is_checked_before_the_rig(tmp_path, monkeypatch, ca
     with pytest.raises(_Reached):  # a fit that rests on enough: the rig is next
         cli_main(["eval", "zoo:chain_fast-s0", "--rig", "virtual", "--compensate", str(path), "--out",
                   str(tmp_path / "ok")])
+
+
+class _SignalledRig:
+    """A virtual rig that, while it starts, gets the signal a scheduler sends (a stand-in: no rig process)."""
+
+    port, cameras, plant = "/dev/null", [], "realistic"
+    started: list = []
+
+    def __init__(self, args):
+        self.closed = False
+        self.started.append(self)
+        os.kill(os.getpid(), signal.SIGTERM)  # the session's handler keeps it
+
+    def clock(self):
+        return None
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_a_signal_while_the_rig_opens_says_how_to_start_again(tmp_path, monkeypatch, capsys):
+    """SIGTERM while the rig is being opened (the virtual rig starting): one line naming it, the coils at 0 A and
+    the command that starts the run again into its folder (rig flags included), exit 143, the rig closed."""
+    import microbot.apps.rig_session as rig_session
+
+    env = type("Env", (), {"periods": 0, "homing_periods": 0, "keep_open": False, "close": lambda self: None,
+                           "request_stop": lambda self, why: None})()
+    monkeypatch.setattr(rig_session, "VirtualRigProcess", _SignalledRig)
+    monkeypatch.setattr(rig_session, "open_rig", lambda *a, **k: env)
+    run = tmp_path / "r"
+    code = cli_main(["train", RECIPE, *TINY, "init_from=zoo:quickstart-s1", "--rig", "virtual", "--rig-clock",
+                     "virtual", "--run-dir", str(run)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 143 and len(err) == 1, err
+    assert "stopped by SIGTERM while the rig opened; the coils are at 0 A; nothing trained yet: start again with " \
+           "microbot train rig/rig_stage4_fixed_distance" in err[0], err
+    again = shlex.split(err[0].rsplit(" with ", 1)[1])
+    assert again[-4:] == ["--rig", "virtual", "--run-dir", str(run)] and "init_from=zoo:quickstart-s1" in again
+    assert [r.closed for r in _SignalledRig.started] == [True]
+
+
+def test_a_sigterm_to_a_reproduction_in_a_rig_item_is_one_line_that_says_how_to_go_on(tmp_path, monkeypatch,
+                                                                                       capsys):
+    """``microbot reproduce`` stopped by SIGTERM in a rig item, on the rig (an evaluation's episode) and off it
+    (loading the policy): one line naming the signal (and the coils at 0 A after the rig), how to go on (the same
+    reproduction in its folder: finished items are kept), exit 143; the item is not recorded as done."""
+    import microbot.apps.rig.compare as compare
+
+    def stray(signum, frame):  # SIGTERM's default would end pytest itself
+        raise AssertionError("SIGTERM reached no handler of the reproduction")
+
+    previous = signal.signal(signal.SIGTERM, stray)
+    try:
+        for where, name in (("on the rig", "evaluate_on_rig"), ("off the rig", "load_policy")):
+            real = getattr(compare, name)
+
+            def signalled(*a, real=real, **k):
+                os.kill(os.getpid(), signal.SIGTERM)
+                return real(*a, **k)
+
+            monkeypatch.setattr(compare, name, signalled)
+            out = tmp_path / name
+            code = cli_main(["reproduce", "--scale", "smoke", "--zoo", "--only", "rig_plants", "--out", str(out)])
+            err = capsys.readouterr().err
+            monkeypatch.setattr(compare, name, real)
+            line = err.strip().splitlines()[-1]
+            assert code == 143 and "Traceback" not in err, (where, err[-3000:])
+            assert line.startswith("microbot reproduce: rig_plants: stopped by SIGTERM"), (where, line)
+            assert ("the coils are at 0 A" in line) == (where == "on the rig"), (where, line)
+            assert line.endswith(f"continue with microbot reproduce --scale smoke --only rig_plants --out {out} --zoo")
+            assert not (out / "items" / "rig_plants.json").exists()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _write(path: Path, data) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(data if isinstance(data, str) else json.dumps(data))
+
+
+def test_the_rig_comparison_checks_its_sysid_fit_before_the_rig(tmp_path, monkeypatch):
+    """compare_seed and compensate_seed (``microbot reproduce --only rig_training``, benchmarks/plant_matrix.py): a
+    fit from 37 transitions is refused with --compensate's own line, no rig opened for the compensated evaluation;
+    the row and the table say so."""
+    import microbot.apps.rig.compare as compare
+
+    def no_rig(*a, **k):
+        raise _Reached
+
+    monkeypatch.setattr(compare, "open_rig_session", no_rig)
+    um = {"n": 2, "mean": 90.0, "std": 1.0}
+    evaluation = {"rig": {"clock": "virtual", "plant": "realistic"}, "final_true_um": um, "sim_same_targets_um": um,
+                  "rig_periods": 80}
+    fit = {"alpha": 1e-9, "beta": -1e-6, "field_gain": [1.0] * 8, "samples": 37, "residual_rel": 0.35,
+           "extra": {"latency_steps": 1.1}}
+    for out in (tmp_path / "alone", tmp_path / "all"):  # what measuring left: the rig's first episodes, sysid's fit
+        _write(out / "sysid-s0" / "sysid.json", fit)
+        _write(out / "sysid-s0" / "sysid.yaml", "randomize: {}\n")
+    _write(tmp_path / "alone" / "before-s0" / "rig_eval.json", evaluation)
+    _write(tmp_path / "all" / "rig-s0" / "rig_eval.json", {**evaluation, "before": evaluation, "after": evaluation})
+    _write(tmp_path / "all" / "rig-s0" / "summary.json", {"rig": {"periods": 100, "homing_periods": 30, "episodes": 5},
+                                                          "history": [{"learn_s": 1.0}], "wall_s": 9.0})
+    _write(tmp_path / "all" / "sim-s0" / "checkpoints" / "final.pt", "")
+    _write(tmp_path / "all" / "simeval-s0" / "rig_eval.json", evaluation)
+    told = []
+    rows = [compare.compensate_seed(tmp_path / "alone", 0, "zoo:chain_fast-s0", ["eval.n=2"], log=told.append),
+            compare.compare_seed(tmp_path / "all", 0, "zoo:chain_fast-s0", ["eval.n=2"], log=told.append)]
+    for row in rows:
+        assert row["sysid_compensated_um"] is None, row
+        assert "rests on 37 transitions, fewer than the 200" in row["compensation_refused"], row
+    assert len(told) == 2 and all("compensated evaluation is skipped" in t for t in told), told
+    assert not (tmp_path / "alone" / "comp-s0").exists() and not (tmp_path / "all" / "comp-s0").exists()
+    assert "not compensated (sysid's fit refused)" in compare.table(rows[1:])
 
 
 def _start(cmd: list[str]) -> subprocess.Popen:
