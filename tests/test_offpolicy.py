@@ -1,10 +1,11 @@
-"""The off-policy learners (``algo: sac | td3 | crossq | redq``): a tiny run of each on the CPU trains the project's one
+"""The off-policy learners (``algo: sac | td3 | td3bc | crossq | redq``): a tiny run of each on the CPU trains the project's one
 actor, which every loader takes (``load_policy``, ``microbot eval``, the zoo); a run checkpoints, stops on SIGTERM
 with its replay buffer and resumes with every frame counted once; n-step transitions are summed and ended right; a
 bad ``algo`` is one line naming the key."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -101,6 +102,22 @@ def test_every_learner_trains_the_same_actor(algo, tmp_path):
     load_policy(run)
 
 
+def test_the_actor_waits_for_its_start_frames_and_learns_at_its_own_rate(tmp_path):
+    """``actor_start_frames``: the critics learn the collected data first, the actor stays as it started (here for
+    the whole run); ``actor_lr`` sets the actor's Adam group apart from the critics'."""
+    run = train(tiny("td3", "log.mcap=false", "offpolicy.actor_start_frames=48"), run=tmp_path / "r", progress=False)
+    cfg = load_recipe(run / "config.yaml")
+    torch.manual_seed(cfg.seed)
+    fresh = make_actor(cfg.ppo, "cpu", cfg.env.obs.width).state_dict()
+    ck = load_checkpoint(run)
+    assert all(torch.equal(ck["actor"][k], v) for k, v in fresh.items())
+    last = json.loads((run / "summary.json").read_text())["history"][-1]
+    assert last["grad_steps"] == 48 and math.isfinite(last["loss_qvalue"]) and last["loss_actor"] is None
+    rates = {g["name"]: g["lr"] for g in Learner(tiny("td3", "offpolicy.actor_lr=1e-5"), torch.device("cpu"))
+             .optim.param_groups}
+    assert rates == {"actor": 1e-5, "critic": 1e-3}
+
+
 def test_sigterm_keeps_the_buffer_and_resume_counts_every_frame_once(tmp_path):
     run = tmp_path / "r"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -171,7 +188,7 @@ def test_n_step_transitions_sum_rewards_and_stop_at_an_roi_exit():
 
 
 def test_a_bad_algo_is_one_line_naming_the_key(capsys):
-    with pytest.raises(ConfigError, match=r"algo must be one of ppo, sac, td3, crossq, redq, got 'dqn'"):
+    with pytest.raises(ConfigError, match=r"algo must be one of ppo, sac, td3, td3bc, crossq, redq, got 'dqn'"):
         load_recipe("quickstart", ["algo=dqn"])
     assert cli(["train", "quickstart", "algo=dqn", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
@@ -275,9 +292,9 @@ def test_threads_hold_while_training_and_are_restored(tmp_path, monkeypatch):
 
     seen, real = [], app.Learner.learn
 
-    def learn(self, steps, first):
+    def learn(self, steps, first, critic_only=False):
         seen.append(torch.get_num_threads())
-        return real(self, steps, first)
+        return real(self, steps, first, critic_only)
 
     monkeypatch.setattr(app.Learner, "learn", learn)
     before = torch.get_num_threads()

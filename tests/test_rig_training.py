@@ -263,9 +263,9 @@ def test_an_off_policy_learner_on_the_rig_learns_between_whole_episodes_with_the
         events.append("pause")
         return after(self, counters, batch)
 
-    def spy_learn(self, steps, first):
+    def spy_learn(self, steps, first, critic_only=False):
         events.append("learn")
-        return learn(self, steps, first)
+        return learn(self, steps, first, critic_only)
 
     def spy_fill(self, env, report=print):
         events.append("prior")

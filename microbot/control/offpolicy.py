@@ -44,6 +44,8 @@ class OffPolicyConfig:
     ``batch_size`` transitions drawn uniformly from the last ``buffer_size``."""
 
     lr: float = config.bounded(1e-3, gt=0)  # Adam, actor and critics
+    actor_lr: float | None = config.bounded(None, gt=0)  # Adam, the actor alone (None: lr); a fine-tune's is small
+    actor_start_frames: int = config.bounded(0, ge=0)  # collected frames before the actor's first step (critics first)
     alpha_lr: float = config.bounded(3e-4, gt=0)  # Adam, the entropy coefficient (sac, crossq, redq)
     adam_beta1: float = config.bounded(0.9, ge=0, lt=1)  # Adam's first-moment decay (CrossQ's paper: 0.5)
     batch_size: int = config.bounded(256, gt=0)  # transitions per gradient step
@@ -233,14 +235,21 @@ def make_optimizer(algo: str, loss: LossModule, cfg: OffPolicyConfig) -> torch.o
     """One Adam with a parameter group per role (the alpha group at ``alpha_lr``); groups keep their order, so a
     checkpoint's optimiser state loads back into a learner of the same ``algo``."""
     groups = parameter_groups(algo, loss)
-    return torch.optim.Adam([{"params": ps, "lr": cfg.alpha_lr if name == "alpha" else cfg.lr, "name": name}
-                             for name, ps in groups.items()], betas=(cfg.adam_beta1, 0.999))
+    return torch.optim.Adam([{"params": ps, "lr": _group_lr(cfg, name), "name": name} for name, ps in groups.items()],
+                            betas=(cfg.adam_beta1, 0.999))
+
+
+def _group_lr(cfg: OffPolicyConfig, name: str) -> float:
+    """The configured rate of a parameter group: ``alpha_lr``, ``actor_lr`` (when set) or ``lr``."""
+    if name == "alpha":
+        return cfg.alpha_lr
+    return cfg.actor_lr if name == "actor" and cfg.actor_lr is not None else cfg.lr
 
 
 def set_lr(optim: torch.optim.Optimizer, cfg: OffPolicyConfig, fraction: float) -> None:
     """Every group at ``fraction`` of its configured rate (``anneal_lr``: 1 - frames / total_frames)."""
     for group in optim.param_groups:
-        group["lr"] = (cfg.alpha_lr if group.get("name") == "alpha" else cfg.lr) * fraction
+        group["lr"] = _group_lr(cfg, group.get("name")) * fraction
 
 
 def make_update(algo: str, loss: LossModule, optim: torch.optim.Optimizer, cfg: OffPolicyConfig):

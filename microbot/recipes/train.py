@@ -137,7 +137,7 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     stage: StageConfig = field(default_factory=StageConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)  # PPO, and the actor's network for every algo
-    offpolicy: OffPolicyConfig = field(default_factory=OffPolicyConfig)  # sac, td3, crossq, redq
+    offpolicy: OffPolicyConfig = field(default_factory=OffPolicyConfig)  # sac, td3, td3bc, crossq, redq
     eval: EvalConfig = field(default_factory=EvalConfig)
     log: LogConfig = field(default_factory=LogConfig)
     randomize: RandomizeConfig = field(default_factory=RandomizeConfig)  # per-world ranges drawn at reset

@@ -4,7 +4,8 @@
 # one 20-step episode per batch (homing first), the coils off while the learner takes its gradient steps (utd per
 # frame), every minibatch half prior, half rig. The policy also sees its last two commands (the `actions` term:
 # the currents still acting through the loop's delay); the starting policy's weights for them start at 0, so it
-# begins as it was trained. The cloning term holds it to the actions it has taken while the critic learns the rig.
+# begins as it was trained. The critics learn the rig alone for the first 3 000 frames (150 episodes); then the
+# actor moves, at a tenth of the critics' rate, held to the actions it has taken by a strong cloning term.
 #   microbot train rig/rig_offpolicy --rig virtual                                    # a virtual rig (realistic)
 #   microbot train rig/rig_offpolicy --rig /dev/ttyACM0 --cameras TOP SIDE --calibration cal.yaml
 # Size: 18 000 frames (900 episodes) ~ 15 min of rig time at 50 ms a period plus homing; figures in BENCHMARKS.md.
@@ -36,6 +37,8 @@ stage:
   exit_penalty: 10.0
 offpolicy:
   lr: 3.0e-4
+  actor_lr: 3.0e-5
+  actor_start_frames: 3000
   gamma: 0.95
   batch_size: 256
   utd: 1
@@ -44,11 +47,11 @@ offpolicy:
   steps_per_batch: 20
   total_frames: 18000
   critic_layer_norm: true
-  exploration_noise: 0.05
+  exploration_noise: 0.02
   policy_noise: 0.1
   noise_clip: 0.2
   policy_delay: 2
-  bc_alpha: 2.5
+  bc_alpha: 0.1
   prior_frames: 20000
   prior_worlds: 32
   prior_fraction: 0.5

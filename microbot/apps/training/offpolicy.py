@@ -1,4 +1,4 @@
-"""Off-policy training (``algo: sac | td3 | crossq | redq``): TorchRL's Collector fills a replay buffer
+"""Off-policy training (``algo: sac | td3 | td3bc | crossq | redq``): TorchRL's Collector fills a replay buffer
 (``ReplayBuffer`` over a ``LazyTensorStorage``; n-step returns through ``MultiStepTransform``), and every collected
 frame earns ``offpolicy.utd`` gradient steps of the algorithm's TorchRL loss (``microbot.control.offpolicy``).
 
@@ -149,14 +149,15 @@ class Learner:
             loss = self.update(self.prior.sample(self.op.batch_size), k, critic_only=True)["loss_qvalue"]
         return loss
 
-    def learn(self, steps: int, first: int) -> tuple[dict, bool]:
-        """``steps`` gradient steps (numbered from ``first``, for the actor's delay): the mean of each metric (NaN
-        where none was computed) and whether every loss computed was finite."""
+    def learn(self, steps: int, first: int, critic_only: bool = False) -> tuple[dict, bool]:
+        """``steps`` gradient steps (numbered from ``first``, for the actor's delay; ``critic_only``: the actor held,
+        ``offpolicy.actor_start_frames``): the mean of each metric (NaN where none was computed) and whether every
+        loss computed was finite."""
         sums: dict[str, list[float]] = {}
         sample = None
         for k in range(steps):
             sample = self.sample()
-            for key, v in self.update(sample, first + k).items():
+            for key, v in self.update(sample, first + k, critic_only).items():
                 sums.setdefault(key, []).append(v)
         if sample is not None:
             summarise_std(self.actor, self.trained, sample[S.OBS_KEY])
@@ -324,7 +325,7 @@ def _learn_batch(cfg: TrainConfig, learner: Learner, state: dict, batch, t_prev:
     learner.add(batch)
     state["frames"] += batch.numel()
     steps = _grad_steps(op, state, batch.numel())
-    metrics, finite = learner.learn(steps, state["grad_steps"])
+    metrics, finite = learner.learn(steps, state["grad_steps"], critic_only=state["frames"] <= op.actor_start_frames)
     state["grad_steps"] += steps
     if not finite:
         raise TrainingDiverged(f"non-finite loss after {state['frames']} frames ({metrics}): kept the last "
