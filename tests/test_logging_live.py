@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 
 from microbot.errors import UserError
 from microbot.live.address import LiveAddress, from_cli, parse_address
-from microbot.live.server import STATIC_EVERY_S, TIME_EVERY_S, LiveServer
+from microbot.live.server import STATIC_EVERY_S, TIME_BURST, TIME_EVERY_S, LiveServer
 from microbot.logging import LoggingError
 from microbot.logging.check import check_file, check_seek
 from microbot.logging.contract_env import ContractEnv
@@ -291,9 +291,9 @@ def assert_sim_stamped(client: FoxgloveClient, panel: Panel, start: int, dt: flo
 
 
 def test_a_burst_sends_the_clock_at_a_bounded_rate_and_ends_on_the_newest_time():
-    """Thousands of steps a second (training): the clock goes out at most every TIME_EVERY_S, so a viewer's queue of
-    control messages cannot fill (the SDK would disconnect it), and once the burst is over the viewer's clock is the
-    newest log time."""
+    """Thousands of steps a second (training): past the first TIME_BURST the clock goes out at most every
+    TIME_EVERY_S, so a viewer's queue of control messages cannot fill (the SDK would disconnect it), and once the
+    burst is over the viewer's clock is the newest log time."""
     live = LiveServer(LiveAddress("127.0.0.1", 0), ["/env0/plot"])
     client = FoxgloveClient(live.url)
     try:
@@ -306,7 +306,61 @@ def test_a_burst_sends_the_clock_at_a_bounded_rate_and_ends_on_the_newest_time()
     finally:
         live.close()
         client.close()
-    assert client.time_messages <= seconds / TIME_EVERY_S + 3 < 3000
+    assert client.time_messages <= TIME_BURST + seconds / TIME_EVERY_S + 3 < 3000
+
+
+class _Calls:
+    """Stands in for the SDK's server or a channel and notes, in one shared list, what the sender thread hands it:
+    ``("time", t)`` for ``broadcast_time(t)``, ``("log", t)`` for ``log(msg, log_time=t)``."""
+
+    def __init__(self, inner, calls: list) -> None:
+        self.inner, self.calls = inner, calls
+
+    def broadcast_time(self, t: int) -> None:
+        self.calls.append(("time", t))
+        self.inner.broadcast_time(t)
+
+    def log(self, msg, log_time: int) -> None:
+        self.calls.append(("log", log_time))
+        self.inner.log(msg, log_time=log_time)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_every_row_of_a_sampled_rollout_is_stamped_with_its_own_sim_time():
+    """Issue 42: a training's sampled rollout (20-33 steps of 4 worlds) reaches the server within a few ms, and one
+    time message every 10 ms let ~3 of its log times through: most rows carried one stamp and a rollout drew as a
+    vertical stack of points. Each newer log time now goes to the SDK before the rows stamped with it (a burst
+    allowance of TIME_BURST), so the viewer stamps every row with its own sim time; the SDK picks between its time
+    and data queues at random, so a row now and then arrives a step off (at most 10 % here on loaded cores)."""
+    dt, steps, topics = 50_000_000, 33, [f"/env{w}/plot" for w in range(4)]
+    live = LiveServer(LiveAddress("127.0.0.1", 0), topics)
+    calls: list[tuple[str, int]] = []
+    live.server = _Calls(live.server, calls)
+    live._channels = {t: _Calls(ch, calls) for t, ch in live._channels.items()}
+    client = FoxgloveClient(live.url)
+    try:
+        client.wait(lambda: live.stats()["subscriptions"] == len(topics), what="subscriptions")
+        times = [10**9 + k * dt for k in range(steps)]
+        for t in times:  # the whole rollout at once, as the recorder hands it over
+            for topic in topics:
+                live.publish(topic, json.dumps({"t": t}).encode(), t)
+        client.wait(lambda: all(len(client.received(t)) == steps for t in topics), what="the rollout's rows")
+    finally:
+        live.close()
+        client.close()
+    clock = 0
+    for kind, t in calls:  # what the server hands the SDK: each row after a time at or past its own
+        if kind == "time":
+            clock = t
+        else:
+            assert clock >= t, f"a row of {t} ns handed over with the clock at {clock} ns"
+    rows = [(t, s) for topic in topics for (t, _), s in zip(client.received(topic), client.stamps(topic))]
+    assert [t for t, _ in rows[:steps]] == times
+    assert all(s is not None and abs(s - t) <= dt for t, s in rows[1:]), "a row stamped more than one step off"
+    exact = sum(s == t for t, s in rows)
+    assert exact >= 0.9 * len(rows), f"{len(rows) - exact} of {len(rows)} rows not stamped with their own time"
 
 
 def test_the_log_is_replayed_to_a_late_subscriber_but_never_twice_to_a_viewer():

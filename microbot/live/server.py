@@ -11,13 +11,16 @@ same topics and schemas as the MCAP writer (``channels.open_channel``). Whoever 
   (it does not count those: see the README).
 
 Time: the server has the SDK's ``time`` capability and publishes the run's clock (``broadcast_time``): before the
-first message of each newer log time (ns) the sender thread sends that time (at most every ``TIME_EVERY_S`` of
-wall time, and the newest once the queue is idle), so a viewer that stamps what it receives with the server's clock
-(Lichtblick and Foxglove do, for a live connection) plots and logs the run in its own time (the sim clock: the
-run's start + simulated time), as the MCAP file does. The SDK sends time and data on two queues, so a message can
-be stamped one log time off when a client is behind (and a new subscriber's first message a few steps early, with
-the clock of its subscription: 200-250 ms at 50 ms a step, seen in tests/test_logging_live.py); faster than 100
-steps a second (training), steps within one ``TIME_EVERY_S`` share a stamp.
+first message of each newer log time (ns) the sender thread sends that time, so a viewer that stamps what it
+receives with the server's clock (Lichtblick and Foxglove do, for a live connection) plots and logs the run in its
+own time (the sim clock: the run's start + simulated time), as the MCAP file does. Time messages are limited by a
+token bucket: ``TIME_BURST`` back to back (a training's sampled rollout, ~20-33 log times within a few ms, each gets
+its own), then one every ``TIME_EVERY_S`` of wall time, and the newest once the queue is idle. The SDK sends time and
+data on two queues and picks between them at random (the sender waits ``TIME_SETTLE_S`` before and after a time
+message to keep them apart), so a message can be stamped one log time off now and then, more often when a client is
+behind (and a new subscriber's first message a few steps early, with the clock of its subscription: 200-250 ms at
+50 ms a step, seen in tests/test_logging_live.py); past the burst, faster than 100 steps a second, steps within one
+``TIME_EVERY_S`` share a stamp.
 
 Static data (``STATIC_TOPICS``: the scene, ``/tf_static``, obstacles, path): the newest message of each is kept and
 sent again whenever a client subscribes to its topic and every ``static_every_s`` seconds (wall clock) while one
@@ -57,14 +60,20 @@ from microbot.logging.schemas import (
 
 from .address import LiveAddress, parse_address
 
-__all__ = ["LiveAddress", "LiveServer", "STATIC_TOPICS", "parse_address"]
+__all__ = ["LiveAddress", "LiveServer", "STATIC_TOPICS", "TIME_BURST", "parse_address"]
 
 STATIC_TOPICS = (TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH)
 QUEUE_SIZE = 8192  # messages waiting for the sender thread (a few seconds of a 4-world training log)
 CLIENT_BACKLOG = 4096  # messages the SDK keeps per client before it drops that client's oldest
 STATIC_EVERY_S = 1.0  # s (wall clock) between re-sends of the static topics while a client subscribes
-TIME_EVERY_S = 0.01  # s (wall clock): the clock is sent at most this often (the SDK disconnects a client whose
-# queue of control messages, time ones included, fills: one per step at training speed would fill it)
+TIME_EVERY_S = 0.01  # s (wall clock): past a burst, the clock is sent at most this often (the SDK disconnects a
+# client whose queue of control messages, time ones included, fills: one per step at training speed would fill it)
+TIME_BURST = 48  # time messages sent back to back before TIME_EVERY_S applies: a sampled rollout's 20-33 log times
+# (below the SDK's 64 control messages a client may have queued)
+TIME_SETTLE_S = 0.0005  # s the sender waits before and after a time message, so the SDK sends it after the rows
+# before it and before the rows after it: its poller picks at random between its time and data queues when both hold
+# messages (tokio::select!). 33-step bursts of 4 worlds on 2 loaded cores: 97-99.6 % of the rows stamped with their
+# own time (2.6 % with one time message per 10 ms; ~45 % without the waits, the rest one step late)
 LOG_REPLAY = 256  # /log lines kept for a client that subscribes to the log later
 CLOSE_TIMEOUT_S = 5.0
 
@@ -112,7 +121,7 @@ class LiveServer:
         self.static_every_s = float(static_every_s)
         self._clock_ns = 0  # the newest log time handed to the SDK
         self._sent_clock_ns = 0  # the newest time sent to the clients
-        self._clock_sent_at = 0.0  # when (time.monotonic, s)
+        self._tokens, self._tokens_at = float(TIME_BURST), time.monotonic()  # time messages allowed now; when (s)
         try:
             self.server = foxglove.start_server(name=name, host=address.host, port=address.port, context=self.ctx,
                                                 capabilities=[Capability.Time], server_listener=_Listener(self),
@@ -189,7 +198,7 @@ class LiveServer:
         due = time.monotonic() + self.static_every_s
         while True:
             behind = self._clock_ns > self._sent_clock_ns
-            wait = min(due, self._clock_sent_at + TIME_EVERY_S) if behind else due
+            wait = min(due, self._next_token_at()) if behind else due
             try:
                 item = self._queue.get(timeout=max(0.0, wait - time.monotonic()))
             except queue.Empty:
@@ -210,6 +219,7 @@ class LiveServer:
                     self._send(ch, msg, log_time)
 
     def _send(self, ch, msg, log_time: int) -> None:
+        """Hand ``msg`` to the SDK; a newer log time (ns) than any before goes out first, while the bucket allows."""
         if log_time > self._clock_ns:
             self._clock_ns = log_time
             self._time()
@@ -218,12 +228,22 @@ class LiveServer:
             self.sent += 1
 
     def _time(self, force: bool = False, again: bool = False) -> None:
-        """Send the clock (the newest log time) if it moved on, at most every ``TIME_EVERY_S`` unless ``force``;
-        ``again``: also when it did not move (for a new client)."""
+        """Send the clock (the newest log time) if it moved on and a token is left (``TIME_BURST`` at most, one more
+        every ``TIME_EVERY_S`` s), or anyway with ``force``; ``again``: also when it did not move (for a new client)."""
+        if self._clock_ns <= self._sent_clock_ns and not again:
+            return
         now = time.monotonic()
-        if (self._clock_ns > self._sent_clock_ns or again) and (force or now - self._clock_sent_at >= TIME_EVERY_S):
+        self._tokens = min(float(TIME_BURST), self._tokens + (now - self._tokens_at) / TIME_EVERY_S)
+        self._tokens_at = now
+        if force or self._tokens >= 1.0:
+            time.sleep(TIME_SETTLE_S)  # the rows before it leave the SDK's data queue first...
             self.server.broadcast_time(self._clock_ns)
-            self._sent_clock_ns, self._clock_sent_at = self._clock_ns, now
+            self._sent_clock_ns, self._tokens = self._clock_ns, max(0.0, self._tokens - 1.0)
+            time.sleep(TIME_SETTLE_S)  # ...and it leaves before the rows after it
+
+    def _next_token_at(self) -> float:
+        """When (``time.monotonic``, s) the bucket holds a whole token again."""
+        return self._tokens_at + max(0.0, 1.0 - self._tokens) * TIME_EVERY_S
 
     def _send_statics(self) -> None:
         with self._lock:
