@@ -22,6 +22,7 @@ from mcap.reader import make_reader
 from microbot.errors import UserError
 from microbot.live.address import LiveAddress, from_cli, parse_address
 from microbot.live.server import STATIC_EVERY_S, TIME_BURST, TIME_EVERY_S, LiveServer
+from microbot.live.session import LiveSession
 from microbot.logging import LoggingError
 from microbot.logging.check import check_file, check_seek
 from microbot.logging.contract_env import ContractEnv
@@ -361,6 +362,49 @@ def test_every_row_of_a_sampled_rollout_is_stamped_with_its_own_sim_time():
     assert all(s is not None and abs(s - t) <= dt for t, s in rows[1:]), "a row stamped more than one step off"
     exact = sum(s == t for t, s in rows)
     assert exact >= 0.9 * len(rows), f"{len(rows) - exact} of {len(rows)} rows not stamped with their own time"
+
+
+def test_one_session_serves_a_training_then_its_evaluation_to_a_viewer_that_stays(tmp_path):
+    """Issue 42: ``train --live`` closed its server when training ended, and the evaluation's new one was done in
+    ~3 s, before a viewer's 3 s reconnect (eval.json: ``clients_max: 0``). A ``LiveSession`` keeps one server for
+    both: a viewer connected during training stays connected and gets the evaluation, its new topics too, stamped
+    with the evaluation's own clock (which starts again, here earlier than the training's); each log counts it."""
+    dt = 50_000_000
+    session = LiveSession(LiveAddress("127.0.0.1", 0))
+    client = None
+    try:
+        train = RolloutLogger(tmp_path / "train.mcap", mode="train", worlds=[0, 2], live=session,
+                              start_time_ns=2 * 10**18)
+        env = ContractEnv(num_worlds=4, max_steps=50, seed=6)
+        td = step_env(env, env.reset(), train, 1)
+        client = FoxgloveClient(session.server.url)
+        client.wait(lambda: train.live_stats["subscriptions"] == len(client.topics) >= 10, what="subscriptions")
+        step_env(env, td, train, 5)
+        train.close()
+        port = session.server.port
+        ev = RolloutLogger(tmp_path / "eval.mcap", mode="eval", live=session, start_time_ns=10**18)
+        env = ContractEnv(num_worlds=3, max_steps=50, seed=7)
+        td = env.reset()
+        ev.log(td)  # opens /env1/plot, a topic the training did not log; the viewer subscribes to it
+        client.wait(lambda: "/env1/plot" in client.subscribed and ev.live_stats["subscriptions"] >= 11,
+                    what="the evaluation's new topic")
+        step_env(env, td, ev, 8)
+        ev.close()
+        client.wait(lambda: len(client.received("/env1/plot")) >= 8, what="the evaluation's rows")
+        assert client.connected, "the viewer was disconnected between the training and its evaluation"
+        assert session.server.port == port
+    finally:
+        session.close()
+        if client is not None:
+            client.close()
+    for stats in (train.live_stats, ev.live_stats):  # each log's own counts, the viewer in both
+        assert stats["clients_max"] == 1 and stats["sent"] > 0 and stats["offered"] == stats["sent"]
+    written = file_messages(tmp_path / "eval.mcap")["/env1/plot"]
+    got = client.received("/env1/plot")
+    assert got == written[-len(got):] and len(got) >= 8  # the evaluation's rows, byte for byte
+    for (t, _), stamp in zip(got, client.stamps("/env1/plot")):  # on the evaluation's clock, not the training's
+        assert stamp is not None and abs(stamp - t) <= dt, (t, stamp)
+    assert client.clock_ns == max(t for t, _ in written) < 2 * 10**18
 
 
 def test_the_log_is_replayed_to_a_late_subscriber_but_never_twice_to_a_viewer():

@@ -34,6 +34,10 @@ to a client that subscribes to ``/log`` while no other client does (the SDK cann
 channel: another viewer would see the lines twice), so a viewer that opens its log panel late still sees the run's
 start.
 
+Phases: a command that writes several logs (a training, then its evaluation) serves them on one server
+(``session.LiveSession``); ``begin`` starts the next log's phase there: its own counts, its kept messages and its
+own clock, which may start earlier than the last one's (Lichtblick takes a jump back for a seek).
+
 Clients speak the Foxglove WebSocket protocol under its current name, ``foxglove.sdk.v1`` (the SDK refuses the
 older name ``foxglove.websocket.v1``): Foxglove, or Lichtblick from the release that added it.
 """
@@ -99,7 +103,7 @@ class LiveServer:
     topic, re-sends included), ``sent`` (of those, handed to the SDK), ``dropped`` (refused by the full queue;
     ``offered == sent + dropped`` once closed), ``resent`` (static messages sent again: to a new subscriber or
     every ``static_every_s``), ``replayed`` (log lines sent again to a late ``/log`` subscriber), ``queue_size``
-    and ``client_backlog``.
+    and ``client_backlog``; the counts and ``clients_max`` are the current phase's (since the start or ``begin``).
     """
 
     def __init__(self, address: LiveAddress, topics=(), *, queue_size: int = QUEUE_SIZE,
@@ -163,11 +167,30 @@ class LiveServer:
                 "offered": self.offered, "sent": self.sent, "dropped": self.dropped, "resent": self.resent,
                 "replayed": self.replayed, "queue_size": self.queue_size, "client_backlog": self.client_backlog}
 
+    def begin(self) -> None:
+        """A new phase on this server (the evaluation after a training, a chain's next stage: ``session``): its counts
+        start from zero (``clients_max`` from the clients subscribed now); the kept static messages and log lines are
+        let go (the next log sends its own); the clock starts again, so the next message's time goes out even if it
+        is earlier than the last one (Lichtblick takes a jump back for a seek)."""
+        with self._lock:
+            self.offered = self.sent = self.dropped = self.resent = self.replayed = 0
+            self.clients_max = len(self._clients)
+            self._static.clear()
+            self._log.clear()
+        self._control(("begin",))
+
+    def settle(self, timeout_s: float = CLOSE_TIMEOUT_S) -> dict:
+        """Wait (at most ``timeout_s`` s) until what was published so far is handed to the SDK; returns
+        ``stats()``, whose ``offered == sent + dropped`` then holds."""
+        done = threading.Event()
+        self._control(("sync", done))
+        done.wait(timeout_s)
+        return self.stats()
+
     def close(self) -> dict:
         """Send what is queued (at most ``CLOSE_TIMEOUT_S``), stop the server; returns ``stats()``."""
         if self._thread.is_alive():
-            with contextlib.suppress(queue.Full):
-                self._queue.put(None, timeout=CLOSE_TIMEOUT_S)
+            self._control(None)
             self._thread.join(CLOSE_TIMEOUT_S)
         self.server.stop()
         return self.stats()
@@ -181,6 +204,13 @@ class LiveServer:
                 if ch is None:
                     ch = self._channels[topic] = open_channel(topic, self.ctx)
         return ch
+
+    def _control(self, item: tuple) -> None:
+        """Queue an item for the sender thread that must not be dropped (waits for room, ``CLOSE_TIMEOUT_S`` at
+        most)."""
+        if self._thread.is_alive():
+            with contextlib.suppress(queue.Full):
+                self._queue.put(item, timeout=CLOSE_TIMEOUT_S)
 
     def _put(self, item: tuple, count: int = 1) -> None:
         """Queue ``item`` for the sender thread; ``count``: the messages it stands for (offered, or dropped)."""
@@ -212,6 +242,10 @@ class LiveServer:
                 due = time.monotonic() + self.static_every_s
             elif item[0] == "clock":
                 self._time(force=True)
+            elif item[0] == "begin":  # a new phase: its first message sends its time, earlier or not
+                self._clock_ns = self._sent_clock_ns = 0
+            elif item[0] == "sync":
+                item[1].set()
             else:  # ("again", [(ch, msg, log_time), ...]): a new subscriber's static message or log lines
                 if self._clock_ns:
                     self._time(force=True, again=True)  # a clock for a client that has none yet

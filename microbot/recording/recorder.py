@@ -29,6 +29,7 @@ from foxglove.messages import CompressedImage, FrameTransform, FrameTransforms, 
 import microbot
 from microbot.live.address import check_free
 from microbot.live.server import LiveAddress, LiveServer
+from microbot.live.session import LiveSession
 from microbot.logging import rows as R
 from microbot.logging import scene as S
 from microbot.logging.episodes import EpisodeTracker
@@ -84,7 +85,8 @@ class RecorderConfig:
     image_every: int = 1
     jpeg_quality: int = 85
     metadata: dict = field(default_factory=dict)
-    live: LiveAddress | None = None  # serve the messages live on this address too
+    live: LiveAddress | LiveSession | None = None  # serve the messages live on this address too (a server of its
+    # own), or on a command's session (shared with the command's other logs; in this process only)
     cameras: tuple = ()  # camera keys whose live topics open with the others (the rig's)
     training: bool = False  # a training log: its live view opens ``/training`` with the others
 
@@ -102,11 +104,7 @@ class Recorder:
         self.cfg = cfg
         self.live: LiveServer | None = None  # started at ``setup``, once every topic is known (see LiveServer)
         self.live_stats: dict | None = None
-        if cfg.live is not None:  # first: a taken port leaves no file
-            try:
-                check_free(cfg.live)
-            except ValueError as e:
-                raise LiveViewError(f"cannot start the live view server on {cfg.live}: {e}") from None
+        self._check_live()  # first: a taken port leaves no file
         try:
             self.writer = McapWriter(cfg.path, overwrite=cfg.overwrite, resume=cfg.resume,
                                      chunk_size=cfg.chunk_size, max_segment_bytes=cfg.max_segment_bytes)
@@ -139,9 +137,8 @@ class Recorder:
         if self.cfg.live is not None and self.live is None:
             cams = [camera_topic(w, c.removeprefix("pixels_")) for w in self.worlds for c in self.cfg.cameras]
             train = [TOPIC_TRAINING] if self.cfg.training else []
-            self.live = LiveServer(self.cfg.live, [TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, TOPIC_LOG,
-                                                   TOPIC_EPISODES, TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH,
-                                                   *map(plot_topic, self.worlds), *cams, *train])
+            self._open_live([TOPIC_SCENE_STATIC, TOPIC_TF_STATIC, TOPIC_TF, TOPIC_LOG, TOPIC_EPISODES,
+                             TOPIC_SCENE_OBSTACLES, TOPIC_SCENE_PATH, *map(plot_topic, self.worlds), *cams, *train])
 
     def set_obstacles(self, per_world: dict, t_ns: int) -> None:
         """Replace the obstacles of the given worlds (dicts in m, see ``scene.obstacle_primitives``) from ``t_ns``."""
@@ -227,9 +224,28 @@ class Recorder:
         self.writer.abort()
         self._close_live()
 
+    def _check_live(self) -> None:
+        """``LiveViewError`` unless the live view asked for can start (its port is free) or runs already."""
+        live = self.cfg.live
+        if isinstance(live, LiveSession):
+            live.check()
+        elif live is not None:
+            try:
+                check_free(live)
+            except ValueError as e:
+                raise LiveViewError(f"cannot start the live view server on {live}: {e}") from None
+
+    def _open_live(self, topics: list[str]) -> None:
+        """Start the live server with every topic of the log (a session's: attach to it)."""
+        live = self.cfg.live
+        self.live = live.attach(topics) if isinstance(live, LiveSession) else LiveServer(live, topics)
+
     def _close_live(self) -> None:
+        """Stop the log's own live server, or leave the session's running; keep the counts in ``live_stats``."""
         if self.live is not None:
-            self.live_stats, self.live = self.live.close(), None
+            shared = isinstance(self.cfg.live, LiveSession)
+            self.live_stats = self.cfg.live.detach() if shared else self.live.close()
+            self.live = None
 
     def _emit(self, topic: str, channel, msg, t_ns: int, static: bool = False) -> None:
         """``msg`` to the MCAP ``channel`` and, with a live view, to its clients (``static``: kept for late ones)."""

@@ -46,7 +46,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from microbot.live.address import LiveAddress, parse_address
+from microbot.live.address import parse_address
+from microbot.live.session import LiveTarget
 from microbot.logging import gather as G
 from microbot.logging import scene as S
 from microbot.logging.clock import Clock
@@ -100,7 +101,7 @@ class RolloutLogger:
         background: build messages and write in a writer process (``microbot.recording.worker``); ``paths`` is
             final after ``close()``. Starting the process takes a few seconds.
         live: also serve the messages to Foxglove/Lichtblick on ``"[HOST:]PORT"`` (host 127.0.0.1 unless given;
-            a ``LiveAddress`` too); ``live_stats`` counts what was sent and dropped.
+            a ``LiveAddress``; a command's ``LiveSession``, not with ``background``); ``live_stats``: sent, dropped.
         training: a training log: its live view serves ``/training`` from the start (default: ``mode == "train"``).
     """
 
@@ -132,7 +133,7 @@ class RolloutLogger:
         process_every: int | None = None,
         background: bool = False,
         resume: bool = False,
-        live: str | LiveAddress | None = None,
+        live: LiveTarget | None = None,
         training: bool | None = None,
     ) -> None:
         self._worlds_arg = (DEFAULT_TRAIN_WORLDS if mode == "train" else "all") if worlds is None else worlds

@@ -15,6 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Protocol
 
+from microbot.live.session import LiveSession
 from microbot.logging.errors import LoggingError
 from microbot.logging.writer import SegmentFile  # noqa: F401 - kept importable from here, where it used to live
 
@@ -73,7 +74,10 @@ class InlineSink:
 
 def open_sink(cfg: RecorderConfig, background: bool) -> Sink:
     """An ``InlineSink``, or with ``background`` a ``worker.BackgroundSink`` (starting it takes a few seconds).
-    Opening the first segment fails here, with ``LoggingError``, in both."""
+    Opening the first segment fails here, with ``LoggingError``, in both. A ``LiveSession`` serves from this process
+    only (``ValueError`` with ``background``)."""
+    if background and isinstance(cfg.live, LiveSession):
+        raise ValueError("a LiveSession serves from this process: give a background logger an address instead")
     if background:
         return BackgroundSink(cfg)
     return InlineSink(cfg)

@@ -170,6 +170,11 @@ class FoxgloveClient:
         """(log time, message) of ``topic``."""
         return [(t, self.decode(topic, d)) for t, d in self.received(topic)]
 
+    @property
+    def connected(self) -> bool:
+        """Whether the connection is still open (the server has not closed it)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def close(self) -> None:
         self._stack.close()
         if self._thread is not None:
