@@ -530,6 +530,40 @@ def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
     assert not any("still running" in t for t in texts)
 
 
+@pytest.mark.slow
+def test_train_serves_its_evaluation_on_the_server_the_viewer_of_the_training_is_on(tmp_path):
+    """Issue 42: ``microbot train ... --live`` closed its server when training ended and its evaluation opened a new
+    one, done before a viewer's 3 s reconnect: ``eval.json`` said ``clients_max: 0``. Now one server serves the
+    whole command: a viewer connected during training (this client never reconnects) receives the evaluation's rows
+    (world 1, which only the evaluation logs), and summary.json and eval.json both count it."""
+    port, run = free_port(), tmp_path / "q"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "microbot", "train", "quickstart", "ppo.total_frames=12800",
+                             "env.num_worlds=16", "ppo.minibatch_size=320", "eval.n=5", "eval.heatmap=false",
+                             "log.mcap_every=1", "log.tensorboard=false", "--run-dir", str(run), "--quiet",
+                             "--live", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    client = None
+    try:
+        client = connect_with_retries(f"ws://127.0.0.1:{port}", proc)
+        client.wait(lambda: client.received(TOPIC_TRAINING) or proc.poll() is not None, timeout=600,
+                    what="training batches")
+        assert proc.poll() is None, "the training ended before the viewer saw it"
+        out, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if client is not None:
+            client.close()
+    assert proc.returncode == 0, err[-2000:]
+    written = file_messages(run / "rollouts" / "eval.mcap")["/env1/plot"]
+    got = client.received("/env1/plot")
+    assert got and got == written[-len(got):], "the viewer of the training did not get the evaluation's rows"
+    trained, evaluated = (json.loads((run / name).read_text())["live"] for name in ("summary.json", "eval.json"))
+    assert trained["clients_max"] == 1 and evaluated["clients_max"] == 1 and evaluated["sent"] > 0
+    assert trained["address"] == evaluated["address"] == f"ws://127.0.0.1:{port}"
+
+
 def connect_with_retries(url: str, proc, timeout: float = 300.0) -> FoxgloveClient:
     import time
 

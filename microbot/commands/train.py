@@ -12,6 +12,7 @@ from microbot.apps.training.chain import train_chain
 from microbot.apps.training.learners import train
 from microbot.commands.options.rig_flags import rig_spec_kwargs
 from microbot.live.address import from_cli
+from microbot.live.session import LiveSession
 from microbot.recipes import ChainConfig, load_recipe
 from microbot.runs import distributed
 
@@ -33,11 +34,20 @@ def _um(value) -> str:
 def _run(args) -> int:
     cfg = load_recipe(args.recipe, args.overrides)
     live = from_cli(args.live) if distributed.is_main() else None
+    spec = rig_spec_kwargs(args)
+    if live is None or spec is not None:  # the rig's training log is served by its writer process: one each
+        return _train_and_evaluate(args, cfg, spec, live)
+    with LiveSession(live) as session:  # one server for the training (every stage) and its evaluation
+        return _train_and_evaluate(args, cfg, spec, session)
+
+
+def _train_and_evaluate(args, cfg, spec: dict | None, live) -> int:
+    """Train (on the rig with ``spec``), then evaluate the last stage, ``live`` serving both (an address or the
+    command's ``LiveSession``)."""
     target = Path(args.resume) if args.resume else (Path(args.run_dir) if args.run_dir else None)
     kwargs = {"run": target, "resume": bool(args.resume), "progress": not args.quiet, "overwrite": args.overwrite,
               "origin": {"recipe": args.recipe, "overrides": list(args.overrides)}, "on_run_dir": _announce,
               "live": live}
-    spec = rig_spec_kwargs(args)
     if spec is not None:  # on the rig: evaluated there before and after (microbot.apps.rig.train)
         last = train_on_rig(cfg, RigSpec(**spec), evaluate=not args.no_eval, **kwargs)
         evaluate_after = True

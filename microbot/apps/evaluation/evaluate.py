@@ -26,6 +26,7 @@ from microbot.apps import plots, results
 from microbot.control import make_actor
 from microbot.curriculum import FixedTargets, StageConfig
 from microbot.files.jsonio import read_json, write_json
+from microbot.live.session import LiveTarget
 from microbot.recipes import TrainConfig
 from microbot.recording import RolloutLogger
 from microbot.runs import actor_from, checkpoint_config, distributed, load_checkpoint, output_dir, source_label, space
@@ -53,12 +54,12 @@ def rollout(cfg: TrainConfig, actor, stage: StageConfig, n: int, steps: int, see
     return r
 
 
-def _eval_logger(cfg: TrainConfig, mcap: Path, live: str | None) -> RolloutLogger:
+def _eval_logger(cfg: TrainConfig, mcap: Path, live: LiveTarget | None) -> RolloutLogger:
     return RolloutLogger(mcap, mode="eval", control_period_s=cfg.env.control_period, i_max=cfg.env.i_max,
                          roi=cfg.env.roi, required=cfg.log.required, overwrite=True, live=live)
 
 
-def final_distances(cfg: TrainConfig, actor, device, mcap: Path | None = None, live: str | None = None,
+def final_distances(cfg: TrainConfig, actor, device, mcap: Path | None = None, live: LiveTarget | None = None,
                     stats: dict | None = None) -> torch.Tensor:
     """Final distances (m) of ``eval.n`` deterministic episodes; with ``mcap`` every world's rollout is logged,
     in one process step by step as it runs (``live``, ``"[HOST:]PORT"``: also served live; its counts go into
@@ -162,12 +163,13 @@ def check_fits(cfg: TrainConfig, device: str | None = None) -> torch.device:
 @space.tells_failed_writes("evaluate again (microbot eval {0})")
 def evaluate(run_or_checkpoint: str | Path, cfg: TrainConfig | None = None, out: Path | None = None,
              device: str | None = None, figures: bool = True, record: bool = False,
-             live: str | None = None) -> dict:
+             live: LiveTarget | None = None) -> dict:
     """Evaluate a run folder, checkpoint or zoo policy; writes eval.json, the figures and ``rollouts/eval.mcap``
     into ``out`` (default: a new ``eval-<run>-<time>`` folder under the logs root; a run's own folder is refused)
     and returns eval.json's content (on every rank). ``record``: the training's own evaluation, written into the
     run folder with its summary.json updated: only the training that made a run writes its record. ``live``
-    (``"[HOST:]PORT"``) serves the evaluation's log live while it runs."""
+    (``"[HOST:]PORT"``, or the command's ``LiveSession``: the training's server) serves the evaluation's log live
+    while it runs."""
     ck = distributed.on_main(load_checkpoint, run_or_checkpoint)
     cfg = cfg or checkpoint_config(ck, str(run_or_checkpoint))
     dev = check_fits(cfg, device)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from microbot.apps.training.learners import train
 from microbot.errors import RunDirError, WriteError
+from microbot.live.session import LiveTarget
 from microbot.recipes import ChainConfig, stage_configs
 from microbot.runs import checkpoint_file, distributed, has_run, prepare_run_dir, space
 from microbot.task import memory, resolve_device
@@ -24,13 +25,14 @@ def stage_dirs(chain_dir: Path, chain: ChainConfig) -> list[Path]:
 
 def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
                 overwrite: bool = False, origin: dict | None = None,
-                on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None,
+                on_run_dir: Callable[[Path], None] | None = None, live: LiveTarget | None = None, rig=None,
                 planned: tuple | None = None) -> list[Path]:
     """Train a chain's stages in order; returns the stage run folders. Under ``torchrun`` rank 0 reads the folders
     and decides what is left to train, and every rank trains it. ``origin`` (the chain's ``recipe`` and
     ``overrides``) goes into each stage's provenance; ``on_run_dir`` is told the chain folder once it is made;
-    ``live`` serves each stage's log live in turn; ``rig`` (``microbot.apps.rig.train.RigSession``) is where the
-    stages with ``rig.enabled`` train (the others in the simulation). ``planned``: what ``plan_chain`` returned for
+    ``live`` serves each stage's log live in turn (a ``LiveSession``: all on one server); ``rig``
+    (``microbot.apps.rig.train.RigSession``) is where the stages with ``rig.enabled`` train (the others in the
+    simulation). ``planned``: what ``plan_chain`` returned for
     these arguments (a caller that makes the folder before it opens the rig)."""
     configs, root, todo = planned or plan_chain(chain, run, resume, overwrite, on_run_dir)
     runs, previous = [], None

@@ -11,6 +11,7 @@ import torch
 
 from microbot.apps.training.scalars import Scalars
 from microbot.files.jsonio import read_json, write_json
+from microbot.live.session import LiveTarget
 from microbot.logging import LoggingError
 from microbot.recipes import TrainConfig
 from microbot.recording import RolloutLogger
@@ -71,7 +72,7 @@ def tensorboard(cfg: TrainConfig, run: Path) -> Scalars | None:
     return Scalars(run / "tb", required=cfg.log.required)
 
 
-def mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: str | None = None, rig=None):
+def mcap_logger(cfg: TrainConfig, run: Path, env, resume: bool, live: LiveTarget | None = None, rig=None):
     """The training log (with the ``/training`` scalars, one message per batch); a resumed run continues in the
     next free segment and keeps every earlier one; ``live`` serves it live too. On the rig every step is logged
     (mode ``rig``; stamped with the host clock on a real rig, with the rig's own time on a virtual clock) by a writer

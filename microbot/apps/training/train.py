@@ -53,6 +53,7 @@ from microbot.control.ppo import (
 )
 from microbot.errors import ConfigError, UserError, WriteError
 from microbot.files import atomic
+from microbot.live.session import LiveTarget
 from microbot.logging import LoggingError
 from microbot.recipes import TrainConfig
 from microbot.runs import (
@@ -81,17 +82,18 @@ class TrainingDiverged(UserError):
 
 def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progress: bool = True,
           overwrite: bool = False, origin: dict | None = None,
-          on_run_dir: Callable[[Path], None] | None = None, live: str | None = None, rig=None,
+          on_run_dir: Callable[[Path], None] | None = None, live: LiveTarget | None = None, rig=None,
           learner: Callable[..., Path] | None = None, planned: dict | None = None) -> Path:
     """Train PPO as ``cfg`` says (or ``learner``, ``_train``'s stand-in: ``microbot.apps.training.learners``); returns
     the run
     folder. On CUDA, float32 matmuls use TF32 while it runs
     (``ppo.tf32``); the process's previous setting is restored afterwards. ``origin`` (``recipe``, ``overrides``)
     goes into summary.json's provenance (``microbot.runs.provenance``). ``on_run_dir`` is told the run folder as
-    soon as it is made (rank 0), before training starts. ``live`` (``"[HOST:]PORT"``) serves the sampled worlds'
-    log live (rank 0), its counts in summary.json's ``live``. ``rig`` (a ``microbot.apps.rig.train.RigSession``)
-    trains on the rig instead of the sim (``cfg.rig.enabled``): see ``microbot.apps.rig.train``. ``planned``: what
-    ``plan_start`` returned for these arguments, checked by the caller before it touched the rig."""
+    soon as it is made (rank 0), before training starts. ``live`` (``"[HOST:]PORT"``, or a command's
+    ``LiveSession``: one server for its logs) serves the sampled worlds' log live (rank 0), its counts in
+    summary.json's ``live``. ``rig`` (a ``microbot.apps.rig.train.RigSession``) trains on the rig instead of the sim
+    (``cfg.rig.enabled``): see ``microbot.apps.rig.train``. ``planned``: what ``plan_start`` returned for these
+    arguments, checked by the caller before it touched the rig."""
     if live is not None and not cfg.log.mcap:
         raise ConfigError("--live serves what the MCAP log writes: it needs log.mcap=true")
     if (learner is None) != (cfg.algo == "ppo"):
@@ -175,7 +177,7 @@ def _finite(*modules: torch.nn.Module) -> bool:
 
 
 def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict,
-           live: str | None = None, rig=None) -> Path:
+           live: LiveTarget | None = None, rig=None) -> Path:
     """The training proper; ``origin`` is the provenance collected at the start."""
     ranks, main = distributed.world_size(), distributed.is_main()
     seed = distributed.rank_seed(cfg.seed)  # the env's and the sampling's; rank 0 (or one process): cfg.seed
