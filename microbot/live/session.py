@@ -7,6 +7,11 @@ serves them all on one server: the first log that attaches starts it with that l
 the topics known up front), each later one opens its own topics on it and begins a new phase there
 (``LiveServer.begin``: its own counts, its own clock); ``detach`` hands a log its phase's counts, and the command
 closes the session at its end. Used from the process that builds the messages (not a background writer).
+
+A topic that a later log opens while a viewer is connected (an evaluation world the training did not log) is
+advertised to it then, and the SDK (0.30) may refuse a subscription that comes right after that advertisement
+("subscribe to unknown channel": it sends the advertisement before it records the channel for the client; ~1 in 8
+of a test client's instant subscriptions here). The shipped layout's panels use topics the training opens.
 """
 from __future__ import annotations
 
@@ -24,7 +29,6 @@ class LiveSession:
     def __init__(self, address: LiveAddress) -> None:
         self.address = address
         self.server: LiveServer | None = None
-        self.phases = 0  # logs attached so far
 
     def check(self) -> None:
         """``LiveViewError`` unless the server runs or could start on ``address`` now."""
@@ -42,13 +46,12 @@ class LiveSession:
         else:
             self.server.open(topics)
             self.server.begin()
-        self.phases += 1
         return self.server
 
-    def detach(self) -> dict:
+    def detach(self) -> dict | None:
         """The phase's counts once what its log published is handed to the SDK (``LiveServer.settle``); the server
-        goes on."""
-        return self.server.settle()
+        goes on. None once the session is closed."""
+        return self.server.settle() if self.server is not None else None
 
     def close(self) -> dict | None:
         """Stop the server (if it started); returns its last phase's counts."""
