@@ -21,7 +21,8 @@ from mcap.reader import make_reader
 
 from microbot.errors import UserError
 from microbot.live.address import LiveAddress, from_cli, parse_address
-from microbot.live.server import STATIC_EVERY_S, TIME_EVERY_S, LiveServer
+from microbot.live.server import STATIC_EVERY_S, TIME_BURST, TIME_EVERY_S, LiveServer
+from microbot.live.session import LiveSession
 from microbot.logging import LoggingError
 from microbot.logging.check import check_file, check_seek
 from microbot.logging.contract_env import ContractEnv
@@ -291,9 +292,9 @@ def assert_sim_stamped(client: FoxgloveClient, panel: Panel, start: int, dt: flo
 
 
 def test_a_burst_sends_the_clock_at_a_bounded_rate_and_ends_on_the_newest_time():
-    """Thousands of steps a second (training): the clock goes out at most every TIME_EVERY_S, so a viewer's queue of
-    control messages cannot fill (the SDK would disconnect it), and once the burst is over the viewer's clock is the
-    newest log time."""
+    """Thousands of steps a second (training): past the first TIME_BURST the clock goes out at most every
+    TIME_EVERY_S, so a viewer's queue of control messages cannot fill (the SDK would disconnect it), and once the
+    burst is over the viewer's clock is the newest log time."""
     live = LiveServer(LiveAddress("127.0.0.1", 0), ["/env0/plot"])
     client = FoxgloveClient(live.url)
     try:
@@ -306,7 +307,109 @@ def test_a_burst_sends_the_clock_at_a_bounded_rate_and_ends_on_the_newest_time()
     finally:
         live.close()
         client.close()
-    assert client.time_messages <= seconds / TIME_EVERY_S + 3 < 3000
+    assert client.time_messages <= TIME_BURST + seconds / TIME_EVERY_S + 3 < 3000
+
+
+class _Calls:
+    """Stands in for the SDK's server or a channel and notes, in one shared list, what the sender thread hands it:
+    ``("time", t)`` for ``broadcast_time(t)``, ``("log", t)`` for ``log(msg, log_time=t)``."""
+
+    def __init__(self, inner, calls: list) -> None:
+        self.inner, self.calls = inner, calls
+
+    def broadcast_time(self, t: int) -> None:
+        self.calls.append(("time", t))
+        self.inner.broadcast_time(t)
+
+    def log(self, msg, log_time: int) -> None:
+        self.calls.append(("log", log_time))
+        self.inner.log(msg, log_time=log_time)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_every_row_of_a_sampled_rollout_is_stamped_with_its_own_sim_time():
+    """Issue 42: a training's sampled rollout (20-33 steps of 4 worlds) reaches the server within a few ms, and one
+    time message every 10 ms let ~3 of its log times through: most rows carried one stamp and a rollout drew as a
+    vertical stack of points. Each newer log time now goes to the SDK before the rows stamped with it (a burst
+    allowance of TIME_BURST), so the viewer stamps the rows with their own sim time. The SDK picks between its time
+    and data queues at random: a row now and then comes a step before its time (a first row before the viewer has
+    any clock), and where the SDK's sender stalls (2 loaded cores) the times run a few steps ahead of the rows
+    (stamped late: in 3 of 60 runs here)."""
+    dt, steps, topics = 50_000_000, 33, [f"/env{w}/plot" for w in range(4)]
+    live = LiveServer(LiveAddress("127.0.0.1", 0), topics)
+    calls: list[tuple[str, int]] = []
+    live.server = _Calls(live.server, calls)
+    live._channels = {t: _Calls(ch, calls) for t, ch in live._channels.items()}
+    client = FoxgloveClient(live.url)
+    try:
+        client.wait(lambda: live.stats()["subscriptions"] == len(topics), what="subscriptions")
+        times = [10**9 + k * dt for k in range(steps)]
+        for t in times:  # the whole rollout at once, as the recorder hands it over
+            for topic in topics:
+                live.publish(topic, json.dumps({"t": t}).encode(), t)
+        client.wait(lambda: all(len(client.received(t)) == steps for t in topics), what="the rollout's rows")
+    finally:
+        live.close()
+        client.close()
+    clock = 0
+    for kind, t in calls:  # what the server hands the SDK: each row after a time at or past its own
+        if kind == "time":
+            clock = t
+        else:
+            assert clock >= t, f"a row of {t} ns handed over with the clock at {clock} ns"
+    rows = [(t, s) for topic in topics for (t, _), s in zip(client.received(topic), client.stamps(topic))]
+    assert [t for t, _ in rows[:steps]] == times
+    early = [(t, s) for t, s in rows if (s is None and t > times[0]) or (s is not None and s < t - dt)]
+    assert not early, f"rows stamped more than a step before their time: {early[:5]}"
+    exact = sum(s == t for t, s in rows)
+    assert exact >= 0.75 * len(rows), f"{len(rows) - exact} of {len(rows)} rows not stamped with their own time"
+
+
+def test_one_session_serves_a_training_then_its_evaluation_to_a_viewer_that_stays(tmp_path):
+    """Issue 42: ``train --live`` closed its server when training ended, and the evaluation's new one was done in
+    ~3 s, before a viewer's 3 s reconnect (eval.json: ``clients_max: 0``). A ``LiveSession`` keeps one server for
+    both: a viewer connected during training stays connected and gets the evaluation (on ``/env0/plot``, as the
+    shipped layout's plots, and the evaluation's new topics advertised), stamped with the evaluation's own clock,
+    which starts again (here earlier than the training's); each log counts the viewer."""
+    dt = 50_000_000
+    session = LiveSession(LiveAddress("127.0.0.1", 0))
+    client = None
+    try:
+        train = RolloutLogger(tmp_path / "train.mcap", mode="train", worlds=[0, 2], live=session,
+                              start_time_ns=2 * 10**18)
+        env = ContractEnv(num_worlds=4, max_steps=50, seed=6)
+        td = step_env(env, env.reset(), train, 1)
+        client = FoxgloveClient(session.server.url)
+        client.wait(lambda: train.live_stats["subscriptions"] == len(client.topics) >= 10, what="subscriptions")
+        step_env(env, td, train, 5)
+        train.close()
+        port = session.server.port
+        ev = RolloutLogger(tmp_path / "eval.mcap", mode="eval", live=session, start_time_ns=10**18)
+        env = ContractEnv(num_worlds=3, max_steps=50, seed=7)
+        step_env(env, env.reset(), ev, 8)
+        ev.close()
+        client.wait(lambda: len(evaluated(client)) >= 8, what="the evaluation's rows")
+        assert client.connected, "the viewer was disconnected between the training and its evaluation"
+        assert session.server.port == port and "/env1/plot" in client.topics  # the evaluation's world 1, advertised
+    finally:
+        session.close()
+        if client is not None:
+            client.close()
+    for stats in (train.live_stats, ev.live_stats):  # each log's own counts, the viewer in both
+        assert stats["clients_max"] == 1 and stats["sent"] > 0 and stats["offered"] == stats["sent"]
+    written = file_messages(tmp_path / "eval.mcap")["/env0/plot"]
+    got = evaluated(client)
+    assert [m for m, _ in got] == written  # the evaluation's rows, byte for byte, after the training's
+    for (t, _), stamp in got:  # on the evaluation's clock, not the training's
+        assert stamp is not None and abs(stamp - t) <= dt, (t, stamp)
+    assert client.clock_ns == max(t for t, _ in written) < 2 * 10**18
+
+
+def evaluated(client: FoxgloveClient) -> list:
+    """The evaluation's rows on ``/env0/plot`` (logged before 2e18 ns, the training's start) with their stamps."""
+    return [(m, s) for m, s in zip(client.received("/env0/plot"), client.stamps("/env0/plot")) if m[0] < 2 * 10**18]
 
 
 def test_the_log_is_replayed_to_a_late_subscriber_but_never_twice_to_a_viewer():
@@ -430,6 +533,40 @@ def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
     assert texts[0].startswith("env0 episode 0 started to target")
     assert any("finished the trajectory (4 of 4 waypoints reached" in t for t in texts), texts
     assert not any("still running" in t for t in texts)
+
+
+@pytest.mark.slow
+def test_train_serves_its_evaluation_on_the_server_the_viewer_of_the_training_is_on(tmp_path):
+    """Issue 42: ``microbot train ... --live`` closed its server when training ended and its evaluation opened a new
+    one, done before a viewer's 3 s reconnect: ``eval.json`` said ``clients_max: 0``. Now one server serves the
+    whole command: a viewer connected during training (this client never reconnects) receives every row the
+    evaluation logs on ``/env0/plot`` (the layout's plots), and summary.json and eval.json both count it."""
+    port, run = free_port(), tmp_path / "q"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "microbot", "train", "quickstart", "ppo.total_frames=12800",
+                             "env.num_worlds=16", "ppo.minibatch_size=320", "eval.n=5", "eval.heatmap=false",
+                             "log.mcap_every=1", "log.tensorboard=false", "--run-dir", str(run), "--quiet",
+                             "--live", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    client = None
+    try:
+        client = connect_with_retries(f"ws://127.0.0.1:{port}", proc)
+        client.wait(lambda: client.received(TOPIC_TRAINING) or proc.poll() is not None, timeout=600,
+                    what="training batches")
+        assert proc.poll() is None, "the training ended before the viewer saw it"
+        out, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if client is not None:
+            client.close()
+    assert proc.returncode == 0, err[-2000:]
+    written = file_messages(run / "rollouts" / "eval.mcap")["/env0/plot"]  # the layout's plots' world
+    got = [m for m in client.received("/env0/plot") if m in set(written)]
+    assert got == written, "the viewer of the training did not get the evaluation's rows"
+    trained, evaluated = (json.loads((run / name).read_text())["live"] for name in ("summary.json", "eval.json"))
+    assert trained["clients_max"] == 1 and evaluated["clients_max"] == 1 and evaluated["sent"] > 0
+    assert trained["address"] == evaluated["address"] == f"ws://127.0.0.1:{port}"
 
 
 def connect_with_retries(url: str, proc, timeout: float = 300.0) -> FoxgloveClient:
