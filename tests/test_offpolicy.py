@@ -1,7 +1,8 @@
-"""The off-policy learners (``algo: sac | td3 | td3bc | crossq | redq``): a tiny run of each on the CPU trains the project's one
-actor, which every loader takes (``load_policy``, ``microbot eval``, the zoo); a run checkpoints, stops on SIGTERM
-with its replay buffer and resumes with every frame counted once; n-step transitions are summed and ended right; a
-bad ``algo`` is one line naming the key."""
+"""The off-policy learners (``algo: sac | td3 | td3bc | crossq | redq``): a tiny run of each on the CPU trains the
+project's one actor, which every loader takes (``load_policy``, ``microbot eval``, the zoo); a run checkpoints, stops
+on SIGTERM with its replay buffer and resumes with every frame counted once; n-step transitions are summed and ended
+right; a bad ``algo`` is one line naming the key; the prior buffer, the critics' pretraining and TD3+BC's cloning
+term do what they say."""
 from __future__ import annotations
 
 import json

@@ -1,9 +1,7 @@
 """``train(cfg, ...)`` with the learner ``cfg.algo`` names: PPO (``microbot.apps.training.train``) or an off-policy
-learner
-(``microbot.apps.training.offpolicy``: sac, td3, td3bc, crossq, redq). Both write the same run folder and end in the same
-actor,
-so chains, evaluation, the zoo and every app take either. The commands, chains and the reproduction train through
-here."""
+learner (``microbot.apps.training.offpolicy``: sac, td3, td3bc, crossq, redq). Both write the same run folder and end
+in the same actor, so chains, evaluation, the zoo and every app take either. The commands, chains and the
+reproduction train through here."""
 from __future__ import annotations
 
 from collections.abc import Callable
