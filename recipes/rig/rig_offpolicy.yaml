@@ -8,7 +8,9 @@
 # actor moves, at a tenth of the critics' rate, held to the actions it has taken by a strong cloning term.
 #   microbot train rig/rig_offpolicy --rig virtual                                    # a virtual rig (realistic)
 #   microbot train rig/rig_offpolicy --rig /dev/ttyACM0 --cameras TOP SIDE --calibration cal.yaml
-# Size: 18 000 frames (900 episodes) ~ 15 min of rig time at 50 ms a period plus homing; figures in BENCHMARKS.md.
+# Size: 18 000 frames (900 episodes): ~24 min of rig time at 50 ms a period with homing (measured: 8 500 frames
+# in 11.2 min); the issue's 15 minutes end near frame 11 400. Measured on the virtual rig and on a fast proxy of
+# it, this recipe does not yet lower the error (BENCHMARKS.md, session 14): treat it as the path to build on.
 name: rig_offpolicy
 seed: 0
 init_from: zoo:chain_fast-s0
