@@ -33,10 +33,12 @@ def run_one(out: Path, plant: str, seed: int, policy: str, overrides: list[str])
         train_on_rig(cfg, spec, run=run, resume=resume, overwrite=not resume, progress=False)
     r, s = read_json(run / "rig_eval.json"), read_json(run / "summary.json")
     curve = [(h.get("rig_rig_s", 0.0) / 60, h["final_distance_um"]) for h in s["history"]]
+    start = load_recipe(run / "config.yaml").offpolicy.actor_start_frames
+    actor_min = next((h.get("rig_rig_s", 0.0) / 60 for h in s["history"] if h["frames"] > start), None)
     return {"plant": plant, "seed": seed, "policy": policy, "before_um": r["before"]["final_true_um"],
             "after_um": r["after"]["final_true_um"], "sim_same_targets_um": r["before"]["sim_same_targets_um"],
             "rig_min": round(s["rig"]["rig_s"] / 60, 2), "episodes": s["rig"]["episodes"],
-            "wall_s": s["wall_s"], "curve": curve}
+            "wall_s": s["wall_s"], "actor_start_min": actor_min, "curve": curve}
 
 
 def table(rows: list[dict]) -> str:
@@ -55,25 +57,32 @@ def table(rows: list[dict]) -> str:
 
 
 def figure(rows: list[dict], path: Path) -> None:
-    """Each run's training episodes (running median of 25) against rig minutes; before/after marked."""
+    """Each run's training episodes (their tracked final error, running median of 25) against rig minutes; the
+    evaluations before and after (true position) marked, the actor's first step and the issue's 15 minutes lined."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(7, 5))
     for r in rows:
         t, e = (np.asarray(x) for x in zip(*r["curve"], strict=True))
         med = np.array([np.median(e[max(0, i - 24):i + 1]) for i in range(len(e))])
-        line, = ax.plot(t, med, lw=1.2, label=f"{r['plant']} s{r['seed']} (training episodes, running median)")
+        line, = ax.plot(t, med, lw=1.2, label=f"{r['plant']} s{r['seed']}: training episodes (tracked, running "
+                                               "median of 25)")
         ax.plot([0], [r["before_um"]["mean"]], "o", color=line.get_color())
         ax.plot([t[-1]], [r["after_um"]["mean"]], "s", color=line.get_color())
+        if r.get("actor_start_min") is not None:
+            ax.axvline(r["actor_start_min"], color=line.get_color(), ls=":", lw=1,
+                       label=f"{r['plant']} s{r['seed']}: the actor's first step")
+    ax.axvline(15, color="grey", lw=0.8, label="15 min of rig time (the issue's budget)")
     ax.set_yscale("log")
     ax.set_xlabel("rig time, min")
-    ax.set_ylabel("true final error on the rig, µm")
-    ax.set_title("TD3+BC on the virtual rig: o before, ■ after (evaluations, mean of 50)")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.set_ylabel("final error on the rig, µm")
+    ax.set_title("TD3+BC on the virtual rig; evaluations (true position, mean of 50): o before, ■ after",
+                 fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
