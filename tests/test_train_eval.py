@@ -143,6 +143,33 @@ def test_chain_starts_each_stage_from_the_previous(tmp_path, monkeypatch):
     assert cfg2.init_from == str(runs[0] / "checkpoints" / "final.pt")
 
 
+def test_a_stopped_chain_says_to_resume_the_chain_not_its_stage(tmp_path, monkeypatch):
+    """A stage stopped by a signal (or a rig fault) names the chain's own resume, which goes on with the first
+    unfinished stage; ``--resume STAGE`` would train that stage alone and end the chain there."""
+    import microbot.apps.training.chain as chain_app
+    from microbot.apps.rig_session import RigStopped
+    from microbot.apps.training.train import Interrupted
+    from microbot.recipes import ChainConfig
+
+    def stopped(cfg, run, **kw):
+        raise Interrupted(f"stopped by SIGTERM after 40 frames; continue with microbot train --resume {run}", 15)
+
+    monkeypatch.setattr(chain_app, "train", stopped)
+    chain = ChainConfig(name="c", chain=["quickstart", "quickstart"], overrides=TINY)
+    with pytest.raises(Interrupted) as e:
+        train_chain(chain, run=tmp_path / "c", progress=False, origin={"recipe": "c.yaml", "overrides": []})
+    assert str(e.value) == f"stopped by SIGTERM after 40 frames; continue with microbot train c.yaml --resume " \
+                           f"{tmp_path / 'c'}" and e.value.signum == 15
+
+    class Rig:  # a rig session's flags, as the command line gave them
+        spec = type("Spec", (), {"flags": ["--rig", "virtual"]})()
+
+    fault = RigStopped("rig stopped (MR lost) with the coils at 0 A; continue with microbot train --resume X")
+    assert str(chain_app._chain_stop(fault, "rig/rig_chain", tmp_path, Rig())) == (
+        f"rig stopped (MR lost) with the coils at 0 A; continue with microbot train rig/rig_chain --resume {tmp_path} "
+        "--rig virtual")
+
+
 def test_missing_checkpoint_is_clear(tmp_path, run_dir):
     with pytest.raises(CheckpointError, match="no checkpoints"):
         load_checkpoint(tmp_path)

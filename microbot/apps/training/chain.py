@@ -6,12 +6,15 @@ unfinished one continues from its latest checkpoint.
 """
 from __future__ import annotations
 
+import shlex
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+from microbot.apps.rig_session import RigStopped
 from microbot.apps.training.learners import train
 from microbot.apps.training.start import check_stage_starts
+from microbot.apps.training.train import Interrupted
 from microbot.errors import RunDirError, WriteError
 from microbot.live.session import LiveTarget
 from microbot.recipes import ChainConfig, stage_configs
@@ -49,9 +52,22 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
             except WriteError as e:  # the chain folder is what --resume continues
                 raise e.but(hint=space.resume_hint(stage_dir, chain=root,
                                                    recipe=(origin or {}).get("recipe") or chain.name)) from None
+            except (Interrupted, RigStopped) as e:  # a stop says how to go on with the chain, not the stage
+                raise _chain_stop(e, (origin or {}).get("recipe") or chain.name, root, rig) from None
         runs.append(stage_dir)
         previous = stage_dir
     return runs
+
+
+def _chain_stop(e: Interrupted | RigStopped, recipe: str, root: Path, rig=None) -> Interrupted | RigStopped:
+    """``e`` (a stage stopped by a signal or a rig fault) with its "continue with" naming the chain's own resume:
+    ``microbot train RECIPE --resume ROOT`` and the rig's flags, which goes on with the first unfinished stage."""
+    flags = rig.spec.flags if rig is not None and getattr(rig, "spec", None) is not None else []
+    head = str(e).split("; continue with ", 1)[0]
+    message = f"{head}; continue with {shlex.join(['microbot', 'train', recipe, '--resume', str(root), *flags])}"
+    if isinstance(e, Interrupted):
+        return Interrupted(message, e.signum, on_rig=e.on_rig)
+    return RigStopped(message)
 
 
 def plan_chain(chain: ChainConfig, run: Path | None, resume: bool, overwrite: bool,
