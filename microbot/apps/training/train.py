@@ -317,8 +317,8 @@ def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device
             now = time.perf_counter()
             if report is not None and (now - last >= WARMUP_REPORT_S or frames >= total):
                 last = now
-                report(f"critic warm-up: {frames}/{total} frames ({frames / total:.0%}), value error {mse:.3g}, "
-                       f"{now - t0:.0f} s")
+                report(f"critic warm-up: {min(frames, total)}/{total} frames ({min(frames / total, 1):.0%}), value "
+                       f"error {mse:.3g}, {now - t0:.0f} s")  # a batch may hold more frames than were asked for
     finally:
         collector.shutdown()
     return {"frames": frames, "value_mse": mse, **({"stopped": True} if stopped else {})}
