@@ -280,6 +280,29 @@ def test_td3bc_with_a_strong_cloning_term_stays_near_the_data_s_actions():
     assert held < 0.06 and free > 3 * held
 
 
+def test_an_anchored_actor_stays_at_its_starting_weights():
+    """``actor_anchor`` (L2-SP): the actor's loss adds the squared distance of its weights from where they started,
+    so a critic that would move it far (a large ``bc_alpha``) moves it little; a resume keeps the run's own start."""
+    def drift(anchor: float) -> tuple[float, Learner]:
+        torch.manual_seed(0)
+        learner = Learner(tiny("td3bc", *PRIOR, "offpolicy.bc_alpha=1000", "offpolicy.policy_delay=1",
+                               f"offpolicy.actor_anchor={anchor}"), torch.device("cpu"))
+        learner.set_anchor()
+        start = [w.detach().clone() for w, _ in learner.anchor]
+        data = _transitions(64, 0.0)
+        data["observation"] = torch.randn(1, 64, 9)
+        learner.add(data, prior=True)
+        learner.learn(200, 0)
+        moved = sum(float((w - w0).norm()) for (w, _), w0 in zip(learner.anchor, start, strict=True))
+        return moved, learner
+
+    free, _ = drift(0.0)
+    held, learner = drift(1e4)
+    assert held < free / 5
+    saved = learner.state_dict()["anchor"]
+    assert all(torch.equal(a, b) for a, (_, b) in zip(saved, learner.anchor, strict=True))
+
+
 def test_the_memory_estimate_counts_the_replay_buffer():
     small, big = (memory.estimate(tiny("sac", f"offpolicy.buffer_size={n}"), "cpu") for n in (1000, 1_001_000))
     assert big.parts["replay buffer"] - small.parts["replay buffer"] == 1_000_000 * memory.transition_bytes(9)

@@ -46,6 +46,7 @@ class OffPolicyConfig:
     lr: float = config.bounded(1e-3, gt=0)  # Adam, actor and critics
     actor_lr: float | None = config.bounded(None, gt=0)  # Adam, the actor alone (None: lr); a fine-tune's is small
     actor_start_frames: int = config.bounded(0, ge=0)  # collected frames before the actor's first step (critics first)
+    actor_anchor: float = config.bounded(0.0, ge=0)  # L2-SP: + this x sum((w - w_start)^2) over the actor's weights
     alpha_lr: float = config.bounded(3e-4, gt=0)  # Adam, the entropy coefficient (sac, crossq, redq)
     adam_beta1: float = config.bounded(0.9, ge=0, lt=1)  # Adam's first-moment decay (CrossQ's paper: 0.5)
     batch_size: int = config.bounded(256, gt=0)  # transitions per gradient step
@@ -252,10 +253,12 @@ def set_lr(optim: torch.optim.Optimizer, cfg: OffPolicyConfig, fraction: float) 
         group["lr"] = _group_lr(cfg, group.get("name")) * fraction
 
 
-def make_update(algo: str, loss: LossModule, optim: torch.optim.Optimizer, cfg: OffPolicyConfig):
+def make_update(algo: str, loss: LossModule, optim: torch.optim.Optimizer, cfg: OffPolicyConfig,
+                anchor: list[tuple[torch.Tensor, torch.Tensor]] | None = None):
     """``update(sample, step, critic_only=False) -> dict``: one gradient step on a sampled minibatch. The critics
     step every time; the actor (and, for TD3, the targets) every ``policy_delay``-th step unless ``critic_only``; the
-    entropy coefficient with the actor."""
+    entropy coefficient with the actor. ``anchor`` (pairs of an actor weight and its starting value, filled by the
+    caller once the start is loaded): the actor's loss adds ``actor_anchor`` x their squared distance (L2-SP)."""
     updater = target_updater(algo, loss, cfg)
 
     def update(sample, step: int, critic_only: bool = False) -> dict:
@@ -267,12 +270,16 @@ def make_update(algo: str, loss: LossModule, optim: torch.optim.Optimizer, cfg: 
             out = loss(sample)
         total = out["loss_qvalue"]
         if actor_step:
+            if anchor and cfg.actor_anchor:
+                out["loss_anchor"] = cfg.actor_anchor * sum(((w - w0) ** 2).sum() for w, w0 in anchor)
+                total = total + out["loss_anchor"]
             total = total + out["loss_actor"] + (out["loss_alpha"] if "loss_alpha" in out.keys() else 0.0)  # noqa: SIM118 - a TensorDict
         total.backward()  # the targets are computed without gradients: a critic step leaves the actor's grads None
         optim.step()  # and Adam leaves a tensor without a gradient as it is
         if updater is not None and (actor_step or critic_only or algo not in DETERMINISTIC):
             updater.step()
-        return {k: out[k].item() for k in ("loss_qvalue", "loss_actor", "alpha", "entropy") if k in out.keys()}  # noqa: SIM118 - a TensorDict
+        return {k: out[k].item() for k in ("loss_qvalue", "loss_actor", "loss_anchor", "alpha", "entropy")
+                if k in out.keys()}  # noqa: SIM118 - a TensorDict
 
     return update
 

@@ -5,12 +5,13 @@
 # frame), every minibatch half prior, half rig. The policy also sees its last two commands (the `actions` term:
 # the currents still acting through the loop's delay); the starting policy's weights for them start at 0, so it
 # begins as it was trained. The critics learn the rig alone for the first 3 000 frames (150 episodes); then the
-# actor moves, at a tenth of the critics' rate, held to the actions it has taken by a strong cloning term.
+# actor moves, at a tenth of the critics' rate, held to the actions it has taken by a strong cloning term and to
+# its starting weights by an L2-SP anchor (without it the error doubled at the actor's first step).
 #   microbot train rig/rig_offpolicy --rig virtual                                    # a virtual rig (realistic)
 #   microbot train rig/rig_offpolicy --rig /dev/ttyACM0 --cameras TOP SIDE --calibration cal.yaml
 # Size: 18 000 frames (900 episodes): ~24 min of rig time at 50 ms a period with homing (measured: 8 500 frames
 # in 11.2 min); the issue's 15 minutes end near frame 11 400. Measured on the virtual rig and on a fast proxy of
-# it, this recipe does not yet lower the error (BENCHMARKS.md, session 14): treat it as the path to build on.
+# it, this recipe holds the starting policy's error but does not yet lower it (BENCHMARKS.md, session 14).
 name: rig_offpolicy
 seed: 0
 init_from: zoo:chain_fast-s0
@@ -41,6 +42,7 @@ offpolicy:
   lr: 3.0e-4
   actor_lr: 3.0e-5
   actor_start_frames: 3000
+  actor_anchor: 3.0
   gamma: 0.95
   batch_size: 256
   utd: 1

@@ -60,7 +60,7 @@ PRIOR_SEED = 7919  # the prior's simulation: seeded apart from the run's own env
 KEYS = (S.OBS_KEY, S.ACTION_KEY, ("next", S.OBS_KEY), ("next", "reward"), ("next", "done"), ("next", "terminated"),
         ("next", "truncated"))
 ENDED = "terminated_at_window_end"
-METRICS = ("loss_qvalue", "loss_actor", "alpha", "entropy")
+METRICS = ("loss_qvalue", "loss_actor", "loss_anchor", "alpha", "entropy")
 
 
 class Learner:
@@ -73,7 +73,8 @@ class Learner:
         self.trained = training_actor(self.actor, op, cfg.ppo.hidden, cfg.ppo.log_std_init)  # its mean is actor's
         self.loss = make_loss(cfg.algo, self.trained, make_qvalue(op, cfg.algo, device, width), op)
         self.optim = make_optimizer(cfg.algo, self.loss, op)
-        self.update = make_update(cfg.algo, self.loss, self.optim, op)
+        self.anchor: list[tuple[torch.Tensor, torch.Tensor]] = []  # (actor weight, its start): set_anchor
+        self.update = make_update(cfg.algo, self.loss, self.optim, op, self.anchor)
         self.buffer = ReplayBuffer(storage=LazyTensorStorage(op.buffer_size, device=device))  # sampled by size
         self.n_step = MultiStepTransform(op.n_step, op.gamma) if op.n_step > 1 else None
         self.policy = exploration_policy(cfg.algo, self.trained, op)
@@ -82,7 +83,16 @@ class Learner:
         self._prior_n_step = MultiStepTransform(op.n_step, op.gamma) if op.n_step > 1 else None
 
     def state_dict(self) -> dict:
-        return {"actor": self.actor.state_dict(), "learner": self.loss.state_dict(), "optim": self.optim.state_dict()}
+        out = {"actor": self.actor.state_dict(), "learner": self.loss.state_dict(), "optim": self.optim.state_dict()}
+        if self.anchor:
+            out["anchor"] = [w0 for _, w0 in self.anchor]
+        return out
+
+    def set_anchor(self, start: list[torch.Tensor] | None = None) -> None:
+        """The actor's weights now (or ``start``, a checkpoint's ``anchor``) as what ``actor_anchor`` holds it to."""
+        weights = list(self.loss.actor_network_params.values(True, True))
+        starts = start if start is not None else [w.detach().clone() for w in weights]
+        self.anchor[:] = list(zip(weights, starts, strict=True))
 
     def resume(self, ck: dict) -> None:
         """Continue from a checkpoint of this algorithm: actor, critics and targets, entropy coefficient, Adam."""
@@ -215,6 +225,8 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
                           stacklevel=2)
     elif "init" in start:
         learner.start_from(start["init"], cfg.init_from)
+    if cfg.offpolicy.actor_anchor:  # the starting weights (a resume: the run's own start, kept in its checkpoint)
+        learner.set_anchor(start["resume"].get("anchor") if "resume" in start else None)
     _prior(cfg, learner, device, state, pretrain="resume" not in start, report=rig.log if rig else tqdm.write)
     if rig is not None:  # the rig's time carries over a resume; its info is this one's
         state["rig"] = {**state.get("rig", {}), "info": rig.info}
