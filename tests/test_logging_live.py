@@ -373,7 +373,9 @@ def test_one_session_serves_a_training_then_its_evaluation_to_a_viewer_that_stay
     both: a viewer connected during training stays connected and gets the evaluation (on ``/env0/plot``, as the
     shipped layout's plots, and the evaluation's new topics advertised), stamped with the evaluation's own clock,
     which starts again (here earlier than the training's); each log counts the viewer."""
-    dt = 50_000_000
+    # a few steps of 50 ms: the SDK's sender can run the times ahead of the data by 2-4 steps on loaded cores (seen
+    # in the full suite); the clocks this tells apart are 1e18 ns apart
+    dt = 5 * 50_000_000
     session = LiveSession(LiveAddress("127.0.0.1", 0))
     client = None
     try:
