@@ -10,6 +10,21 @@ class UserError(Exception):
     exit_status = 2
 
 
+class Resumable(UserError):
+    """A stop that says what happened (``what``) and how to go on (``hint``, e.g. ``continue with ... --resume
+    RUN``); ``but(hint=...)``: the same stop as told by a caller that knows better how to go on (a chain)."""
+
+    def __init__(self, what: str, hint: str = ""):
+        self.what, self.hint = what, hint
+        super().__init__(f"{what}; {hint}" if hint else what)
+
+    def but(self, hint: str) -> Resumable:
+        told = type(self).__new__(type(self))  # its other attributes (a signal's number) kept
+        told.__dict__.update(self.__dict__)
+        told.hint, told.args = hint, (f"{self.what}; {hint}" if hint else self.what,)
+        return told
+
+
 class ConfigError(UserError, ValueError):
     """A recipe, a config file or an override is invalid; the message names the key and where it came from."""
 

@@ -44,6 +44,16 @@ def _shown(fig, kwargs, artist) -> bool:
     return box.x0 >= r.x0 - 1 and box.y0 >= r.y0 - 1 and box.x1 <= r.x1 + 1 and box.y1 <= r.y1 + 1
 
 
+def _readable_axes(drawn):
+    """The one figure drawn: its legend off the data, its labels, title and legend inside what is saved; its axes."""
+    (fig, kwargs), = drawn
+    ax = fig.axes[0]
+    _legend_off_the_data(fig, ax)
+    for text in (ax.yaxis.label, ax.xaxis.label, ax.title, ax.get_legend()):
+        assert _shown(fig, kwargs, text), f"clipped: {getattr(text, 'get_text', lambda: 'legend')()}"
+    return ax
+
+
 def _legend_off_the_data(fig, ax) -> None:
     leg = ax.get_legend() or fig.legends[0]
     box, data = leg.get_window_extent(fig.canvas.get_renderer()), ax.get_window_extent(fig.canvas.get_renderer())
@@ -54,11 +64,7 @@ def test_distance_over_training_shows_the_headline_and_keeps_its_legend_off_the_
     history = [{"frames": 1000 * (k + 1), "final_distance_um": 5000.0 * math.exp(-k / 8) + 300} for k in range(40)]
     history[3]["final_distance_um"] = None  # a batch in which no episode ended
     plots.distance_over_training(Path("x.png"), history, RESULT, "20 steps (1 s) to targets 4 mm away")
-    (fig, kwargs), = drawn
-    ax = fig.axes[0]
-    _legend_off_the_data(fig, ax)
-    for text in (ax.yaxis.label, ax.xaxis.label, ax.title, ax.get_legend()):
-        assert _shown(fig, kwargs, text), f"clipped: {getattr(text, 'get_text', lambda: 'legend')()}"
+    ax = _readable_axes(drawn)
     lo, hi = ax.get_ylim()
     for line in ax.get_lines():
         y = np.asarray(line.get_ydata(), float)
@@ -91,11 +97,7 @@ def test_time_to_target_draws_a_spread_a_log_axis_shows_and_keeps_its_legend_off
     ttt = _ttt(percentiles)
     assert min(np.subtract(ttt["curve_mean_um"], ttt["curve_std_um"])) < 0  # the case that broke the old band
     plots.time_to_target(Path("t.png"), ttt, 20, 0.05)
-    (fig, kwargs), = drawn
-    ax = fig.axes[0]
-    _legend_off_the_data(fig, ax)
-    for text in (ax.yaxis.label, ax.xaxis.label, ax.title, ax.get_legend()):
-        assert _shown(fig, kwargs, text), f"clipped: {getattr(text, 'get_text', lambda: 'legend')()}"
+    ax = _readable_axes(drawn)
     lo, hi = ax.get_ylim()
     data = [ttt["curve_mean_um"], *([ttt["curve_p25_um"], ttt["curve_p75_um"]] if percentiles else []), [50.0]]
     assert lo >= min(map(min, data)) / 2 and lo >= 10.0, f"the axis reaches down to {lo:.3g} µm, below the data"

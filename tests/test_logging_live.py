@@ -493,29 +493,36 @@ def test_a_client_that_stops_reading_never_blocks_the_producer():
 
 
 # --------------------------------------------------------------------------------------------- a command
-@pytest.mark.slow
-def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
-    """``microbot follow ... --live``: a viewer receives plot rows before the command ends, one control period
-    apart (paced at real time, not in one burst), stamped with the sim time; its log shows what the file holds
-    (the episode's start included, however late it connected) and the file the follower's real end."""
-    port = free_port()
+def _watched(args: list[str], port: int, seen, what: str) -> tuple:
+    """``microbot ARGS --live 127.0.0.1:PORT`` with a viewer connected from its start: wait until ``seen(client)``
+    while it runs (it must still run then: the viewer saw it run), then for its end. Returns the process, its
+    stdout and stderr, and the (closed) client."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "microbot", "follow", "traj_scurve", "n=4", "max_steps=30",
-                             "reach_radius_um=1600", "--policy", "pid", "--out", str(tmp_path),
-                             "--live", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
+    proc = subprocess.Popen([sys.executable, "-m", "microbot", *args, "--live", f"127.0.0.1:{port}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     client = None
     try:
         client = connect_with_retries(f"ws://127.0.0.1:{port}", proc)
-        client.wait(lambda: len(client.received("/env0/plot")) >= 5 or proc.poll() is not None, timeout=600,
-                    what="plot rows")
-        assert proc.poll() is None, "the run ended before the viewer saw it run"
+        client.wait(lambda: seen(client) or proc.poll() is not None, timeout=600, what=what)
+        assert proc.poll() is None, f"the run ended before the viewer saw {what}"
         out, err = proc.communicate(timeout=600)
     finally:
         if proc.poll() is None:
             proc.kill()
         if client is not None:
             client.close()
+    return proc, out, err, client
+
+
+@pytest.mark.slow
+def test_follow_streams_to_a_viewer_while_it_runs(tmp_path):
+    """``microbot follow ... --live``: a viewer receives plot rows before the command ends, one control period
+    apart (paced at real time, not in one burst), stamped with the sim time; its log shows what the file holds
+    (the episode's start included, however late it connected) and the file the follower's real end."""
+    port = free_port()
+    proc, out, err, client = _watched(["follow", "traj_scurve", "n=4", "max_steps=30", "reach_radius_um=1600",
+                                       "--policy", "pid", "--out", str(tmp_path)], port,
+                                      lambda c: len(c.received("/env0/plot")) >= 5, "plot rows")
     assert proc.returncode == 0, err[-2000:]
     assert f"live view: ws://127.0.0.1:{port}" in err
     assert "live view: the run is paced at real time, 50 ms (one control period) a step" in err
@@ -544,24 +551,10 @@ def test_train_serves_its_evaluation_on_the_server_the_viewer_of_the_training_is
     whole command: a viewer connected during training (this client never reconnects) receives every row the
     evaluation logs on ``/env0/plot`` (the layout's plots), and summary.json and eval.json both count it."""
     port, run = free_port(), tmp_path / "q"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "microbot", "train", "quickstart", "ppo.total_frames=12800",
-                             "env.num_worlds=16", "ppo.minibatch_size=320", "eval.n=5", "eval.heatmap=false",
-                             "log.mcap_every=1", "log.tensorboard=false", "--run-dir", str(run), "--quiet",
-                             "--live", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
-    client = None
-    try:
-        client = connect_with_retries(f"ws://127.0.0.1:{port}", proc)
-        client.wait(lambda: client.received(TOPIC_TRAINING) or proc.poll() is not None, timeout=600,
-                    what="training batches")
-        assert proc.poll() is None, "the training ended before the viewer saw it"
-        out, err = proc.communicate(timeout=600)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        if client is not None:
-            client.close()
+    proc, out, err, client = _watched(["train", "quickstart", "ppo.total_frames=12800", "env.num_worlds=16",
+                                       "ppo.minibatch_size=320", "eval.n=5", "eval.heatmap=false", "log.mcap_every=1",
+                                       "log.tensorboard=false", "--run-dir", str(run), "--quiet"], port,
+                                      lambda c: bool(c.received(TOPIC_TRAINING)), "training batches")
     assert proc.returncode == 0, err[-2000:]
     written = file_messages(run / "rollouts" / "eval.mcap")["/env0/plot"]  # the layout's plots' world
     got = [m for m in client.received("/env0/plot") if m in set(written)]

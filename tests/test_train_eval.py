@@ -152,7 +152,7 @@ def test_a_stopped_chain_says_to_resume_the_chain_not_its_stage(tmp_path, monkey
     from microbot.recipes import ChainConfig
 
     def stopped(cfg, run, **kw):
-        raise Interrupted(f"stopped by SIGTERM after 40 frames; continue with microbot train --resume {run}", 15)
+        raise Interrupted("stopped by SIGTERM after 40 frames", 15, hint=f"continue with microbot train --resume {run}")
 
     monkeypatch.setattr(chain_app, "train", stopped)
     chain = ChainConfig(name="c", chain=["quickstart", "quickstart"], overrides=TINY)
@@ -164,7 +164,7 @@ def test_a_stopped_chain_says_to_resume_the_chain_not_its_stage(tmp_path, monkey
     class Rig:  # a rig session's flags, as the command line gave them
         spec = type("Spec", (), {"flags": ["--rig", "virtual"]})()
 
-    fault = RigStopped("rig stopped (MR lost) with the coils at 0 A; continue with microbot train --resume X")
+    fault = RigStopped("rig stopped (MR lost) with the coils at 0 A", hint="continue with microbot train --resume X")
     assert str(chain_app._chain_stop(fault, "rig/rig_chain", tmp_path, Rig())) == (
         f"rig stopped (MR lost) with the coils at 0 A; continue with microbot train rig/rig_chain --resume {tmp_path} "
         "--rig virtual")

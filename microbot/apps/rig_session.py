@@ -28,7 +28,7 @@ import numpy as np
 
 from microbot.curriculum import make_stage
 from microbot.envs import RealEAS, RealEASConfig, RecoveryFailed, RigInterrupted, RigSafeStop
-from microbot.errors import UserError
+from microbot.errors import Resumable, UserError
 from microbot.task import open_rig
 from microbot.virtual_rig.link import RigControl, VirtualRigProcess
 
@@ -38,7 +38,7 @@ RIG_FAULTS = (RigSafeStop, RecoveryFailed)
 RIG_COUNTERS = ("periods", "homing_periods", "episodes", "rig_s")
 
 
-class RigStopped(UserError):
+class RigStopped(Resumable):
     """Training on the rig stopped on a fault (coils at 0 A, the last complete batch's checkpoint kept); exit status 75
     (EX_TEMPFAIL: fix the rig, then ``--resume``)."""
 

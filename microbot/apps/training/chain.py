@@ -60,14 +60,10 @@ def train_chain(chain: ChainConfig, run: Path | None = None, resume: bool = Fals
 
 
 def _chain_stop(e: Interrupted | RigStopped, recipe: str, root: Path, rig=None) -> Interrupted | RigStopped:
-    """``e`` (a stage stopped by a signal or a rig fault) with its "continue with" naming the chain's own resume:
+    """``e`` (a stage stopped by a signal or a rig fault) with its hint naming the chain's own resume:
     ``microbot train RECIPE --resume ROOT`` and the rig's flags, which goes on with the first unfinished stage."""
     flags = rig.spec.flags if rig is not None and getattr(rig, "spec", None) is not None else []
-    head = str(e).split("; continue with ", 1)[0]
-    message = f"{head}; continue with {shlex.join(['microbot', 'train', recipe, '--resume', str(root), *flags])}"
-    if isinstance(e, Interrupted):
-        return Interrupted(message, e.signum, on_rig=e.on_rig)
-    return RigStopped(message)
+    return e.but(hint=f"continue with {shlex.join(['microbot', 'train', recipe, '--resume', str(root), *flags])}")
 
 
 def plan_chain(chain: ChainConfig, run: Path | None, resume: bool, overwrite: bool,

@@ -51,7 +51,7 @@ from microbot.control.ppo import (
     make_update,
     set_lr,
 )
-from microbot.errors import ConfigError, UserError, WriteError
+from microbot.errors import ConfigError, Resumable, UserError, WriteError
 from microbot.files import atomic
 from microbot.live.session import LiveTarget
 from microbot.logging import LoggingError
@@ -68,12 +68,12 @@ from microbot.runs import (
 from microbot.task import build_env, memory, resolve_device
 
 
-class Interrupted(UserError):
-    """Training stopped on a signal after writing a checkpoint; ``--resume`` the run folder to continue. ``on_rig``:
-    it trained on a rig (its coils are at 0 A)."""
+class Interrupted(Resumable):
+    """Training stopped on a signal after writing a checkpoint; ``--resume`` the run folder to continue (``hint``).
+    ``on_rig``: it trained on a rig (its coils are at 0 A)."""
 
-    def __init__(self, message: str, signum: int, on_rig: bool = False):
-        super().__init__(message)
+    def __init__(self, what: str, signum: int, on_rig: bool = False, hint: str = ""):
+        super().__init__(what, hint)
         self.signum, self.on_rig = signum, on_rig
 
 
@@ -264,11 +264,11 @@ def raise_if_stopped(state: dict, run: Path, stopped: int, fault: BaseException 
     if stopped > 0:
         where = " (in the critic's warm-up)" if (state.get("critic_warmup") or {}).get("stopped") else ""
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames{where}"
-                          f"{'; the coils are at 0 A' if rig is not None else ''}; continue with {again}", stopped,
-                          on_rig=rig is not None)
+                          f"{'; the coils are at 0 A' if rig is not None else ''}", stopped, on_rig=rig is not None,
+                          hint=f"continue with {again}")
     raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
                      f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "
-                     f"complete batch; continue with {again}")
+                     f"complete batch", hint=f"continue with {again}")
 
 
 WARMUP_REPORT_S = 5.0  # the critic's warm-up says how far it is at most this often (and at its end)
