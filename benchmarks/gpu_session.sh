@@ -14,6 +14,9 @@
 #                 history input, corner starts), seed S
 #   robust:S      recipes/robust.yaml (issue 40: chain_precise with step 4's delays, MR and gains randomised and the
 #                 last actions as an input), seed S
+#   try:LABEL:S   any recipe with any overrides, as its own run and zoo entry LABEL-s<S>: the recipe in TRY_RECIPE, the
+#                 overrides (words) in TRY_OVERRIDES, where {S} stands for the seed (a fine-tune from the zoo's entry
+#                 of the same seed: init_from=zoo:chain_precise-s{S}); its time limit TRY_TIMEOUT_S (default 330)
 #   cpusweep:start  CPU-scale runs in the background, one pinned core each (cores 5..15; benchmarks/cpu_sweep.sh),
 #                 the specs in CPU_SWEEP (one per line, "NAME RECIPE [key=value ...]"), in $RUNS/cpusweep
 #   cpusweep:pack   wait up to CPU_SWEEP_WAIT_S (default 0) for them, stop the rest (resumable), pack OUT_DIR/cpusweep.tar.xz
@@ -78,6 +81,10 @@ for part in "$@"; do
     other_mr:*) train other_mr other_mr "${part#*:}" "${OTHER_MR_TIMEOUT_S:-330}" chain_fast $(overrides r.OTHER_MR) ;;
     precise:*) train precise chain_precise "${part#*:}" "${PRECISE_TIMEOUT_S:-330}" chain_precise ;;
     robust:*) train robust robust "${part#*:}" "${ROBUST_TIMEOUT_S:-360}" robust ;;
+    try:*) label=${part#try:}; seed=${label##*:}; label=${label%:*}
+      # shellcheck disable=SC2086 - the overrides are words
+      train "$label" "$label" "$seed" "${TRY_TIMEOUT_S:-330}" "${TRY_RECIPE:?TRY_RECIPE: the recipe of a try part}" \
+        ${TRY_OVERRIDES//\{S\}/$seed} ;;
     cpusweep:start) mapfile -t specs <<< "${CPU_SWEEP:?CPU_SWEEP: one run spec a line}"
       PYTHON=python3 bash benchmarks/cpu_sweep.sh start "$RUNS/cpusweep" "${CPU_SWEEP_CORE:-5}" "${specs[@]}" \
         > "$OUT/cpusweep-start.log" 2>&1; stamp "cpu sweep started" ;;

@@ -43,3 +43,18 @@ def test_the_ablation_part_trains_step_4_with_the_reproductions_overrides(tmp_pa
     _, card = _run_part(tmp_path, "ablation")
     assert card["training"]["recipe"] == "stage4_fixed_distance"
     assert card["training"]["overrides"][1:1 + len(ABLATION)] == ABLATION  # after seed=, before the tiny sizes
+
+
+def test_a_try_part_trains_any_recipe_under_its_label_with_the_seed_in_its_overrides(tmp_path):
+    """``try:LABEL:S``: TRY_RECIPE with TRY_OVERRIDES, ``{S}`` replaced by the seed, as run and entry LABEL-s<S>."""
+    out = tmp_path / "out"
+    env = {**os.environ, "MICROBOT_RUNS": str(tmp_path / "runs"), "EXTRA_OVERRIDES": " ".join(TINY),
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+           "TRY_RECIPE": "stage4_fixed_distance", "TRY_OVERRIDES": "stage.target_distance=0.00{S}3"}
+    done = subprocess.run(["bash", "benchmarks/gpu_session.sh", str(out), "try:dist:2"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
+    log = (out / "dist-s2.log").read_text()
+    assert done.returncode == 0 and "exit 0" in log and "policies add: exit 0" in log, done.stderr + log
+    card = json.loads((out / "dist-s2" / "card.json").read_text())
+    assert card["training"]["recipe"] == "stage4_fixed_distance"
+    assert card["training"]["overrides"][:2] == ["seed=2", "stage.target_distance=0.0023"]
