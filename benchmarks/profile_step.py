@@ -4,6 +4,8 @@ stage; then the same step replayed as one CUDA graph, and SimEAS's TorchRL step 
 observation, noise), side by side in one process.
 
     python benchmarks/profile_step.py --worlds 131072 --steps 20 --json profile.json
+    python benchmarks/profile_step.py --device cpu --worlds 16 --steps 3     # the times alone: a check that it runs
+                                                                              # (SimEAS on a CPU picks its own engine)
 """
 from __future__ import annotations
 
@@ -67,33 +69,45 @@ def kernel_profile(n: int, steps: int, device: torch.device) -> dict:
             "top_kernels_ms_per_step": [(k[:90], v / steps / 1e3) for k, v in top]}
 
 
-def wall(fn, steps: int) -> float:
-    fn()
-    torch.cuda.synchronize()
-    t = time.perf_counter()
-    for _ in range(steps):
-        fn()
-    torch.cuda.synchronize()
-    return (time.perf_counter() - t) / steps
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def step_times(n: int, steps: int, device: torch.device) -> dict:
-    """Wall time per control step (ms): eager kernels, one CUDA graph, and SimEAS.step (graph + TorchRL)."""
-    eager = BatchedSim(n, load_field_model("paper"), SimEASConfig(), device=device, cuda_graph=False)
-    t_eager = wall(eager.step, steps)
-    del eager
+    """Wall time per control step (ms) of the same states three ways: eager kernels, one CUDA graph, and SimEAS.step
+    (graph + TorchRL). One SimEAS after a reset with random actions (seeded) drives the states; before each timed
+    step the eager sim is given the env's positions, velocities and currents, and the graph and SimEAS columns
+    each advance the env from where the previous one left it, so every column times states of one trajectory
+    (an earlier version timed the graph right after the build, MRs at rest, against SimEAS after a random reset:
+    the 'overhead' it reported was the physics state)."""
     env = SimEAS(n, device=device, config=SimEASConfig(obs_noise_std=1e-5, obs_quantum=2.5e-5))
-    t_graph = wall(env.sim.step, steps)
     td = env.reset()
-    td["action"] = torch.rand(n, 8, device=device) * 2 - 1
+    gen = torch.Generator(device=device).manual_seed(0)
+    td["action"] = torch.rand(n, 8, device=device, generator=gen) * 2 - 1
+    env.step(td)  # the action's currents applied: the MRs move
+    eager = BatchedSim(n, load_field_model("paper"), SimEASConfig(), device=device, cuda_graph=False)
 
-    def env_step():
-        env.step(td)
+    def eager_step():
+        eager.step()
 
-    t_env = wall(env_step, steps)
-    return {"worlds": n, "eager_ms": t_eager * 1e3, "graph_ms": t_graph * 1e3, "simeas_step_ms": t_env * 1e3,
-            "torchrl_overhead_ms": (t_env - t_graph) * 1e3, "graph_env_steps_per_s": n / t_graph,
-            "simeas_env_steps_per_s": n / t_env}
+    columns = {"eager": eager_step, "graph": env.sim.step, "simeas": lambda: env.step(td)}
+    total = dict.fromkeys(columns, 0.0)
+    for k in range(steps + 1):  # the first round compiles and warms; it is not counted
+        for name, fn in columns.items():
+            if name == "eager":
+                for a, b in ((eager.qpos, env.sim.qpos), (eager.qvel, env.sim.qvel),
+                             (eager.currents, env.sim.currents)):
+                    a.copy_(b)
+            sync(device)
+            t = time.perf_counter()
+            fn()
+            sync(device)
+            total[name] += (time.perf_counter() - t) * (k > 0)
+    ms = {name: v / steps * 1e3 for name, v in total.items()}
+    return {"worlds": n, "eager_ms": ms["eager"], "graph_ms": ms["graph"], "simeas_step_ms": ms["simeas"],
+            "torchrl_overhead_ms": ms["simeas"] - ms["graph"], "graph_env_steps_per_s": n / ms["graph"] * 1e3,
+            "simeas_env_steps_per_s": n / ms["simeas"] * 1e3, "same_states": True}
 
 
 def main() -> None:
@@ -101,12 +115,16 @@ def main() -> None:
     ap.add_argument("--worlds", type=int, nargs="+", default=[131072])
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--json")
+    ap.add_argument("--device", default="cuda", help="cuda (the kernel profile and the times) or cpu (the times "
+                    "alone, on Warp's CPU device: a check that the script runs)")
     a = ap.parse_args()
-    device = torch.device("cuda")
-    out = {"device": torch.cuda.get_device_name(device), "profile": [], "times": []}
+    device = torch.device(a.device)
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+    out = {"device": name, "profile": [], "times": []}
     for n in a.worlds:
-        out["profile"].append(kernel_profile(n, a.steps, device))
-        print(json.dumps(out["profile"][-1], indent=1), flush=True)
+        if device.type == "cuda":
+            out["profile"].append(kernel_profile(n, a.steps, device))
+            print(json.dumps(out["profile"][-1], indent=1), flush=True)
         out["times"].append(step_times(n, a.steps, device))
         print(json.dumps(out["times"][-1]), flush=True)
     if a.json:
