@@ -190,3 +190,18 @@ def test_the_critic_warm_up_reports_its_frames_within_what_was_asked():
     lines: list[str] = []
     done = _warm_critic(cfg, env, actor, critic, gae, torch.device("cpu"), report=lines.append)
     assert done["frames"] == 32 and lines[-1].startswith("critic warm-up: 20/20 frames (100%), value error ")
+
+
+def test_init_log_std_sets_the_starting_policys_exploration(run_dir, tmp_path):
+    """``ppo.init_log_std`` with ``init_from``: the first batch is collected at that std, not the start's; without it
+    the start's learned std carries over."""
+    start = run_dir / "checkpoints" / "final.pt"
+    own = load_checkpoint(start)["actor"]
+    std0 = float(next(v for k, v in own.items() if k.endswith("log_std")).exp().mean())
+    firsts = {}
+    for name, extra in (("kept", []), ("set", ["ppo.init_log_std=-2.5"])):
+        cfg = load_recipe("quickstart", [*TINY, f"init_from={start}", "log.mcap=false", *extra])
+        out = train(cfg, run=tmp_path / name, progress=False)
+        firsts[name] = json.loads((out / "summary.json").read_text())["history"][0]["action_std"]
+    assert firsts["kept"] == pytest.approx(std0, rel=1e-5)
+    assert firsts["set"] == pytest.approx(float(np.exp(-2.5)), rel=1e-5) and abs(std0 - np.exp(-2.5)) > 0.05

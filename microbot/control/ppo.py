@@ -45,6 +45,10 @@ class PPOConfig:
     # one, e.g. a zoo entry), before PPO updates the actor: a random critic's advantages would first undo what the
     # actor knows. On the rig they are collected in the policy's own simulated world, costing no rig time.
     critic_warmup_frames: int = config.bounded(0, ge=0)
+    # PPO with ``init_from``: the policy's log-std (natural log of the action std, per coil, in units of I_max) set to
+    # this before training; None keeps the start's. A precise policy ends near std 0.02, which explores too little
+    # for PPO to learn what a new plant (delays, a weaker MR) asks of it.
+    init_log_std: float | None = None
     tf32: bool = True  # on CUDA, float32 matmuls in TF32 (10-bit mantissa) on the tensor cores
 
     def __post_init__(self) -> None:
@@ -86,6 +90,15 @@ def make_actor(cfg: PPOConfig, device: torch.device | str = "cpu", in_features: 
         return_log_prob=True,
         spec=S.action_spec(torch.Size([]), device),
     )
+
+
+def set_log_std(actor: ProbabilisticActor, value: float) -> None:
+    """Set the actor's log-std (the natural log of the pre-tanh action std, every coil) to ``value``."""
+    heads = [m for m in actor.modules() if isinstance(m, GaussianHead)]
+    if len(heads) != 1:
+        raise ValueError(f"set_log_std: the actor has {len(heads)} Gaussian heads, not one")
+    with torch.no_grad():
+        heads[0].log_std.fill_(float(value))
 
 
 def make_critic(cfg: PPOConfig, device: torch.device | str = "cpu", in_features: int = OBS_DIM) -> ValueOperator:

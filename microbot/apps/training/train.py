@@ -49,6 +49,7 @@ from microbot.control.ppo import (
     make_loss,
     make_optimizer,
     make_update,
+    set_log_std,
     set_lr,
 )
 from microbot.errors import ConfigError, Resumable, UserError, WriteError
@@ -203,6 +204,8 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         ck = start["init"]
         src, dst = checkpoint_config(ck, cfg.init_from).env.obs.layout(), cfg.env.obs.layout()
         load_widened(actor, ck["actor"], src, dst)
+        if cfg.ppo.init_log_std is not None:  # the start's exploration widened (or narrowed) before any data
+            set_log_std(actor, cfg.ppo.init_log_std)
         if "critic" in ck:  # a zoo policy holds its actor only: the critic then starts afresh
             load_widened(critic, ck["critic"], src, dst)
         elif cfg.ppo.critic_warmup_frames and main:  # fitted to the actor first (a sim of its world on the rig)
