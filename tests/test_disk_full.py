@@ -108,6 +108,20 @@ def test_a_vanished_folder_is_named_and_not_made_again(tmp_path):
     assert not gone.exists()
 
 
+def test_a_file_another_process_wrote_is_moved_into_place_whole(tmp_path):
+    """``move_into_place`` (a rig evaluation's MCAP, written at its temporary name by a writer process): the new file
+    replaces the old one; one that cannot be moved leaves the old one and names it."""
+    path = tmp_path / "rig_after.mcap"
+    path.write_text("old")
+    atomic.temporary(path).write_text("new")
+    atomic.move_into_place(atomic.temporary(path), path)
+    assert path.read_text() == "new"
+    _no_temporaries(tmp_path)
+    with pytest.raises(WriteError, match=f"cannot write {path}: "):
+        atomic.move_into_place(atomic.temporary(path), path)  # gone (a failed write removed it)
+    assert path.read_text() == "new"
+
+
 # --- training -----------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("code, cause", [(errno.ENOSPC, "no space left on device"),
                                          (errno.EROFS, "read-only file system")])

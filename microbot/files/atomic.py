@@ -2,7 +2,8 @@
 
 Every file of a run (checkpoints, ``summary.json``, ``eval.json``, figures, reports) is written here: the bytes go to
 ``<name>.tmp`` beside the file, are flushed to the disk (``fsync``), and the temporary file is renamed over the
-file, so a reader sees the old version or the new one, never half of one. A write that fails (a full disk, a
+file, so a reader sees the old version or the new one, never half of one (``move_into_place`` does the last steps for
+a file another process wrote there, e.g. a rig evaluation's MCAP log). A write that fails (a full disk, a
 read-only or vanished folder, a quota) removes its temporary file, leaves the old version as it was and raises a
 :class:`~microbot.errors.WriteError` that names the file and the cause.
 """
@@ -67,6 +68,23 @@ def write_bytes(path: str | Path, data: bytes) -> None:
 def write_text(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically, as :func:`write_bytes`."""
     write_bytes(path, text.encode("utf-8"))
+
+
+def move_into_place(tmp: str | Path, path: str | Path) -> None:
+    """Rename ``tmp``, a file written whole by someone else (e.g. an MCAP log's writer process, at
+    ``temporary(path)``), over ``path``: flushed to the disk first, so ``path`` holds the old file or the new one,
+    never half of one. A WriteError if it cannot be done, with ``path`` untouched."""
+    tmp, path = Path(tmp), Path(path)
+    try:
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise write_error(path, e) from None
+    _sync_folder(path.parent)
 
 
 def _put(tmp: Path, data: bytes) -> None:
