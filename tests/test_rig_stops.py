@@ -7,9 +7,11 @@
 - A signal to the trainer's whole process group in every phase — SIGTERM (a scheduler's stop) in the first homing
   of the evaluation before training, the critic's warm-up and the evaluation after training, SIGINT (Ctrl-C in its
   terminal) in training — ends with one line that names the signal (not a fault), exit 143 or 130, every MCAP
-  closed with its index, the helper processes (virtual rig, MCAP writers: sessions of their own) stopped by the
-  trainer, and a printed command that goes on, run here exactly as printed. A tiny run on the virtual rig's
-  lock-step clock. A signal while the rig is being opened ends the same way (the command that starts again).
+  closed with its index (the evaluations' ``rig_before.mcap`` and ``rig_after.mcap`` too; the ``--resume`` that
+  evaluates again replaces the stopped one's), the helper processes (virtual rig, MCAP writers: sessions of their
+  own) stopped by the trainer, and a printed command that goes on, run here exactly as printed. A tiny run on the
+  virtual rig's lock-step clock. A signal while the rig is being opened ends the same way (the command that starts
+  again).
 - A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line; the
   sim-vs-rig comparison (``microbot.apps.rig.compare``) checks its own sysid fit the same way and skips the
   compensated evaluation of one that rests on too little, saying why.
@@ -346,6 +348,7 @@ def test_a_group_sigterm_in_every_phase_stops_cleanly_and_goes_on_as_printed(tmp
     out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
     assert _check_stop(p, out, err, helpers, run, "after-evaluation") == resume
     assert (run / "checkpoints" / "final.pt").is_file() and not (run / "rig_eval.json").exists()
+    assert summarize([run / "rollouts" / "rig_after.mcap"]).complete  # closed whole, as the one before
     frames = json.loads((run / "summary.json").read_text())["frames"]
 
     # 5. --resume of a trained run whose evaluation was stopped: the evaluation alone
@@ -355,6 +358,9 @@ def test_a_group_sigterm_in_every_phase_stops_cleanly_and_goes_on_as_printed(tmp
     assert "is trained" in out and "rig eval: before" in out, out
     r = json.loads((run / "rig_eval.json").read_text())
     assert r["before"]["n"] == 2 and r["after"]["n"] == 2 and r["before"]["policy"] == "zoo:quickstart-s1"
+    assert r["after"]["mcap"] == "rollouts/rig_after.mcap" and f"log: {run / 'rollouts' / 'rig_after.mcap'}" in out
+    assert len(summarize([run / "rollouts" / "rig_after.mcap"]).ended()) == 2  # replaced whole by this evaluation
+    assert not list((run / "rollouts").glob("*.tmp"))
     assert list(checkpoint_config(load_checkpoint(run / "checkpoints" / "final.pt")).ppo.hidden) == [64, 64]
     assert (run / "distance_over_training.png").is_file()
     assert json.loads((run / "summary.json").read_text())["frames"] == frames == 40

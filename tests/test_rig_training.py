@@ -285,3 +285,86 @@ def test_an_off_policy_learner_on_the_rig_learns_between_whole_episodes_with_the
     assert s["history"][-1]["grad_steps"] == 15 and s["rig"]["episodes"] == 3
     assert s["critic_pretrain"]["steps"] == 4 and math.isfinite(s["critic_pretrain"]["loss_qvalue"])
     assert load_policy(run).config.algo == "td3bc"
+
+
+def _rig_log_topics(path: Path) -> tuple[dict, int]:
+    """The topics of a rig evaluation's MCAP (whole: index, summary; checked) and its ended episodes."""
+    from microbot.logging.check import check_file
+    from microbot.logging.schemas import mr_tracked_frame
+
+    run = summarize([path])
+    assert run.complete, path
+    rep = check_file(path, keep=True)
+    assert all(mr_tracked_frame(0) in {tf.child_frame_id for tf in m.transforms} for _, m in rep.decoded["/tf"])
+    return dict(rep.by_topic), len(run.ended())
+
+
+def test_the_trained_policys_rig_evaluation_is_logged_as_the_starting_policys_and_replaced_whole(rig, tmp_path,
+                                                                                                monkeypatch):
+    """``train --rig``'s evaluation after training logs its episodes (``rollouts/rig_after.mcap``) as the one before
+    does (``rig_before.mcap``: both camera views, the tracked MR), each named in rig_eval.json and in the line that
+    starts it. A signal in the evaluation after training closes its log whole (the episodes so far); the ``--resume``
+    that evaluates again replaces it whole: the old file stays under the name until the new one is closed."""
+    import microbot.apps.rig.train as rig_train
+    from microbot.apps.rig_session import RigSignalled, RigSpec
+    from microbot.logging.schemas import camera_topic
+    from microbot.recipes import load_recipe
+
+    def stray(signum, frame):  # SIGTERM's default would end pytest itself
+        raise AssertionError("SIGTERM reached no handler of the rig session")
+
+    previous = signal.signal(signal.SIGTERM, stray)
+    tiny = [o for o in TINY if not o.startswith(("rig.eval_before=", "eval.n=", "ppo.total_frames="))]
+    cfg = load_recipe("rig/rig_stage4_fixed_distance", [*tiny, "ppo.total_frames=20", "rig.eval_before=true",
+                                                        "eval.n=2", "log.rig_camera_every=2"])
+    spec = RigSpec(rig.port, cameras=rig.cameras, calibration=str(rig.calibration), control=rig.control)
+    run = tmp_path / "r"
+    rollouts, after = run / "rollouts", run / "rollouts" / "rig_after.mcap"
+    told: list[str] = []
+    try:
+        rig_train.train_on_rig(cfg, spec, run=run, progress=False, log=told.append)
+        r = json.loads((run / "rig_eval.json").read_text())
+        assert r["before"]["mcap"] == "rollouts/rig_before.mcap" and r["after"]["mcap"] == "rollouts/rig_after.mcap"
+        assert any(x.startswith("rig: evaluating the trained policy") and str(after) in x for x in told), told
+        assert any(x.startswith("rig: evaluating the starting policy") and str(rollouts / "rig_before.mcap") in x
+                   for x in told), told
+        topics, episodes = _rig_log_topics(after)
+        first, n = _rig_log_topics(rollouts / "rig_before.mcap")
+        assert episodes == n == 2 and set(topics) == set(first), (sorted(topics), sorted(first))
+        assert all(topics[camera_topic(0, v)] >= 2 for v in ("top", "side")), topics
+        assert sorted(p.name for p in rollouts.iterdir() if not p.name.startswith("train")) == \
+            ["rig_after.mcap", "rig_before.mcap"]  # no temporary file left
+
+        # the evaluation after training again (--resume of a trained run without it), stopped by SIGTERM in it
+        real = rig_train.evaluate_on_rig
+        seen = {}
+
+        def watched(source, env, mcap=None, signal_after=None, **kw):
+            inode = after.stat().st_ino
+            log = mcap.log
+
+            def logged(td):
+                log(td)
+                assert after.stat().st_ino == inode and summarize([after]).complete  # the old file, whole
+                assert mcap.base_path != after
+                seen["logged"] = seen.get("logged", 0) + 1
+                if seen["logged"] == signal_after:
+                    os.kill(os.getpid(), signal.SIGTERM)
+
+            mcap.log = logged
+            return real(source, env, mcap=mcap, **kw)
+
+        (run / "rig_eval.json").unlink()
+        monkeypatch.setattr(rig_train, "evaluate_on_rig", lambda *a, **k: watched(*a, signal_after=1, **k))
+        with pytest.raises(RigSignalled, match="stopped by SIGTERM"):
+            rig_train.train_on_rig(cfg, spec, run=run, resume=True, progress=False, log=told.append)
+        assert seen["logged"] == 1 and not (run / "rig_eval.json").exists()
+        assert _rig_log_topics(after)[1] == 1  # the stopped evaluation's episode, its file whole
+        assert not list(rollouts.glob("*.tmp"))
+
+        monkeypatch.setattr(rig_train, "evaluate_on_rig", lambda *a, **k: watched(*a, **k))
+        rig_train.train_on_rig(cfg, spec, run=run, resume=True, progress=False, log=told.append)
+        assert seen["logged"] == 3 and _rig_log_topics(after)[1] == 2 and not list(rollouts.glob("*.tmp"))
+        assert json.loads((run / "rig_eval.json").read_text())["after"]["mcap"] == "rollouts/rig_after.mcap"
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -1,7 +1,8 @@
 """Closing the sim-to-rig gap two ways, side by side on the virtual rig (its default plant: the realistic mismatch):
 
 1. **fine-tuning on the rig**: ``rig/rig_stage4_fixed_distance`` from a policy, which evaluates it on the rig first
-   and last (``rig_eval.json``) and keeps its first episodes' log (``rollouts/rig_before.mcap``);
+   and last (``rig_eval.json``) and keeps both evaluations' logs (``rollouts/rig_before.mcap``, the first
+   episodes, which the paths below fit, and ``rollouts/rig_after.mcap``);
 2. **sysid -> sim retrain**: ``microbot sysid`` on that log (the only rig time it costs), ``rig/sim_retrain`` in the
    simulation with the fitted values (``--with sysid.yaml``), then the retrained policy on the rig;
 3. **sysid -> delay compensation**: the starting policy itself on the rig, seeing the position its command will

@@ -1,7 +1,8 @@
 """Training on the rig end to end (``microbot train RECIPE --rig ...``): the starting policy evaluated on the rig,
 the training (``microbot.apps.training.train`` with a ``microbot.apps.rig_session.RigSession``), the trained policy
-evaluated
-there too; ``rig_eval.json`` in the run folder holds both, with the tracker's error and the rig time."""
+evaluated there too; ``rig_eval.json`` in the run folder holds both, with the tracker's error and the rig time, and
+names each one's MCAP log in the run's rollouts/ (``rig_before.mcap``, ``rig_after.mcap``: every step, both camera
+views as the tracker saw them and the tracked MR)."""
 from __future__ import annotations
 
 import contextlib
@@ -15,6 +16,7 @@ from microbot.apps.training.learners import train
 from microbot.apps.training.start import adopt_start_shape, check_rig, plan_start
 from microbot.curriculum.delay import DelayCompensation, LoopModel
 from microbot.errors import UserError
+from microbot.files import atomic
 from microbot.files.jsonio import read_json, write_json
 from microbot.recipes import ChainConfig, stage_configs
 from microbot.recording import RolloutLogger
@@ -22,21 +24,24 @@ from microbot.runs import load_policy, prepare_run_dir
 
 RESTING_HEIGHT = 0.2e-3  # m, the MR's centre above the floor when it lies there (its radius)
 BEFORE_LOG = "rig_before.mcap"  # the starting policy's rig episodes, in the run's rollouts/ (what sysid fits)
+AFTER_LOG = "rig_after.mcap"  # the trained policy's rig episodes, in the (last stage's) run's rollouts/
 
 
 def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, evaluate: bool = True, **kwargs):
     """Train ``cfg`` (a rig recipe or a chain with rig stages) on the rig of ``spec``; returns the last stage's run
     folder. A single rig recipe started from a policy is evaluated on the rig first (``rig.eval_before``) and every
     run on it afterwards (``eval.n`` held-out 4-mm episodes each): ``rig_eval.json`` in the run folder holds both,
-    with the tracker's error and the rig time (``evaluate=False``: neither). ``kwargs`` go to ``train`` /
-    ``train_chain``.
+    with the tracker's error and the rig time (``evaluate=False``: neither), and the episodes of each are logged in
+    the run's rollouts/ (``BEFORE_LOG``, ``AFTER_LOG``; each evaluation's ``mcap`` names its file, relative to the
+    run folder). ``kwargs`` go to ``train`` / ``train_chain``.
 
     One pass: plan, then act. A single recipe takes its starting policy's network shape where the command line set
     none (``adopt_start_shape``), and every check of the training (the recipe on a rig, memory, the run folder, the
     policy to start or resume from) passes before the rig is opened; the run folder is made and told
     (``on_run_dir``: ``out: DIR`` first) before any rig time. Stopped by a signal in any phase, it ends with the
     coils at 0 A and says how to go on: ``--resume RUN`` once a checkpoint exists (a stop in the evaluation after
-    training: ``--resume`` evaluates the trained policy again), else the same command again."""
+    training: ``--resume`` evaluates the trained policy again, its log replacing the stopped one's), else the same
+    command again. Either evaluation's log is closed whole on a stop, with the episodes so far."""
     stages = stage_configs(cfg) if isinstance(cfg, ChainConfig) else [cfg]
     on_rig = [c for c in stages if c.rig.enabled]
     if not on_rig:
@@ -67,12 +72,13 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
         log(f"rig: {session.info['rig']} ({session.info['clock']} clock) on {session.info['port']}")
         before = None
         if evaluate and not chain and cfg.rig.eval_before and cfg.init_from and not resume:
-            log(f"rig: evaluating the starting policy {cfg.init_from} on {cfg.eval.n} episodes ...")
+            path = run / "rollouts" / BEFORE_LOG
+            log(f"rig: evaluating the starting policy {cfg.init_from} on {cfg.eval.n} episodes (log: {path}) ...")
             (run / "rollouts").mkdir(parents=True, exist_ok=True)
             again = _start_again(kwargs.get("origin"), spec, run)
             with guarded(session, "evaluating the starting policy", then=f"nothing trained yet: start again with "
                                                                            f"{again}"):
-                before = rig_evaluation(cfg.init_from, session, cfg, mcap_path=run / "rollouts" / BEFORE_LOG)
+                before = {**rig_evaluation(cfg.init_from, session, cfg, mcap_path=path), "mcap": _in_run(BEFORE_LOG)}
             session.before = before
         if chain:
             last = train_chain(cfg, run=run, resume=resume, rig=session, planned=planned, **kwargs)[-1]
@@ -82,10 +88,11 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
         else:
             last = train(cfg, run=run, resume=resume, rig=session, planned=planned, **kwargs)
         if evaluate:
-            log(f"rig: evaluating the trained policy on {on_rig[-1].eval.n} episodes ...")
+            path = Path(last) / "rollouts" / AFTER_LOG
+            log(f"rig: evaluating the trained policy on {on_rig[-1].eval.n} episodes (log: {path}) ...")
             then = f"the training is kept; evaluate it on the rig with {session.resume_hint(last)}"
             with guarded(session, f"evaluating {last}", then=then):
-                after = rig_evaluation(last, session, on_rig[-1])
+                after = {**rig_evaluation(last, session, on_rig[-1], mcap_path=path), "mcap": _in_run(AFTER_LOG)}
             before = write_rig_eval(last, before, after, session)  # also the one kept from the run's start
             log(f"rig eval: {_line(before, after)}")
     return last
@@ -94,6 +101,11 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
 def explicit_keys(overrides) -> set[str]:
     """The dotted keys that ``key=value`` overrides set (the command line's and ``--with`` fragments')."""
     return {o.split("=", 1)[0].strip() for o in overrides if "=" in o}
+
+
+def _in_run(name: str) -> str:
+    """Where a rig evaluation's log ``name`` lies, as ``rig_eval.json`` names it: relative to the run folder."""
+    return f"rollouts/{name}"
 
 
 def _trained_not_evaluated(run) -> bool:
@@ -123,7 +135,8 @@ def _start_again(origin: dict | None, spec: RigSpec, run: Path) -> str:
 def rig_evaluation(policy, session: RigSession, cfg, mcap_path=None, compensate: Path | None = None) -> dict:
     """``policy`` (a run, checkpoint or zoo:NAME) on the session's rig: ``cfg.eval.n`` episodes of
     ``cfg.eval.steps`` steps to targets ``cfg.eval.distance`` away, and the same targets in the policy's sim;
-    ``mcap_path`` logs the episodes there (every step; the rig's own time base on a virtual clock). ``compensate``
+    ``mcap_path`` logs the episodes there (every step; the rig's own time base on a virtual clock; see ``_rig_log``:
+    the file there is replaced whole, also by an evaluation a signal or a fault stops). ``compensate``
     (a ``microbot sysid`` result, ``sysid.json``): the policy sees the position its command will meet, predicted over
     the fitted loop delay (``microbot.curriculum.delay``)."""
     source = load_policy(str(policy), "cpu")
@@ -144,17 +157,35 @@ def rig_evaluation(policy, session: RigSession, cfg, mcap_path=None, compensate:
 
 @contextlib.contextmanager
 def _rig_log(session: RigSession, cfg, path):
-    """A RolloutLogger of the rig's episodes at ``path`` (None: no log)."""
+    """A RolloutLogger of the rig's episodes for ``path`` (None: no log): every step, both camera views as the
+    tracker saw them every ``cfg.log.rig_camera_every`` control periods, the tracked MR. One file (no segments),
+    written at ``atomic.temporary(path)`` by a writer process and renamed over ``path`` once it is closed whole with
+    its index, also when a signal or a fault ends the block (the episodes so far): ``path`` holds the file it held
+    before (e.g. a stopped evaluation's) until then, never half of one. A failed write leaves it so and removes the
+    temporary file; a killed process's (closed by its writer) is replaced by the next evaluation's."""
     if path is None:
         yield None
         return
-    env = session.env
-    with session.recording(cfg.log.rig_camera_every) as seen, \
-            RolloutLogger(path, mode="rig", control_period_s=env.cfg.control_period, roi=env.roi,
-                          floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(), i_max=env.cfg.i_max,
-                          wall_clock=session.info["clock"] == "real", overwrite=True, background=True,
-                          process_every=1, tracked_frames=seen, jpeg_quality=cfg.log.rig_jpeg_quality) as log:
-        yield log
+    path, env = Path(path), session.env
+    tmp = atomic.temporary(path)
+    with session.recording(cfg.log.rig_camera_every) as seen:
+        log = RolloutLogger(tmp, mode="rig", control_period_s=env.cfg.control_period, roi=env.roi,
+                            floor_z=env.floor_z, coil_poses=env.field_model.coil_poses(), i_max=env.cfg.i_max,
+                            wall_clock=session.info["clock"] == "real", overwrite=True, background=True,
+                            process_every=1, tracked_frames=seen, jpeg_quality=cfg.log.rig_jpeg_quality,
+                            max_segment_bytes=None)
+        try:
+            yield log
+        finally:
+            try:
+                log.close()
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
+            if log.failed is not None:  # a write failed (and raised) in the block: the file is not whole
+                tmp.unlink(missing_ok=True)
+            else:
+                atomic.move_into_place(tmp, path)
 
 
 def write_rig_eval(run, before: dict | None, after: dict, session: RigSession) -> dict | None:
