@@ -577,6 +577,48 @@ def connect_with_retries(url: str, proc, timeout: float = 300.0) -> FoxgloveClie
             time.sleep(0.2)
 
 
+def _stamp_ns(msg) -> int:
+    """The header timestamp (ns) of a Foxglove protobuf message object, decoded from its bytes."""
+    from mcap.records import Schema
+    from mcap_protobuf.decoder import DecoderFactory
+
+    s = msg.get_schema()
+    decoded = DecoderFactory().decoder_for("protobuf", Schema(id=1, name=s.name, encoding=s.encoding, data=s.data))
+    stamp = decoded(msg.encode()).timestamp
+    return stamp.seconds * 10**9 + stamp.nanos
+
+
+def test_the_virtual_rigs_live_view_stamps_each_message_with_the_time_it_shows():
+    """``rig virtual --live`` on a virtual clock: each camera frame at its capture time and each state at its own, on
+    the rig's time (the live view's start plus simulated time, as the frames it serves carry it), not when it was
+    sent; the plot rows' ``time_s`` is that simulated time."""
+    from microbot.virtual_rig.device import VIEWS, VirtualRig, VirtualRigConfig
+
+    rig = VirtualRig(VirtualRigConfig(clock="virtual", image_size=200, live=LiveAddress("127.0.0.1", 0))).start()
+    try:
+        sent, publish = defaultdict(list), rig.live.server.publish
+
+        def spy(topic, msg, log_time, static=False):
+            sent[topic].append((log_time, msg))
+            publish(topic, msg, log_time, static)
+
+        rig.live.server.publish = spy
+        start = rig.live.start_ns
+        truths = [rig.advance(0.1) for _ in range(4)]
+        time.sleep(0.3)  # the wall clock moves on; the rig's does not
+        truths.append(rig.advance(0.1))
+    finally:
+        rig.close()
+    assert [t for t, _ in sent["/env0/plot"]] == [start + round(tr["t"] * 1e9) for tr in truths]
+    assert [json.loads(m)["time_s"] for _, m in sent["/env0/plot"]] == pytest.approx([tr["t"] for tr in truths])
+    for v in VIEWS:  # each frame at its capture time (the camera's delay and 1 / fps grid), its header too
+        captured = [start + round(tr["frames"][v]["t"] * 1e9) for tr in truths]
+        assert [t for t, _ in sent[f"/env0/camera/{v}"]] == captured, v
+        assert [_stamp_ns(m) for _, m in sent[f"/env0/camera/{v}"]] == captured
+        assert all(c < start + round(tr["t"] * 1e9) for c, tr in zip(captured, truths)), v  # older than the state
+    assert [t for t, _ in sent[TOPIC_TF]] == [t for t, _ in sent["/env0/plot"]]
+
+
 @pytest.mark.slow
 def test_the_virtual_rig_streams_its_true_state_and_both_cameras(tmp_path):
     """``microbot rig virtual --live``: the MR's pose, the currents and both camera views, placed in the display

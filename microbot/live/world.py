@@ -5,7 +5,9 @@ and tracker report and the target it was given; the virtual rig behind it knows 
 streams that truth on the same topics, schemas and layout as a run's log: the workspace, coils and MR (no target)
 on ``/scene/static``, ``world -> env0`` on ``/tf_static``, the MR's pose on ``/tf``, a ``microbot.StepPlot`` row on
 ``/env0/plot`` (coil currents, |B|, position; no distance or reward, as there is no target) and both camera views
-on ``/env0/camera/<view>``. Times: the host clock (ns). Lengths m, currents A, field T.
+on ``/env0/camera/<view>``. Times (ns): each message at the time of what it shows, as the rig gives it (``t_ns``:
+a camera frame at its capture time, a state at its own; by default the host clock now), so the server's clock
+(``LiveServer``'s time messages) runs on the rig's time, a virtual clock's too. Lengths m, currents A, field T.
 """
 from __future__ import annotations
 
@@ -61,6 +63,7 @@ class LiveWorld:
         self.server = LiveServer(address, topics)
         self.start_ns = time.time_ns()
         self.steps = 0
+        self._step_ns = self.start_ns - 1  # the last state's log time
         t = self.start_ns
         self.server.publish(TOPIC_TF_STATIC, FrameTransforms(transforms=[_tf(DISPLAY_FRAME, env_frame(WORLD), t,
                                                                              (0, 0, 0))]), t, static=True)
@@ -72,10 +75,11 @@ class LiveWorld:
     def url(self) -> str:
         return self.server.url
 
-    def step(self, position, axis, currents, field=None) -> None:
-        """The state now: MR ``position`` (3,) m, magnetisation ``axis`` (3,), coil ``currents`` (8,) A and the
-        ``field`` at the MR (3,) T or None."""
-        t = max(time.time_ns(), self.start_ns + self.steps)  # never before the static scene, never twice
+    def step(self, position, axis, currents, field=None, t_ns: int | None = None) -> None:
+        """The state at ``t_ns`` (ns; None: now on the host clock): MR ``position`` (3,) m, magnetisation ``axis``
+        (3,), coil ``currents`` (8,) A and the ``field`` at the MR (3,) T or None."""
+        t = time.time_ns() if t_ns is None else int(t_ns)
+        t = self._step_ns = max(t, self._step_ns + 1)  # never before the static scene, never twice
         pos, ax = np.asarray(position, float), np.asarray(axis, float)
         if np.isfinite(pos).all():
             tf = _tf(env_frame(WORLD), mr_frame(WORLD), t, pos, S.quat_z_to(ax))
@@ -93,9 +97,9 @@ class LiveWorld:
         self.server.publish(_plot_topic(WORLD), _dumps(compact(row)), t)
         self.steps += 1
 
-    def image(self, view: str, jpeg: bytes) -> None:
-        """One JPEG frame of camera ``view``, now."""
-        t = time.time_ns()
+    def image(self, view: str, jpeg: bytes, t_ns: int | None = None) -> None:
+        """One JPEG frame of camera ``view``, captured at ``t_ns`` (ns; None: now on the host clock)."""
+        t = max(time.time_ns() if t_ns is None else int(t_ns), self.start_ns)  # never before the static scene
         self.server.publish(camera_topic(WORLD, view), CompressedImage(
             timestamp=S.ns_to_timestamp(t), frame_id=env_frame(WORLD), data=jpeg, format="jpeg"), t)
 

@@ -10,8 +10,9 @@ gains, lag and geometry, command and camera delays, camera noise; default the do
      "clock": "real", "plant": {...}}
 
 (with ``--live [HOST:]PORT`` also ``"live": "ws://HOST:PORT"``: the true MR pose, the coil currents, |B| and both
-camera views served to Foxglove/Lichtblick, ``microbot.live.world``; with ``--control HOST:PORT`` also
-``"control": "HOST:PORT"``, where the commands below are taken over TCP too)
+camera views served to Foxglove/Lichtblick, ``microbot.live.world``, each at the time of what it shows: a frame at its
+capture time, a state at its own, on the host clock, or on a virtual clock the live view's start plus simulated time;
+with ``--control HOST:PORT`` also ``"control": "HOST:PORT"``, where the commands below are taken over TCP too)
 then steps the simulation with the currents the emulated firmware drives (read every physics step from the
 emulator process's shared memory, through the plant's coil lag), renders both cameras at ``fps`` and serves them,
 until SIGINT or SIGTERM. ``--clock real`` (the default) runs in real time, as hardware does; ``--clock virtual``
@@ -206,11 +207,17 @@ class VirtualRig:
                 self.slots[v].publish(jpg.tobytes(), stamp)
                 self._published[v] = {"t": stamp, "position": pos.tolist(), "speed": speed}
                 if self.live is not None:
-                    self.live.image(v, jpg.tobytes())
+                    self.live.image(v, jpg.tobytes(), t_ns=self._live_ns(stamp))
         if self.live is not None:
+            now = self.t if self.cfg.clock == "virtual" else time.time()
             self.live.step(self.sim.position[0].double().numpy(), self.sim.axis[0].double().numpy(),
-                           self.sim.currents[0].tolist(), self.sim.field[0].double().numpy())
+                           self.sim.currents[0].tolist(), self.sim.field[0].double().numpy(), t_ns=self._live_ns(now))
         self.frames += 1
+
+    def _live_ns(self, stamp: float) -> int:
+        """The live view's log time (ns) of ``stamp``, a time on the rig's own base as its frames carry it (s): the
+        host clock's on a real clock; on a virtual one (simulated time) the live view's start plus it."""
+        return round(stamp * 1e9) + (self.live.start_ns if self.cfg.clock == "virtual" else 0)
 
     def advance(self, seconds: float) -> dict:
         """Virtual clock: move the world on by ``seconds`` (rounded to physics steps), publish the latest frame a
