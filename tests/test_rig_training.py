@@ -267,9 +267,9 @@ def test_an_off_policy_learner_on_the_rig_learns_between_whole_episodes_with_the
         events.append("learn")
         return learn(self, steps, first, critic_only)
 
-    def spy_fill(self, env, report=print):
+    def spy_fill(self, env, report=print, stop=None):
         events.append("prior")
-        return fill(self, env, report)
+        return fill(self, env, report, stop)
 
     monkeypatch.setattr(RigSession, "after_batch", spy_after)
     monkeypatch.setattr(Learner, "learn", spy_learn)

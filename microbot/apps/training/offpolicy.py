@@ -30,6 +30,7 @@ from microbot import spec as S
 from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS
 from microbot.apps.training.records import close_all, mcap_logger, record_batch, tensorboard, write_summary
 from microbot.apps.training.train import (
+    WARMUP_REPORT_S,
     TrainingDiverged,
     _finite,
     _history_row,
@@ -135,8 +136,9 @@ class Learner:
             parts.append(self.buffer.sample(n - k))
         return torch.cat(parts) if len(parts) > 1 else parts[0]
 
-    def fill_prior(self, env, report=print) -> int:
-        """``prior_frames`` transitions of the exploration policy (the starting one) in ``env``; returns how many."""
+    def fill_prior(self, env, report=print, stop=None) -> int:
+        """``prior_frames`` transitions of the exploration policy (the starting one) in ``env``; returns how many.
+        ``stop()`` true (a signal) ends it after the current batch."""
         op = self.op
         per_batch = env.batch_size.numel() * op.steps_per_batch
         report(f"prior: {op.prior_frames} transitions of the starting policy in the simulation "
@@ -148,6 +150,8 @@ class Learner:
         try:
             for batch in collector:
                 added += self.add(batch, prior=True)
+                if stop is not None and stop():
+                    break
         finally:
             collector.shutdown()
         return added
@@ -227,7 +231,8 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
         learner.start_from(start["init"], cfg.init_from)
     if cfg.offpolicy.actor_anchor:  # the starting weights (a resume: the run's own start, kept in its checkpoint)
         learner.set_anchor(start["resume"].get("anchor") if "resume" in start else None)
-    _prior(cfg, learner, device, state, pretrain="resume" not in start, report=rig.log if rig else tqdm.write)
+    _prior(cfg, learner, device, state, fresh="resume" not in start, report=rig.log if rig else tqdm.write,
+           stop=(lambda: rig.signum) if rig is not None else None)
     if rig is not None:  # the rig's time carries over a resume; its info is this one's
         state["rig"] = {**state.get("rig", {}), "info": rig.info}
         if rig.before is not None:
@@ -268,23 +273,45 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
     return run
 
 
-def _prior(cfg: TrainConfig, learner: Learner, device: torch.device, state: dict, pretrain: bool,
-           report=tqdm.write) -> None:
+def _prior(cfg: TrainConfig, learner: Learner, device: torch.device, state: dict, fresh: bool,
+           report=tqdm.write, stop=None) -> None:
     """The prior buffer filled in the nominal simulation (``cfg`` without its randomisation: the starting policy's
     own world) and, for a fresh run, the critics pretrained on it (``state["critic_pretrain"]``). A resume refills
-    the prior (it is not saved; the same seed) and keeps the critics it saved."""
+    the prior (it is not saved; the same seed) and keeps the critics it saved. ``stop()`` true (a signal, on the
+    rig) ends either after its current batch or step: the pretraining is then ``stopped`` after the steps it took,
+    and a resume takes the rest."""
     op = cfg.offpolicy
     if learner.prior is None:
         return
     nominal = replace(cfg, randomize=RandomizeConfig())
     sim = build_env(nominal, device, num_worlds=op.prior_worlds, seed=cfg.seed + PRIOR_SEED)
-    learner.fill_prior(sim, report=report)
-    if pretrain and op.critic_pretrain_steps:
-        t0 = time.perf_counter()
-        loss = learner.pretrain_critic(op.critic_pretrain_steps)
-        state["critic_pretrain"] = {"steps": op.critic_pretrain_steps, "loss_qvalue": loss,
-                                    "s": round(time.perf_counter() - t0, 1)}
-        report(f"prior: critics pretrained, {op.critic_pretrain_steps} steps, loss {loss:.3g}")
+    learner.fill_prior(sim, report=report, stop=stop)
+    was = state.get("critic_pretrain") or {}
+    if op.critic_pretrain_steps and (fresh or was.get("stopped")):
+        state["critic_pretrain"] = _pretrain(learner, op.critic_pretrain_steps, was, report, stop or (lambda: 0))
+
+
+def _pretrain(learner: Learner, total: int, was: dict, report, stop) -> dict:
+    """Critic-only steps on the prior up to ``total`` (less ``was``'s, taken before a stop), telling how far they
+    are every ``WARMUP_REPORT_S`` seconds; a ``stop()`` ends them after the current step (``stopped: true``)."""
+    steps, loss, spent = int(was.get("steps", 0)), was.get("loss_qvalue", float("nan")), float(was.get("s", 0.0))
+    if stop():  # in the prior's collection: none taken here
+        return {"steps": steps, "loss_qvalue": loss, "s": spent, "stopped": True}
+    report(f"prior: pretraining the critics, {total - steps} steps (the starting actor held; no rig time)")
+    t0 = last = time.perf_counter()
+    while steps < total and not stop():
+        loss = learner.pretrain_critic(1)
+        steps += 1
+        now = time.perf_counter()
+        if now - last >= WARMUP_REPORT_S and steps < total:
+            last = now
+            report(f"prior: critics pretraining {steps}/{total} steps ({steps / total:.0%}), loss {loss:.3g}, "
+                   f"{now - t0:.0f} s")
+    out = {"steps": steps, "loss_qvalue": loss, "s": round(spent + time.perf_counter() - t0, 1)}
+    if steps < total:
+        return {**out, "stopped": True}
+    report(f"prior: critics pretrained, {total} steps, loss {loss:.3g}")
+    return out
 
 
 def _loop(cfg: TrainConfig, env, learner: Learner, state: dict, checkpoint, tb, mcap, progress: bool,

@@ -262,7 +262,8 @@ def raise_if_stopped(state: dict, run: Path, stopped: int, fault: BaseException 
         return
     again = rig.resume_hint(run) if rig is not None else f"microbot train --resume {run}"
     if stopped > 0:
-        where = " (in the critic's warm-up)" if (state.get("critic_warmup") or {}).get("stopped") else ""
+        where = " (in the critic's warm-up)" if (state.get("critic_warmup") or {}).get("stopped") else \
+            " (in the critics' pretraining)" if (state.get("critic_pretrain") or {}).get("stopped") else ""
         raise Interrupted(f"stopped by {signal.Signals(stopped).name} after {state['frames']} frames{where}"
                           f"{'; the coils are at 0 A' if rig is not None else ''}", stopped, on_rig=rig is not None,
                           hint=f"continue with {again}")
