@@ -9,7 +9,10 @@
   terminal) in training — ends with one line that names the signal (not a fault), exit 143 or 130, every MCAP
   closed with its index, the helper processes (virtual rig, MCAP writers: sessions of their own) stopped by the
   trainer, and a printed command that goes on, run here exactly as printed. A tiny run on the virtual rig's
-  lock-step clock. A signal while the rig is being opened ends the same way (the command that starts again).
+  lock-step clock. A signal while the rig is being opened ends the same way (the command that starts again). The
+  off-policy recipe (``rig/rig_offpolicy``, TD3+BC) the same in each of its phases: the evaluation before, the
+  critics' pretraining on the prior in the simulation (stopped at once, the rest taken by the resume), the rig's
+  training episodes (the replay buffer kept for the resume) and the evaluation after.
 - A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line; the
   sim-vs-rig comparison (``microbot.apps.rig.compare``) checks its own sysid fit the same way and skips the
   compensated evaluation of one that rests on too little, saying why.
@@ -26,6 +29,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from microbot.commands import main as cli_main
 from microbot.logging.replay import summarize
@@ -358,3 +362,83 @@ def test_a_group_sigterm_in_every_phase_stops_cleanly_and_goes_on_as_printed(tmp
     assert list(checkpoint_config(load_checkpoint(run / "checkpoints" / "final.pt")).ppo.hidden) == [64, 64]
     assert (run / "distance_over_training.png").is_file()
     assert json.loads((run / "summary.json").read_text())["frames"] == frames == 40
+
+
+# rig/rig_offpolicy (TD3+BC) at a test's size: one 5-step episode per batch, a prior of 40 transitions, pretraining
+# long enough to be stopped in (each step is ~10 ms), a checkpoint every batch (what training's stop is timed by)
+OFF_TINY = ["stage.max_steps=5", "offpolicy.steps_per_batch=5", "offpolicy.total_frames=30",
+            "offpolicy.prior_frames=40", "offpolicy.prior_worlds=2", "offpolicy.critic_pretrain_steps=400",
+            "offpolicy.batch_size=16", "offpolicy.critic_hidden=[32,32]", "offpolicy.actor_start_frames=10",
+            "log.checkpoint_every=1", "eval.n=2", "eval.steps=5", "log.tensorboard=false", "seed=0"]
+
+
+def _frames_reach(run: Path, frames: int, timeout: float = 240.0) -> bool:
+    """Wait until the run's latest.pt (written every batch) holds at least ``frames`` frames."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        path = run / "checkpoints" / "latest.pt"  # replaced whole (a rename): never read half-written
+        if path.is_file() and load_checkpoint(path)["state"]["frames"] >= frames:
+            return True
+        time.sleep(0.2)
+    raise AssertionError(f"{run}: latest.pt did not reach {frames} frames in {timeout:.0f} s")
+
+
+@pytest.mark.slow
+def test_an_off_policy_rig_run_stops_cleanly_in_every_phase_and_goes_on_as_printed(tmp_path):
+    """``rig/rig_offpolicy`` stopped by a signal to its whole group in each phase (the starting policy's evaluation
+    on the rig, the critics' pretraining on the prior in the simulation, the rig's training episodes, the evaluation
+    after training) ends as the PPO run does, and each printed command goes on from where it stopped; the last one
+    finishes: the pretraining whole, every frame trained once, the evaluations before and after in rig_eval.json."""
+    run = tmp_path / "r"
+    first = ["microbot", "train", "rig/rig_offpolicy", *OFF_TINY, "--rig", "virtual", "--run-dir", str(run),
+             "--quiet"]
+    # 1. the evaluation of the starting policy (zoo:chain_fast-s0, the recipe's) on the rig: nothing trained yet
+    p = _start(first)
+    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the starting policy"), "homing")
+    assert len(helpers) >= 1  # the virtual rig
+    again = _check_stop(p, out, err, helpers, run, "before-evaluation")
+    assert "--run-dir" in again and "offpolicy.critic_hidden=[32,32]" in again and not (run / "checkpoints").exists()
+    assert summarize([run / "rollouts" / "rig_before.mcap"]).complete
+
+    # 2. the critics' pretraining on the prior (in the simulation), started again as printed: it stops at once
+    p = _start(again)
+    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("prior: pretraining the critics"), "pretraining")
+    resume = _check_stop(p, out, err, helpers, run, "pretraining")
+    assert resume[:4] == ["microbot", "train", "--resume", str(run)] and "(in the critics' pretraining)" in err, err
+    assert "prior: critics pretrained" not in out, out
+    state = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
+    pre = state["critic_pretrain"]
+    assert state["frames"] == 0 and pre["stopped"] and pre["steps"] < 400, pre
+    assert state["rig"]["before"]["n"] == 2  # the evaluation before, kept for rig_eval.json
+
+    # 3. the rig's training episodes (the pretraining finished first), resumed as printed; Ctrl-C in its terminal
+    p = _start(resume)
+    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("prior: critics pretrained, 400 steps")
+                                       and _frames_reach(run, 10), "training", signal.SIGINT)
+    _check_stop(p, out, err, helpers, run, "training", signal.SIGINT)
+    assert f"pretraining the critics, {400 - pre['steps']} steps" in out, out  # the rest, not all again
+    state = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
+    assert state["critic_pretrain"]["steps"] == 400 and "stopped" not in state["critic_pretrain"]
+    assert 10 <= state["frames"] < 30 and state["rig"]["episodes"] == state["frames"] // 5, state["rig"]
+    replay = torch.load(run / "checkpoints" / "replay.pt", map_location="cpu", weights_only=True)
+    assert replay["frames"] == state["frames"]  # the rig's transitions, kept for the resume
+    assert not (run / "checkpoints" / "final.pt").exists()
+
+    # 4. the evaluation after training (the replay buffer taken back: no refill from the policy)
+    p = _start(resume)
+    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
+    assert _check_stop(p, out, err, helpers, run, "after-evaluation") == resume
+    assert "refills from the policy" not in err and "pretraining the critics" not in out, err[-3000:]
+    assert (run / "checkpoints" / "final.pt").is_file() and not (run / "rig_eval.json").exists()
+
+    # 5. --resume of a trained run whose evaluation was stopped: the evaluation alone
+    p = _start(resume)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err[-3000:]
+    assert "is trained" in out and "rig eval: before" in out, out
+    r = json.loads((run / "rig_eval.json").read_text())
+    assert r["before"]["n"] == 2 and r["after"]["n"] == 2 and r["before"]["policy"] == "zoo:chain_fast-s0"
+    s = json.loads((run / "summary.json").read_text())
+    assert s["frames"] == 30 and [h["frames"] for h in s["history"]] == [5, 10, 15, 20, 25, 30]
+    assert s["rig"]["episodes"] == 6 and s["critic_pretrain"]["steps"] == 400
+    assert checkpoint_config(load_checkpoint(run / "checkpoints" / "final.pt")).algo == "td3bc"
