@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -344,3 +345,35 @@ def test_a_state_dependent_std_trains_beside_the_saved_actor(tmp_path):
     load_policy(run)
     with pytest.raises(ConfigError, match="offpolicy.state_std is for the entropy learners"):
         tiny("td3", "offpolicy.state_std=true")
+
+
+def test_a_stop_ends_the_prior_and_the_pretraining_at_once_and_a_resume_takes_the_rest():
+    """``stop()`` true (a signal on the rig) ends the prior's collection after its batch and the critics'
+    pretraining after its step, marked ``stopped`` with the steps taken; a resume's ``_prior`` takes the rest (all
+    of them after a stop in the collection), one of a whole pretraining none; the pretraining tells it starts."""
+    from microbot.apps.training.offpolicy import _prior
+    from microbot.apps.training.train import Interrupted, raise_if_stopped
+
+    cfg = tiny("td3bc", *PRIOR, "offpolicy.prior_worlds=2", "offpolicy.critic_pretrain_steps=30")
+    cpu = torch.device("cpu")
+    learner, told, state = Learner(cfg, cpu), [], {}
+    taken = []
+    real = learner.pretrain_critic
+    learner.pretrain_critic = lambda n: taken.append(n) or real(n)
+    _prior(cfg, learner, cpu, state, fresh=True, report=told.append, stop=lambda: True)  # in the collection
+    assert len(learner.prior) == 2 * cfg.offpolicy.steps_per_batch and not taken  # one batch, no step
+    assert state["critic_pretrain"]["steps"] == 0 and state["critic_pretrain"]["stopped"]
+    older = {}  # a resume of a run from before pretraining was marked: none taken, nothing marked
+    _prior(cfg, Learner(cfg, cpu), cpu, older, fresh=False, stop=lambda: True)
+    assert older == {}
+    with pytest.raises(Interrupted, match=r"after 0 frames \(in the critics' pretraining\)"):
+        raise_if_stopped({**state, "frames": 0}, Path("r"), signal.SIGTERM, None)
+    _prior(cfg, learner, cpu, state, fresh=False, report=told.append, stop=lambda: len(taken) >= 10)
+    assert len(taken) == 10 and state["critic_pretrain"]["steps"] == 10 and state["critic_pretrain"]["stopped"]
+    assert told[-1] == "prior: pretraining the critics, 30 steps (the starting actor held; no rig time)"
+    _prior(cfg, learner, cpu, state, fresh=False, report=told.append)
+    assert len(taken) == 30 and "stopped" not in state["critic_pretrain"] and state["critic_pretrain"]["steps"] == 30
+    assert told[-2].endswith("20 steps (the starting actor held; no rig time)")
+    assert told[-1].startswith("prior: critics pretrained, 30 steps, loss ")
+    _prior(cfg, learner, cpu, state, fresh=False, report=told.append)  # whole: none again
+    assert len(taken) == 30 and math.isfinite(state["critic_pretrain"]["loss_qvalue"])
