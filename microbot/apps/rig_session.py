@@ -12,7 +12,8 @@ rig homes with the paper's PID before each episode; ``--operator stdin`` asks a 
   loop, and the rig idles (MR at rest) instead of holding a stale set-point;
 - a signal asks the loop to stop at once (currents 0 A, then the run's checkpoint of the last complete batch): from
   opening the rig to closing it SIGINT/SIGTERM are the session's (``signum``), in every phase (homing, the
-  evaluations, the critic's warm-up, training), and each phase ends on it with what it keeps;
+  evaluations, the critic's warm-up or an off-policy learner's prior and critics' pretraining, training), and each
+  phase ends on it with what it keeps;
 - the rig's own time, counted in control periods (homing included), per batch and in total.
 """
 from __future__ import annotations
