@@ -310,3 +310,21 @@ def test_a_real_disk_that_fills_up_mid_run(tmp_path):
     assert last.startswith("microbot train: cannot write") and "no space left on device" in last, out
     frames = int(out.split("frames=", 1)[1].split()[0])
     assert 0 < frames < 480 and f"({frames} frames)" in last and "--resume" in last, out
+
+
+def test_a_killed_runs_temporaries_are_removed_before_it_goes_on_and_its_whole_files_kept(tmp_path):
+    """What a SIGKILL can leave (a checkpoint, a result, a rig evaluation's log at their temporary names) goes
+    before a run continues; finished files and the training's own MCAP segments stay."""
+    from microbot.files.atomic import temporary
+    from microbot.runs.space import remove_temporaries
+
+    whole = [tmp_path / "summary.json", tmp_path / "checkpoints" / "latest.pt",
+             tmp_path / "rollouts" / "rig_before.mcap", tmp_path / "rollouts" / "train-seg000.mcap"]
+    for p in whole:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(b"x")
+    left = [temporary(p) for p in whole[:3]]
+    for p in left:
+        p.write_bytes(b"half")
+    assert sorted(remove_temporaries(tmp_path)) == sorted(left)
+    assert all(p.is_file() for p in whole) and not any(p.exists() for p in left)

@@ -50,11 +50,11 @@ def latest_frames(run: Path) -> int | None:
 
 
 def remove_temporaries(run: Path) -> list[Path]:
-    """Remove the ``*.tmp`` files of ``microbot.files.atomic`` that a killed process left in ``run`` (its checkpoints
-    and
-    results, not its logs); returns them. Called before a run continues, so the folder holds finished files only."""
+    """Remove the ``*.tmp`` files of ``microbot.files.atomic`` that a killed process left in ``run`` (its checkpoints,
+    results and the rig evaluations' logs in rollouts/, which are written at a temporary name and renamed once
+    whole); returns them. Called before a run continues, so the folder holds finished files only."""
     run = Path(run)
-    found = [p for folder in (run, run / "checkpoints") if folder.is_dir()
+    found = [p for folder in (run, run / "checkpoints", run / "rollouts") if folder.is_dir()
              for p in folder.glob(f"*{TMP_SUFFIX}") if p.is_file()]
     for p in found:
         p.unlink(missing_ok=True)
