@@ -3,7 +3,9 @@ for every episode that ends farther than ``--miss-um`` from its target, whether 
 start lay to the ROI's faces, and how its distance went (the largest it reached, where it ended).
 
 A mean over 1 000 targets can be held up by a handful of millimetre misses while the median sits at ~25 µm; this
-says which episodes those are (e.g. starts in one corner driven out of the ROI at saturated currents).
+says which episodes those are (e.g. starts in one corner driven out of the ROI at saturated currents), and how
+many targets lie below the lowest height the MR's centre can reach (the scene's floor, the ROI's bottom face, plus
+the MR's radius): their distance to that height is an error no policy can remove.
 
     python benchmarks/misses.py zoo:ablation_cpu-s0 zoo:ablation_cpu-s2 --json misses.jsonl
 """
@@ -36,6 +38,10 @@ def misses(policy: str, miss_um: float, device: str = "cpu") -> dict:
     roi = cfg.env.roi
     margin = (roi.half().double() - (start - roi.centre_t().double()).abs()).min(dim=1).values * 1e3  # mm to a face
     left = r["next", "out_of_roi"][..., 0].any(dim=1)
+    floor = float(roi.low()[2])  # the scene's floor is the ROI's bottom face (spec.ROI)
+    lowest = floor + cfg.env.mr.radius  # m: the MR's centre when it lies on the floor
+    below = target[:, 2] < lowest
+    near_floor = target[:, 2] < floor + 1e-3
     bad = (d[:, -1] > miss_um).nonzero().flatten()
     rows = [{"episode": int(i), "start_mm": _mm(start[i]), "target_mm": _mm(target[i]),
              "start_margin_mm": round(float(margin[i]), 2), "left_roi": bool(left[i]),
@@ -45,7 +51,23 @@ def misses(policy: str, miss_um: float, device: str = "cpu") -> dict:
             "misses_left_roi": sum(row["left_roi"] for row in rows),
             "misses_start_within_1mm_of_a_face": sum(row["start_margin_mm"] < 1 for row in rows),
             "all_start_within_1mm_of_a_face": round(float((margin < 1).double().mean()), 3),
-            "episodes_left_roi": int(left.sum()), "rows": rows}
+            "episodes_left_roi": int(left.sum()), **_reach(d[:, -1], target, lowest, below, near_floor, bad),
+            "rows": rows}
+
+
+def _reach(final: torch.Tensor, target: torch.Tensor, lowest: float, below: torch.Tensor, near_floor: torch.Tensor,
+           bad: torch.Tensor) -> dict:
+    """The targets below the MR centre's lowest height ``lowest`` (m): how many, their least possible error (µm),
+    the mean and p95 of the final error (µm) without them, and how many misses (``bad``) aim below it or within
+    1 mm of the floor (``near_floor``)."""
+    ok = final[~below]
+    return {"lowest_centre_mm": round(lowest * 1e3, 3), "targets_below_reach": int(below.sum()),
+            "below_reach_least_error_um": round(float(((lowest - target[below, 2]) * 1e6).mean()), 1)
+            if below.any() else None,
+            "mean_reachable_um": round(float(ok.mean()), 1), "p95_um": round(float(final.quantile(0.95)), 1),
+            "p95_reachable_um": round(float(ok.quantile(0.95)), 1),
+            "misses_target_below_reach": int(below[bad].sum()), "misses_target_within_1mm_of_floor":
+            int(near_floor[bad].sum()), "all_target_within_1mm_of_floor": round(float(near_floor.double().mean()), 3)}
 
 
 def main() -> None:
@@ -62,6 +84,11 @@ def main() -> None:
               f"the ROI, {out['misses_start_within_1mm_of_a_face']} started within 1 mm of a face (of all starts: "
               f"{100 * out['all_start_within_1mm_of_a_face']:.0f} %); "
               f"{out['episodes_left_roi']} episodes left the ROI in all")
+        print(f"  {out['targets_below_reach']} targets lie below the MR centre's lowest height "
+              f"({out['lowest_centre_mm']} mm; {out['misses_target_below_reach']} of the misses); "
+              f"{out['misses_target_within_1mm_of_floor']} misses aim within 1 mm of the floor "
+              f"(of all targets: {100 * out['all_target_within_1mm_of_floor']:.0f} %); without the unreachable "
+              f"targets: mean {out['mean_reachable_um']} µm, p95 {out['p95_reachable_um']} (all: {out['p95_um']})")
         if args.json:
             with open(args.json, "a") as f:
                 f.write(json.dumps(out) + "\n")
