@@ -23,6 +23,8 @@ Keys a policy reads and writes
 action           (8,)  float32 in [-1, 1]   coil currents as a fraction of ``i_max`` (bipolar)
 observation      (n,)  float32 in [-1, 1]   the observation terms of the run, in order (default: MR position and
                                             target position, each scaled over the ROI: 6 floats)
+critic_observation (m,) float32             only with ``env.obs.critic_terms``: the observation, then the critic's
+                                            own terms (e.g. the plant's true parameters), which PPO's critic reads
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ I_MAX_DEFAULT = 8.0  # A, the paper's coil-driver limit (and the project's firmw
 
 ACTION_KEY = "action"
 OBS_KEY = "observation"
+CRITIC_OBS_KEY = "critic_observation"
 
 
 @dataclass(frozen=True)
@@ -109,6 +112,11 @@ def observation_spec(batch_size: torch.Size, device: torch.device | str) -> Comp
 def policy_observation_spec(batch_size: torch.Size, size: int, device: torch.device | str) -> Bounded:
     """The policy's ``observation``: ``size`` floats in [-1, 1]."""
     return Bounded(-1.0, 1.0, shape=(*tuple(batch_size), int(size)), dtype=torch.float32, device=device)
+
+
+def critic_observation_spec(batch_size: torch.Size, size: int, device: torch.device | str) -> Unbounded:
+    """The critic's ``critic_observation``: ``size`` floats (its privileged terms are only roughly in [-1, 1])."""
+    return Unbounded(shape=(*tuple(batch_size), int(size)), dtype=torch.float32, device=device)
 
 
 def action_spec(batch_size: torch.Size, device: torch.device | str) -> Bounded:

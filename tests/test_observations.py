@@ -228,3 +228,91 @@ def test_old_checkpoint_configs_map_onto_terms():
     assert new["obs"] == {"terms": ["mr_pos", "target_pos", "velocity", "target_error"], "history": 4,
                           "velocity_scale": 0.01}
     assert "floor_z" not in new and "obs_extension" not in new
+
+
+# --- the critic's own terms (an asymmetric actor-critic) --------------------------------------------------------
+def _critic_env(n: int = 3, **kw):
+    obs = ObservationConfig(terms=["mr_pos", "target_pos"], critic_terms=["plant"])
+    return with_observation(SimEAS(n, seed=3, config=SimEASConfig(max_latency=2, **kw)), obs)
+
+
+def test_the_plant_term_is_the_worlds_true_parameters_in_closed_form():
+    """Latency 1 + action_delay 0.5 with max_latency 2 -> 1.5 / 3 = 0.5; moment x 0.8 -> -0.2; drag 1.3 -> 0.3;
+    gain g -> g - 1 per coil; a world left nominal -> zeros. The policy's observation is the critic's first part."""
+    env = _critic_env()
+    base = env.base_env
+    nominal = base.sim.cfg.mr.moment
+    gain = torch.linspace(0.9, 1.25, 8)
+    mask = torch.tensor([True, True, False])
+    base.set_params(mask, latency=1, action_delay=0.5, moment=0.8 * nominal, drag_scale=1.3, field_gain=gain)
+    want = torch.cat([torch.tensor([0.5, -0.2, 0.3]), gain - 1])
+    td = env.reset()
+    for step in range(2):
+        crit = td["critic_observation"]
+        assert crit.shape == (3, 6 + 11)
+        assert torch.equal(crit[:, :6], td["observation"])
+        assert torch.allclose(crit[:2, 6:], want.expand(2, 11), atol=1e-6), step
+        assert crit[2, 6:].abs().max() == 0  # the nominal plant
+        td = env.step(td.set("action", torch.zeros(3, 8)))["next"]
+    base.set_params(latency=2, action_delay=1.0)  # the longest loop delay -> 1
+    assert torch.allclose(base.plant_state()[:, 0], torch.ones(3))
+
+
+def test_critic_observation_is_in_the_spec_only_with_critic_terms():
+    env = _critic_env()
+    spec = env.observation_spec
+    assert spec["critic_observation"].shape == (3, 17) and spec["observation"].shape == (3, 6)
+    check_env_specs(env)
+    td = env.rollout(3)
+    assert td["next", "critic_observation"].shape == (3, 3, 17)
+    plain = _env(["mr_pos", "target_pos"], n=3)
+    assert "critic_observation" not in plain.observation_spec.keys()  # noqa: SIM118 - no __contains__
+    assert "critic_observation" not in plain.rollout(2)["next"].keys()  # noqa: SIM118 - a TensorDict's keys
+    cfg = ObservationConfig(terms=["mr_pos", "target_pos"], critic_terms=["velocity", "plant"])
+    assert cfg.critic_layout() == [("mr_pos", 3), ("target_pos", 3), ("velocity", 3), ("plant", 11)]
+    assert cfg.critic_width == 20 and cfg.width == 6 and cfg.policy().critic_terms == []
+    assert ObservationConfig().critic_width == 6 and ObservationConfig().critic_key == "observation"
+
+
+def _fake_rig():
+    """A RealEAS with no rig behind it (specs and plant_state only: nothing is read or driven)."""
+    from microbot.envs.real_eas import RealEAS
+    from microbot.hw.driver import CoilDriver
+    from microbot.vision.calibration import RigCalibration
+    from microbot.vision.sources import CameraError, FrameSource
+
+    class Camera(FrameSource):
+        def read(self, max_age_s=None):
+            raise CameraError("no camera")
+
+        def close(self) -> None:
+            pass
+
+    class Driver(CoilDriver):
+        def __init__(self):
+            pass
+
+        def open(self) -> None:
+            pass
+
+    return RealEAS(Driver(), [Camera(), Camera()], RigCalibration.ideal(), seed=0)
+
+
+def test_the_rig_gives_the_nominal_plant_with_the_sims_spec():
+    rig = _fake_rig()
+    assert torch.equal(rig.plant_state(), torch.zeros(1, 11))
+    cfg = ObservationConfig(terms=["mr_pos", "target_pos"], critic_terms=["plant"])
+    real, sim = with_observation(rig, cfg), with_observation(SimEAS(1), cfg)
+    assert real.observation_spec["critic_observation"] == sim.observation_spec["critic_observation"]
+    assert real.observation_spec["observation"] == sim.observation_spec["observation"]
+
+
+def test_plant_is_the_critics_only():
+    with pytest.raises(ValueError, match="only the critic may see it"):
+        ObservationConfig(terms=["mr_pos", "plant"])
+    with pytest.raises(ConfigError, match=r"env\.obs\.terms: plant .*env\.obs\.critic_terms"):
+        load_recipe("quickstart", ["env.obs.terms=[mr_pos,target_pos,plant]"])
+    for bad, match in ((["speed"], "critic_terms must be"), (["plant", "plant"], "repeat"),
+                       (["mr_pos"], "repeat")):
+        with pytest.raises(ValueError, match=match):
+            ObservationConfig(terms=["mr_pos", "target_pos"], critic_terms=bad)

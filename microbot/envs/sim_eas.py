@@ -121,6 +121,17 @@ class SimEAS(EnvBase):
             self._noisy = bool((self.obs_noise > 0).any())
         sim.apply_params()
 
+    def plant_state(self) -> torch.Tensor:
+        """(W, 3 + 8) the worlds' plant parameters as they stand, dimensionless, 0 at the nominal plant (the critic's
+        ``plant`` term, ``microbot.curriculum.observations``): [0] the loop delay (``latency`` + ``action_delay``,
+        control periods) / (``max_latency`` + 1); [1] moment / the MR's nominal moment - 1; [2] ``drag_scale`` - 1;
+        [3:] each coil's ``field_gain`` - 1."""
+        sim = self.sim
+        delay = (self.latency.to(torch.float32) + self.action_delay.to(torch.float32)) / (self.cfg.max_latency + 1)
+        moment = sim.moment.to(torch.float32) / float(sim.cfg.mr.moment) - 1.0
+        drag = sim.drag_scale.to(torch.float32) - 1.0
+        return torch.cat([delay[:, None], moment[:, None], drag[:, None], sim.gain.to(torch.float32) - 1.0], -1)
+
     # --- TorchRL hooks --------------------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
         self._rng.manual_seed(int(seed) if seed is not None else 0)
