@@ -180,3 +180,49 @@ def test_deterministic_actor_equals_the_actors_deterministic_action():
         want = actor(td.clone())["action"]
         got = deterministic_actor(actor)(td.clone())["action"]
     assert torch.allclose(got, want, atol=1e-6) and want.abs().max() > 0.9
+
+
+def _asymmetric_batch(w: int, t: int, actor, device="cpu") -> TensorDict:
+    """A collected-like batch [w, t] with a 6-float observation and a 17-float critic_observation (root and next)."""
+    g = torch.Generator().manual_seed(1)
+    obs = (torch.rand(w, t, 6, generator=g) * 2 - 1).to(device)
+    plant = (torch.rand(w, 1, 11, generator=g) - 0.5).expand(w, t, 11).to(device)
+    crit = torch.cat([obs, plant], -1)
+    done = torch.zeros(w, t, 1, dtype=torch.bool, device=device)
+    td = TensorDict({"observation": obs, "critic_observation": crit,
+                     "next": {"observation": obs.roll(-1, 1), "critic_observation": crit.roll(-1, 1),
+                              "reward": plant[..., :1].clone(), "done": done, "terminated": done.clone()}},
+                    [w, t], device=device)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        actor(td)
+    return td
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="needs CUDA"))])
+def test_an_asymmetric_critic_reads_the_critic_observation_in_gae_and_the_update(device):
+    """A critic over ``critic_observation`` (the policy's 6 floats and 11 privileged ones): GAE reads it at the step
+    and in ``next``, every minibatch carries it (with a CUDA graph on the GPU), and the critic learns from it."""
+    from microbot.control.ppo import learn_keys
+
+    cfg = PPOConfig(minibatch_size=64, epochs=2, lr=1e-3)
+    actor, critic = make_actor(cfg, device), make_critic(cfg, device, 17, "critic_observation")
+    assert learn_keys(critic) == ("observation", "action", "action_log_prob", "advantage", "value_target",
+                                  "critic_observation")
+    loss, gae = make_loss(actor, critic, cfg)
+    seen = []
+    inner = make_update(loss, make_optimizer(loss, cfg, device), cfg, device)
+
+    def update(sample):
+        seen.append(set(sample.keys()))
+        return inner(sample)
+
+    first = critic.module[0].weight.detach().clone()
+    batch = _asymmetric_batch(8, 16, actor, device)
+    with torch.no_grad():
+        gae(batch)
+        assert torch.allclose(batch["state_value"], critic.module(batch["critic_observation"]))
+    out = learn(batch, gae, update, cfg)
+    assert all("critic_observation" in keys for keys in seen) and len(seen) == 4
+    assert torch.isfinite(torch.tensor(out["loss_critic"]))
+    assert not torch.equal(critic.module[0].weight[:, 6:], first[:, 6:])  # the privileged inputs carry gradient

@@ -5,6 +5,10 @@ The actor outputs the mean of a TanhNormal (actions bounded in [-1, 1]) with a s
 (SB3's default, init 0). Defaults equal the paper's Stable-Baselines3 settings where they carry over to
 batched envs (lr 3e-4, 10 epochs, γ 0.99, λ 0.95, clip 0.2, max grad norm 0.5, advantage normalisation,
 no entropy bonus, value coefficient 0.5).
+
+With ``env.obs.critic_terms`` the critic reads ``critic_observation`` (the policy's observation and what only the
+critic may see, e.g. the plant's true parameters: ``microbot.curriculum.observations``), the actor ``observation``
+as always; GAE and the update read the critic's key from the batch (``learn_keys``).
 """
 from __future__ import annotations
 
@@ -101,11 +105,19 @@ def set_log_std(actor: ProbabilisticActor, value: float) -> None:
         heads[0].log_std.fill_(float(value))
 
 
-def make_critic(cfg: PPOConfig, device: torch.device | str = "cpu", in_features: int = OBS_DIM) -> ValueOperator:
-    return ValueOperator(_mlp(1, cfg.hidden, device, in_features), in_keys=["observation"])
+def make_critic(cfg: PPOConfig, device: torch.device | str = "cpu", in_features: int = OBS_DIM,
+                in_key: str = S.OBS_KEY) -> ValueOperator:
+    """The critic over ``in_key``, ``in_features`` floats: the policy's ``observation``, or (an asymmetric
+    actor-critic, ``env.obs.critic_terms``) ``critic_observation``, which adds what only the critic may see."""
+    return ValueOperator(_mlp(1, cfg.hidden, device, in_features), in_keys=[in_key])
 
 
 LEARN_KEYS = ("observation", "action", "action_log_prob", "advantage", "value_target")  # what the loss reads
+
+
+def learn_keys(critic: ValueOperator | None) -> tuple:
+    """``LEARN_KEYS`` and whatever else ``critic`` reads (``critic_observation``); None: ``LEARN_KEYS``."""
+    return tuple(dict.fromkeys((*LEARN_KEYS, *(critic.in_keys if critic is not None else ()))))
 
 
 def make_optimizer(loss: ClipPPOLoss, cfg: PPOConfig, device: torch.device | str) -> torch.optim.Adam:
@@ -253,7 +265,8 @@ def standardize_across(adv: torch.Tensor, all_sum: Callable[[torch.Tensor], obje
 def learn(batch, gae: GAE, update, p: PPOConfig, all_sum: Callable[[torch.Tensor], object] | None = None) -> dict:
     """GAE over the batch, then ``p.epochs`` passes of shuffled minibatches of ``p.minibatch_size`` frames.
 
-    Only the keys the loss reads are gathered per minibatch (``LEARN_KEYS``), and every minibatch has the same
+    Only the keys the loss reads are gathered per minibatch (``learn_keys``: ``LEARN_KEYS`` and the critic's input),
+    and every minibatch has the same
     size (the remainder of each shuffle is left for the next epoch's), so a CUDA-graph ``update`` can replay it.
     Returns the mean losses and the policy's mean action std (``action_std``).
 
@@ -264,7 +277,7 @@ def learn(batch, gae: GAE, update, p: PPOConfig, all_sum: Callable[[torch.Tensor
     """
     with torch.no_grad():
         gae(batch)
-    flat = batch.select(*LEARN_KEYS).reshape(-1)
+    flat = batch.select(*learn_keys(getattr(gae, "value_network", None))).reshape(-1)
     n = flat.shape[0]
     mb = min(p.minibatch_size, n)
     objective = critic = 0.0
@@ -301,7 +314,7 @@ def fit_critic(batch, gae: GAE, critic: ValueOperator, optim: torch.optim.Optimi
     for _ in range(p.epochs):
         with torch.no_grad():
             gae(batch)
-        flat = batch.select("observation", "value_target").reshape(-1)
+        flat = batch.select(*critic.in_keys, "value_target").reshape(-1)
         n = flat.shape[0]
         mb = min(p.minibatch_size, n)
         perm = torch.randperm(n, device=flat.device)
