@@ -368,3 +368,20 @@ def test_the_trained_policys_rig_evaluation_is_logged_as_the_starting_policys_an
         assert json.loads((run / "rig_eval.json").read_text())["after"]["mcap"] == "rollouts/rig_after.mcap"
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def test_a_rig_run_whose_critic_sees_the_plant_starts_from_a_zoo_policy_without_a_critic(tmp_path):
+    """``env.obs.critic_terms=[plant]`` on a (virtual) rig from a zoo policy, which holds no critic: a fresh critic
+    over the policy's 9 inputs and the plant's 11 (zeros on the rig and in the nominal warm-up sim) is warmed up in
+    the sim and trained between the rig's episodes; the actor stays the policy's 9 inputs wide."""
+    from microbot.apps.rig.compare import VIRTUAL
+    from microbot.apps.rig.train import train_on_rig
+    from microbot.recipes import load_recipe
+
+    cfg = load_recipe("rig/rig_stage4_fixed_distance", [*TINY, "ppo.total_frames=20", "env.obs.critic_terms=[plant]"])
+    run = train_on_rig(cfg, VIRTUAL, run=tmp_path / "r", progress=False, evaluate=False)
+    ck = load_checkpoint(run)
+    first = [next(v for v in ck[k].values() if v.ndim == 2) for k in ("actor", "critic")]
+    assert first[0].shape[1] == 9 and first[1].shape[1] == 20
+    s = json.loads((run / "summary.json").read_text())
+    assert s["frames"] == 20 and s["critic_warmup"]["frames"] >= 20

@@ -205,3 +205,54 @@ def test_init_log_std_sets_the_starting_policys_exploration(run_dir, tmp_path):
         firsts[name] = json.loads((out / "summary.json").read_text())["history"][0]["action_std"]
     assert firsts["kept"] == pytest.approx(std0, rel=1e-5)
     assert firsts["set"] == pytest.approx(float(np.exp(-2.5)), rel=1e-5) and abs(std0 - np.exp(-2.5)) > 0.05
+
+
+# --- an asymmetric actor-critic: the critic also sees the plant's true parameters -------------------------------
+CRITIC = [*TINY, "randomize.moment=[0.8,1.2]", "env.obs.critic_terms=[plant]", "log.mcap=false"]
+
+
+def _first_layer(state: dict) -> torch.Tensor:
+    return next(v for v in state.values() if v.ndim == 2)
+
+
+def test_the_critic_may_see_the_plant_the_actor_does_not(tmp_path):
+    """A tiny PPO run with critic_terms=[plant]: its critic reads the policy's 9 inputs and the plant's 11, its actor
+    the policy's 9; it resumes (not with other critic terms), and its actor loads and acts as any policy's."""
+    from microbot.errors import UserError
+    from microbot.runs import load_policy
+    from microbot.task import build_env, evaluation_config
+
+    run = train(load_recipe("quickstart", CRITIC), run=tmp_path / "run", progress=False)
+    ck = load_checkpoint(run)
+    assert _first_layer(ck["critic"]).shape[1] == 9 + 11 and _first_layer(ck["actor"]).shape[1] == 9
+    with pytest.raises(UserError, match=r"critic observation .*env\.obs\.critic_terms"):
+        train(load_recipe("quickstart", [*TINY, "log.mcap=false", "ppo.total_frames=96"]), run=run, resume=True,
+              progress=False)
+    train(load_recipe("quickstart", [*CRITIC, "ppo.total_frames=96"]), run=run, resume=True, progress=False)
+    assert load_checkpoint(run)["state"]["frames"] == 96
+    source = load_policy(run)
+    assert source.observation.critic_terms == [] and source.observation.width == 9
+    env = build_env(evaluation_config(source.config), "cpu", num_worlds=2)
+    assert "critic_observation" not in env.observation_spec.keys()  # noqa: SIM118 - the policy acts alone
+    assert env.rollout(2, source.make(env))["action"].shape == (2, 2, 8)
+
+
+def test_init_from_a_run_whose_critic_saw_no_plant(run_dir, tmp_path):
+    """The start's critic is widened by name: its 9 inputs keep their weights, the plant's 11 start at zero (so the
+    widened critic's values are the start's); the other way round the critic starts afresh."""
+    from microbot.apps.training.train import _critic_maps
+    from microbot.control.ppo import make_critic
+    from microbot.runs import load_widened
+
+    start = load_checkpoint(run_dir)
+    out = train(load_recipe("quickstart", [*CRITIC, f"init_from={run_dir}"]), run=tmp_path / "wide", progress=False)
+    assert _first_layer(load_checkpoint(out)["critic"]).shape[1] == 20
+    plain, wide = load_recipe("quickstart", TINY).env.obs, load_recipe("quickstart", CRITIC).env.obs
+    critic = make_critic(load_recipe("quickstart", CRITIC).ppo, "cpu", wide.critic_width, wide.critic_key)
+    load_widened(critic, start["critic"], plain.critic_layout(), wide.critic_layout())
+    assert torch.equal(_first_layer(critic.state_dict())[:, :9], _first_layer(start["critic"]))
+    assert _first_layer(critic.state_dict())[:, 9:].abs().max() == 0
+    assert _critic_maps(plain, wide) and not _critic_maps(wide, plain)
+    back = train(load_recipe("quickstart", [*TINY, "log.mcap=false", f"init_from={out}"]), run=tmp_path / "back",
+                 progress=False)
+    assert _first_layer(load_checkpoint(back)["critic"]).shape[1] == 9

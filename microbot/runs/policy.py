@@ -83,7 +83,8 @@ def load_policy(source: str | Path, device: torch.device | str = "cpu") -> Polic
                              f"env gives {width}: build the env with the policy's observation terms")
         return actor
 
-    return PolicySource(str(source), cfg, cfg.env.obs, cfg.env.field_model, make)
+    # the actor's own observation: what its critic saw in training (``critic_terms``) no app builds
+    return PolicySource(str(source), cfg, cfg.env.obs.policy(), cfg.env.field_model, make)
 
 
 # --- init_from: a checkpoint's weights on a wider observation ---------------------------------------------------

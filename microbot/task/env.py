@@ -76,6 +76,6 @@ def eval_stage(cfg: TrainConfig) -> StageConfig:
 def evaluation_config(cfg: TrainConfig, stage: StageConfig | None = None) -> TrainConfig:
     """``cfg`` for evaluating on ``stage`` (default the eval stage): always the full scene (``env.wall_contacts``
     on) and the starts uniform in the ROI (``env.start_corner_fraction`` weights training's only); a run trained with
-    domain randomisation is evaluated with it."""
-    env = replace(cfg.env, wall_contacts=True, start_corner_fraction=0.0)
+    domain randomisation is evaluated with it. The policy acts alone: no critic observation is built."""
+    env = replace(cfg.env, wall_contacts=True, start_corner_fraction=0.0, obs=cfg.env.obs.policy())
     return replace(cfg, stage=stage or eval_stage(cfg), env=env)

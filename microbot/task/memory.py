@@ -114,7 +114,8 @@ def estimate(cfg: TrainConfig, device_type: str, num_worlds: int | None = None, 
     env, ppo, off = cfg.env, cfg.ppo, cfg.algo != "ppo"
     worlds = env.num_worlds if num_worlds is None else num_worlds
     steps = (cfg.offpolicy.steps_per_batch if off else ppo.rollout_steps) if steps is None else steps
-    frame = frame_bytes(env.obs.width)
+    # with critic terms a frame also holds ``critic_observation`` (the observation and the critic's own terms)
+    frame = frame_bytes(env.obs.width + (env.obs.critic_width if env.obs.critic_terms else 0))
     sim_fixed, sim_world = footprint.world_bytes(env.scene_file)
     grid = footprint.grid_nodes(env.scene_file, env.grid_spacing, env.grid_margin) * 12 * S.NUM_COILS * F32
     frames = worlds * steps
@@ -135,7 +136,7 @@ def estimate(cfg: TrainConfig, device_type: str, num_worlds: int | None = None, 
 
 def _learner(cfg: TrainConfig, device_type: str, frames: int, minibatch: int, frame: int) -> int:
     """Bytes of GAE's value pass over ``frames`` frames and of one ``minibatch`` through the networks."""
-    width, hidden = cfg.env.obs.width, cfg.ppo.hidden
+    width, hidden = cfg.env.obs.critic_width, cfg.ppo.hidden  # the critic's input (the actor's is no wider)
     layers = [width, *hidden, 1]
     gae = 2 * frames * F32 * (_widest_step(layers) + width)  # root and next frames through the critic at once
     saved = 2 * F32 * (sum(layers[:-1]) + sum(hidden))  # actor and critic: each layer's input and ReLU output

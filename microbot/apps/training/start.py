@@ -68,8 +68,10 @@ def adopt_start_shape(cfg: TrainConfig, explicit: set[str] | frozenset[str] = fr
                             f"{list(cfg.ppo.hidden)} was given: drop ppo.hidden (the policy's shape is taken) or "
                             "start from a policy of that shape")
         ppo = replace(cfg.ppo, hidden=list(src.ppo.hidden))
-    if src.env.obs != cfg.env.obs and not given("env.obs"):
-        env = replace(cfg.env, obs=src.env.obs)
+    # the policy's observation is the policy's; what its critic saw is not part of its shape (the recipe's stays)
+    obs = replace(src.env.obs, critic_terms=list(cfg.env.obs.critic_terms))
+    if obs != cfg.env.obs and not given("env.obs"):
+        env = replace(cfg.env, obs=obs)
     return cfg if (ppo is cfg.ppo and env is cfg.env) else replace(cfg, ppo=ppo, env=env)
 
 
@@ -84,6 +86,10 @@ def check_start(cfg: TrainConfig, run: Path | None, resume: bool, device: torch.
         if was != now:
             raise UserError(f"--resume {run}: the run's policy observation is {was}, this recipe's is {now} "
                             "(check env.obs.terms)")
+        was, now = own.env.obs.critic_layout(), cfg.env.obs.critic_layout()
+        if was != now:
+            raise UserError(f"--resume {run}: the run's critic observation is {was}, this recipe's is {now} "
+                            "(check env.obs.critic_terms)")
         _refuse_finished(run, int(ck["state"]["frames"]), cfg.ppo.total_frames)
         _warn_changes(own, cfg, run)
         return {"resume": ck}

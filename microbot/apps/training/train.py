@@ -174,6 +174,13 @@ def _stop_on_signals(on_signal: Callable[[int], None] | None = None, initial: in
             signal.signal(s, h)
 
 
+def _critic_maps(was, now) -> bool:
+    """Whether a critic trained on observation config ``was`` maps onto ``now``'s critic (``load_widened``: its
+    input terms all among ``now``'s critic layout, each the same size)."""
+    have = dict(now.critic_layout())
+    return all(have.get(term) == n for term, n in was.critic_layout())
+
+
 def _finite(*modules: torch.nn.Module) -> bool:
     return all(bool(torch.isfinite(p).all()) for m in modules for p in m.parameters())
 
@@ -190,8 +197,9 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         env = rig.stage_env(cfg)
     if main:
         atomic.write_text(run / "config.yaml", config.to_yaml(cfg))
-    n_obs = cfg.env.obs.width
-    actor, critic = make_actor(cfg.ppo, device, n_obs), make_critic(cfg.ppo, device, n_obs)
+    obs = cfg.env.obs  # the critic may see more than the actor (``critic_terms``: an asymmetric actor-critic)
+    actor = make_actor(cfg.ppo, device, obs.width)
+    critic = make_critic(cfg.ppo, device, obs.critic_width, obs.critic_key)
     loss_fn, gae = make_loss(actor, critic, cfg.ppo, normalize_advantage=ranks == 1)  # else: learn, across ranks
     optim = make_optimizer(loss_fn, cfg.ppo, device)
     state = {"frames": 0, "batches": 0, "wall_s": 0.0, "history": [], "log_s": 0.0, "segments": 0}
@@ -202,12 +210,14 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         state.update(ck["state"])
     elif "init" in start:
         ck = start["init"]
-        src, dst = checkpoint_config(ck, cfg.init_from).env.obs.layout(), cfg.env.obs.layout()
-        load_widened(actor, ck["actor"], src, dst)
+        was = checkpoint_config(ck, cfg.init_from).env.obs
+        load_widened(actor, ck["actor"], was.layout(), obs.layout())
         if cfg.ppo.init_log_std is not None:  # the start's exploration widened (or narrowed) before any data
             set_log_std(actor, cfg.ppo.init_log_std)
-        if "critic" in ck:  # a zoo policy holds its actor only: the critic then starts afresh
-            load_widened(critic, ck["critic"], src, dst)
+        # a zoo policy holds its actor only, and a critic that saw terms this run's lacks cannot be mapped onto it:
+        # the critic then starts afresh
+        if "critic" in ck and _critic_maps(was, obs):
+            load_widened(critic, ck["critic"], was.critic_layout(), obs.critic_layout())
         elif cfg.ppo.critic_warmup_frames and main:  # fitted to the actor first (a sim of its world on the rig)
             state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, rig)
     warm = state.get("critic_warmup") or {}
