@@ -377,3 +377,11 @@ def test_a_stop_ends_the_prior_and_the_pretraining_at_once_and_a_resume_takes_th
     assert told[-1].startswith("prior: critics pretrained, 30 steps, loss ")
     _prior(cfg, learner, cpu, state, fresh=False, report=told.append)  # whole: none again
     assert len(taken) == 30 and math.isfinite(state["critic_pretrain"]["loss_qvalue"])
+
+
+@pytest.mark.parametrize("recipe", ["quickstart", "rig/rig_offpolicy"])
+def test_an_off_policy_learner_refuses_critic_terms(recipe):
+    """The privileged critic is PPO's: an off-policy recipe with env.obs.critic_terms is refused at once."""
+    extra = ["algo=td3bc"] if recipe == "quickstart" else []
+    with pytest.raises(ConfigError, match=r"env\.obs\.critic_terms .*algo td3bc"):
+        load_recipe(recipe, [*extra, "env.obs.critic_terms=[plant]"])

@@ -151,6 +151,9 @@ class TrainConfig:
             raise ValueError(f"offpolicy.state_std is for the entropy learners (sac, crossq, redq), not {self.algo}")
         if self.offpolicy.critic_layer_norm and self.algo == "crossq":
             raise ValueError("offpolicy.critic_layer_norm: crossq's critics have batch renormalisation instead")
+        if self.env.obs.critic_terms and self.algo != "ppo":
+            raise ValueError(f"env.obs.critic_terms ({list(self.env.obs.critic_terms)}) is PPO's asymmetric critic; "
+                             f"algo {self.algo}'s critics read the policy's observation: remove it")
         if self.offpolicy.prior_frames and not self.init_from and self.algo != "ppo":
             raise ValueError("offpolicy.prior_frames are the starting policy's transitions: set init_from")
         roi = self.env.roi
