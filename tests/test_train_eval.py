@@ -256,3 +256,15 @@ def test_init_from_a_run_whose_critic_saw_no_plant(run_dir, tmp_path):
     back = train(load_recipe("quickstart", [*TINY, "log.mcap=false", f"init_from={out}"]), run=tmp_path / "back",
                  progress=False)
     assert _first_layer(load_checkpoint(back)["critic"]).shape[1] == 9
+
+
+def test_the_starting_policys_shape_is_taken_but_the_recipes_critic_terms_kept(run_dir):
+    """``adopt_start_shape`` (rig runs) takes the start's observation where the command line set none, but what the
+    critic sees is the recipe's: it is no part of the policy's shape."""
+    from microbot.apps.training.start import adopt_start_shape
+
+    cfg = load_recipe("quickstart", [*TINY, f"init_from={run_dir}", "env.obs.critic_terms=[plant]",
+                                     "env.obs.history=5"])
+    out = adopt_start_shape(cfg)  # as if the recipe, not the command line, set them
+    assert out.env.obs.critic_terms == ["plant"] and out.env.obs.history == 3
+    assert adopt_start_shape(cfg, {"env.obs.critic_terms"}).env.obs.history == 5  # the command line's obs is kept
