@@ -24,8 +24,6 @@ import json
 import os
 import shlex
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -35,6 +33,7 @@ import torch
 from microbot.commands import main as cli_main
 from microbot.logging.replay import summarize
 from microbot.runs import checkpoint_config, load_checkpoint
+from tests.group_signals import check_stop, start, stop_group_at
 
 TINY = ["stage.max_steps=5", "ppo.rollout_steps=10", "ppo.minibatch_size=10", "ppo.epochs=1", "ppo.total_frames=40",
         "rig.warmup_worlds=2", "eval.n=2", "eval.steps=5", "log.tensorboard=false", "seed=0"]
@@ -255,67 +254,6 @@ def test_the_rig_comparison_checks_its_sysid_fit_before_the_rig(tmp_path, monkey
     assert "not compensated (sysid's fit refused)" in compare.table(rows[1:])
 
 
-def _start(cmd: list[str]) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    if cmd[0] == "microbot":  # a printed command, run as printed
-        cmd = [sys.executable, "-m", *cmd]
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # its own process group: the one the test signals
-
-
-def _children(pid: int) -> list[int]:
-    try:
-        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    except OSError:
-        return []
-
-
-def _stop_group_at(p: subprocess.Popen, ready, what: str, sig: int = signal.SIGTERM) -> tuple[str, str, list[int]]:
-    """Read the trainer's stdout until ``ready(line)``, then send ``sig`` to its whole process group; returns its
-    stdout, stderr and the helper processes it had then."""
-    lines = []
-    deadline = time.monotonic() + 300
-    while True:
-        line = p.stdout.readline()
-        assert line or p.poll() is None, f"{what}: ended first\n{''.join(lines)}{p.stderr.read()[-3000:]}"
-        lines.append(line)
-        if ready(line):
-            break
-        assert time.monotonic() < deadline, what
-    helpers = _children(p.pid)
-    os.killpg(p.pid, sig)
-    out, err = p.communicate(timeout=120)
-    return "".join(lines) + out, err, helpers
-
-
-def _check_stop(p, out: str, err: str, helpers: list[int], run: Path, what: str,
-                sig: int = signal.SIGTERM) -> list[str]:
-    """One line naming the signal, exit 128 + its number (143, 130), helpers gone, every MCAP whole; returns the
-    command it prints."""
-    assert p.returncode == 128 + sig, f"{what}: {err[-3000:]}"
-    assert "Traceback" not in err and "WriterDied" not in err, f"{what}: {err[-3000:]}"
-    assert out.splitlines()[0] == f"out: {run}", what
-    lines = [x for x in err.splitlines() if x.startswith("microbot train:")]
-    assert len(lines) == 1 and signal.Signals(sig).name in lines[0] and "0 A" in lines[0], f"{what}: {err[-3000:]}"
-    assert "not connected" not in lines[0] and "rig stopped (" not in lines[0], lines[0]  # a signal, not a fault
-    deadline = time.monotonic() + 15
-    while any(Path(f"/proc/{h}").exists() and "zombie" not in _status(h) for h in helpers):
-        assert time.monotonic() < deadline, f"{what}: helper processes {helpers} outlived the trainer"
-        time.sleep(0.2)
-    for q in sorted((run / "rollouts").glob("*.mcap")):
-        assert summarize([q]).complete, f"{what}: {q.name} has no index"
-    command = lines[0].rsplit(" with ", 1)[1]
-    assert "--rig virtual" in command, command
-    return shlex.split(command)
-
-
-def _status(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/status").read_text().lower()
-    except OSError:
-        return "zombie"
-
-
 @pytest.mark.slow
 def test_a_group_sigterm_in_every_phase_stops_cleanly_and_goes_on_as_printed(tmp_path):
     run = tmp_path / "r"
@@ -323,39 +261,39 @@ def test_a_group_sigterm_in_every_phase_stops_cleanly_and_goes_on_as_printed(tmp
     first = ["microbot", "train", RECIPE, *TINY, "init_from=zoo:quickstart-s1", "ppo.critic_warmup_frames=1000",
              "--rig", "virtual", "--run-dir", str(run), "--quiet"]
     # 1. the evaluation of the starting policy, in its first homing
-    p = _start(first)
-    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the starting policy"), "homing")
+    p = start(first)
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith("rig: evaluating the starting policy"), "homing")
     assert len(helpers) >= 1  # the virtual rig
-    again = _check_stop(p, out, err, helpers, run, "before-evaluation")
+    again = check_stop(p, out, err, helpers, run, "before-evaluation")
     assert "--run-dir" in again and not (run / "checkpoints").exists()
     assert summarize([run / "rollouts" / "rig_before.mcap"]).complete
 
     # 2. the critic's warm-up (in the simulation), started again as printed
-    p = _start(again)
-    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("critic warm-up: fitting"), "warm-up")
-    resume = _check_stop(p, out, err, helpers, run, "warm-up")
+    p = start(again)
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith("critic warm-up: fitting"), "warm-up")
+    resume = check_stop(p, out, err, helpers, run, "warm-up")
     assert resume[:4] == ["microbot", "train", "--resume", str(run)] and "warm-up" in err
     warm = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
     assert warm["frames"] == 0 and warm["critic_warmup"]["stopped"] and warm["critic_warmup"]["frames"] < 1000
 
     # 3. training (its warm-up finished first), resumed as printed; Ctrl-C in its terminal (SIGINT to the group)
-    p = _start(resume)
-    out, err, helpers = _stop_group_at(p, lambda x: "critic warm-up: 1000/1000" in x, "training", signal.SIGINT)
-    _check_stop(p, out, err, helpers, run, "training", signal.SIGINT)
+    p = start(resume)
+    out, err, helpers = stop_group_at(p, lambda x: "critic warm-up: 1000/1000" in x, "training", signal.SIGINT)
+    check_stop(p, out, err, helpers, run, "training", signal.SIGINT)
     state = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
     assert state["critic_warmup"] == {"frames": 1000, "value_mse": state["critic_warmup"]["value_mse"]}
     assert not (run / "checkpoints" / "final.pt").exists()
 
     # 4. the evaluation after training
-    p = _start(resume)
-    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
-    assert _check_stop(p, out, err, helpers, run, "after-evaluation") == resume
+    p = start(resume)
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
+    assert check_stop(p, out, err, helpers, run, "after-evaluation") == resume
     assert (run / "checkpoints" / "final.pt").is_file() and not (run / "rig_eval.json").exists()
     assert summarize([run / "rollouts" / "rig_after.mcap"]).complete  # closed whole, as the one before
     frames = json.loads((run / "summary.json").read_text())["frames"]
 
     # 5. --resume of a trained run whose evaluation was stopped: the evaluation alone
-    p = _start(resume)
+    p = start(resume)
     out, err = p.communicate(timeout=300)
     assert p.returncode == 0, err[-3000:]
     assert "is trained" in out and "rig eval: before" in out, out
@@ -398,17 +336,17 @@ def test_an_off_policy_rig_run_stops_cleanly_in_every_phase_and_goes_on_as_print
     first = ["microbot", "train", "rig/rig_offpolicy", *OFF_TINY, "--rig", "virtual", "--run-dir", str(run),
              "--quiet"]
     # 1. the evaluation of the starting policy (zoo:chain_fast-s0, the recipe's) on the rig: nothing trained yet
-    p = _start(first)
-    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the starting policy"), "homing")
+    p = start(first)
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith("rig: evaluating the starting policy"), "homing")
     assert len(helpers) >= 1  # the virtual rig
-    again = _check_stop(p, out, err, helpers, run, "before-evaluation")
+    again = check_stop(p, out, err, helpers, run, "before-evaluation")
     assert "--run-dir" in again and "offpolicy.critic_hidden=[32,32]" in again and not (run / "checkpoints").exists()
     assert summarize([run / "rollouts" / "rig_before.mcap"]).complete
 
     # 2. the critics' pretraining on the prior (in the simulation), started again as printed: it stops at once
-    p = _start(again)
-    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("prior: pretraining the critics"), "pretraining")
-    resume = _check_stop(p, out, err, helpers, run, "pretraining")
+    p = start(again)
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith("prior: pretraining the critics"), "pretraining")
+    resume = check_stop(p, out, err, helpers, run, "pretraining")
     assert resume[:4] == ["microbot", "train", "--resume", str(run)] and "(in the critics' pretraining)" in err, err
     assert "prior: critics pretrained" not in out, out
     state = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
@@ -417,10 +355,10 @@ def test_an_off_policy_rig_run_stops_cleanly_in_every_phase_and_goes_on_as_print
     assert state["rig"]["before"]["n"] == 2  # the evaluation before, kept for rig_eval.json
 
     # 3. the rig's training episodes (the pretraining finished first), resumed as printed; Ctrl-C in its terminal
-    p = _start(resume)
-    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("prior: critics pretrained, 400 steps")
+    p = start(resume)
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith("prior: critics pretrained, 400 steps")
                                        and _frames_reach(run, 10), "training", signal.SIGINT)
-    _check_stop(p, out, err, helpers, run, "training", signal.SIGINT)
+    check_stop(p, out, err, helpers, run, "training", signal.SIGINT)
     assert f"pretraining the critics, {400 - pre['steps']} steps" in out, out  # the rest, not all again
     state = load_checkpoint(run / "checkpoints" / "latest.pt")["state"]
     assert state["critic_pretrain"]["steps"] == 400 and "stopped" not in state["critic_pretrain"]
@@ -430,14 +368,14 @@ def test_an_off_policy_rig_run_stops_cleanly_in_every_phase_and_goes_on_as_print
     assert not (run / "checkpoints" / "final.pt").exists()
 
     # 4. the evaluation after training (the replay buffer taken back: no refill from the policy)
-    p = _start(resume)
-    out, err, helpers = _stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
-    assert _check_stop(p, out, err, helpers, run, "after-evaluation") == resume
+    p = start(resume)
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
+    assert check_stop(p, out, err, helpers, run, "after-evaluation") == resume
     assert "refills from the policy" not in err and "pretraining the critics" not in out, err[-3000:]
     assert (run / "checkpoints" / "final.pt").is_file() and not (run / "rig_eval.json").exists()
 
     # 5. --resume of a trained run whose evaluation was stopped: the evaluation alone
-    p = _start(resume)
+    p = start(resume)
     out, err = p.communicate(timeout=300)
     assert p.returncode == 0, err[-3000:]
     assert "is trained" in out and "rig eval: before" in out, out
