@@ -17,6 +17,7 @@ import math
 import time
 import warnings
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -34,7 +35,6 @@ from microbot.apps.training.train import (
     TrainingDiverged,
     _finite,
     _history_row,
-    _stop_on_signals,
     raise_if_stopped,
 )
 from microbot.control.offpolicy import (
@@ -211,10 +211,11 @@ def _transitions(batch, n_step: MultiStepTransform | None):
 
 
 def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict,
-          live: str | None = None, rig=None) -> Path:
+          live: str | None, rig, flag: dict) -> Path:
     """The off-policy training proper (``microbot.apps.training.train.train``'s learner): the same run folder,
     checkpoints, summary and logs as PPO's ``_train``. ``rig`` (a ``microbot.apps.rig_session.RigSession``): the
-    transitions come from the rig, one episode per batch, and the coils are off while the learner updates."""
+    transitions come from the rig, one episode per batch, and the coils are off while the learner updates. ``flag``:
+    the signals' (``train._stop_on_signals``), which stop the prior, the pretraining and the loop."""
     torch.manual_seed(cfg.seed)
     env = build_env(cfg, device, num_worlds=cfg.env.num_worlds, seed=cfg.seed) if rig is None else rig.stage_env(cfg)
     atomic.write_text(run / "config.yaml", config.to_yaml(cfg))
@@ -232,7 +233,7 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
     if cfg.offpolicy.actor_anchor:  # the starting weights (a resume: the run's own start, kept in its checkpoint)
         learner.set_anchor(start["resume"].get("anchor") if "resume" in start else None)
     _prior(cfg, learner, device, state, fresh="resume" not in start, report=rig.log if rig else tqdm.write,
-           stop=(lambda: rig.signum) if rig is not None else None)
+           stop=partial(flag.get, "raised"))
     if rig is not None:  # the rig's time carries over a resume; its info is this one's
         state["rig"] = {**state.get("rig", {}), "info": rig.info}
         if rig.before is not None:
@@ -252,13 +253,13 @@ def learn(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progre
                lambda: write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                       live=mcap.live_stats if mcap is not None else None)]
     try:
-        with _stop_on_signals(rig.request_stop if rig else None, initial=rig.signum if rig else 0) as flag:
-            try:
-                _loop(cfg, env, learner, state, checkpoint, tb, mcap, progress, device, flag, rig)
-            except RIG_FAULTS as e:  # coils at 0 A already; the weights are the last complete batch's
-                stopped, fault = flag["raised"] or rig.signum or -1, e
-            else:
-                stopped = flag["signum"]
+        flag["signum"] = flag["raised"]  # a signal in the prior or the pretraining: no batch
+        try:
+            _loop(cfg, env, learner, state, checkpoint, tb, mcap, progress, device, flag, rig)
+        except RIG_FAULTS as e:  # coils at 0 A already; the weights are the last complete batch's
+            stopped, fault = flag["raised"] or rig.signum or -1, e
+        else:
+            stopped = flag["signum"]
         state["segments"] = mcap.segment_count if mcap is not None else state["segments"]
         checkpoint("latest.pt")
         if stopped:
@@ -277,8 +278,8 @@ def _prior(cfg: TrainConfig, learner: Learner, device: torch.device, state: dict
            report=tqdm.write, stop=None) -> None:
     """The prior buffer filled in the nominal simulation (``cfg`` without its randomisation: the starting policy's
     own world) and, for a fresh run, the critics pretrained on it (``state["critic_pretrain"]``). A resume refills
-    the prior (it is not saved; the same seed) and keeps the critics it saved. ``stop()`` true (a signal, on the
-    rig) ends either after its current batch or step: the pretraining is then ``stopped`` after the steps it took,
+    the prior (it is not saved; the same seed) and keeps the critics it saved. ``stop()`` true (a signal) ends
+    either after its current batch or step: the pretraining is then ``stopped`` after the steps it took,
     and a resume takes the rest."""
     op = cfg.offpolicy
     if learner.prior is None:

@@ -5,7 +5,8 @@ A run folder (``microbot.runs.dirs``) holds ``config.yaml`` (resolved), ``checkp
 ``rollouts/train*.mcap`` and ``summary.json`` (frames, wall time, frames/s, training history, errors).
 
 Nothing is written before the config, the run folder, ``--resume`` and ``init_from`` are all checked. On SIGTERM or
-SIGINT (Ctrl-C, ``timeout``, a scheduler's preemption) the current batch finishes, a checkpoint, the MCAP index and
+SIGINT (Ctrl-C, ``timeout``, a scheduler's preemption) the current batch finishes (of the loop, or of a phase before
+it: the critic's warm-up, an off-policy prior or pretraining step), a checkpoint, the MCAP index and
 ``summary.json`` are written, and :class:`Interrupted` is raised; ``--resume`` continues exactly there. A
 non-finite loss or weight stops training (:class:`TrainingDiverged`) without overwriting the last good checkpoint.
 A run that would not fit in the device's memory is refused before anything is allocated or written
@@ -113,14 +114,28 @@ def train(cfg: TrainConfig, run: Path | None = None, resume: bool = False, progr
             torch.backends.cuda.matmul.allow_tf32 = cfg.ppo.tf32
         origin = origin or {"recipe": cfg.name, "overrides": None}
         now = provenance.collect(origin["recipe"], origin["overrides"], device)  # at the start: the code that ran
-        if learner is not None:
-            return learner(cfg, device, run, start, progress, now, live, rig)
-        return _train(cfg, device, run, start, progress, now, live, rig)
+        # from here every phase (a critic's warm-up, a prior, training) stops on a signal with a checkpoint
+        with _stop_on_signals(rig.request_stop if rig is not None else None,
+                              initial=rig.signum if rig is not None else 0) as flag:
+            done = (learner or _train)(cfg, device, run, start, progress, now, live, rig, flag)
+        if flag["raised"]:  # after the last batch, as the finished training closed its files
+            raise _stopped_when_finished(run, flag["raised"], rig)
+        return done
     except (WriteError, LoggingError) as e:  # a full disk, a read-only or vanished folder: one line, what is kept
         frames = space.latest_frames(run)  # read back once: what is kept decides how to go on
         raise space.as_write_error(e).but(kept=space.kept(run, frames), hint=space.resume_hint(run, frames)) from None
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
+
+
+def _stopped_when_finished(run: Path, signum: int, rig=None) -> Interrupted:
+    """What a signal says that came once the last batch was trained (as the run closed its files): the finished
+    training is kept, and what comes after it (an evaluation) did not start."""
+    then = f"evaluate it on the rig with {rig.resume_hint(run)}" if rig is not None else \
+        f"evaluate it with microbot eval {run}"
+    return Interrupted(f"stopped by {signal.Signals(signum).name} as the finished training closed its files"
+                       f"{'; the coils are at 0 A' if rig is not None else ''}; it is kept (checkpoints/final.pt)",
+                       signum, on_rig=rig is not None, hint=then)
 
 
 def _check_ranks(cfg: TrainConfig) -> None:
@@ -148,9 +163,11 @@ def _start(cfg: TrainConfig, run: Path | None, resume: bool, overwrite: bool, de
 
 @contextmanager
 def _stop_on_signals(on_signal: Callable[[int], None] | None = None, initial: int = 0):
-    """A flag set by SIGTERM or SIGINT (main thread only): the loop stops after the current batch (on the rig,
+    """A flag set by SIGTERM or SIGINT (main thread only), held from the start of training to its end: the phases
+    before the loop (the critic's warm-up, an off-policy prior and pretraining) stop after their current batch or
+    step (``raised``), the loop after the current batch (``signum``, what the ranks agreed); on the rig,
     ``on_signal(signum)`` stops the rig's loop at once, see ``microbot.apps.rig.train``; ``initial``: a signal that
-    came before, e.g. during the critic's warm-up: no batch is collected).
+    came before (the rig session's): no batch is collected.
 
     The handler writes ``raised`` alone; the loop writes what the ranks agreed in ``signum``. One key for both lost a
     signal that came while the ranks were agreeing (the agreed 0 overwrote it)."""
@@ -179,8 +196,9 @@ def _finite(*modules: torch.nn.Module) -> bool:
 
 
 def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progress: bool, origin: dict,
-           live: LiveTarget | None = None, rig=None) -> Path:
-    """The training proper; ``origin`` is the provenance collected at the start."""
+           live: LiveTarget | None, rig, flag: dict) -> Path:
+    """The training proper; ``origin`` is the provenance collected at the start, ``flag`` the signals'
+    (``_stop_on_signals``)."""
     ranks, main = distributed.world_size(), distributed.is_main()
     seed = distributed.rank_seed(cfg.seed)  # the env's and the sampling's; rank 0 (or one process): cfg.seed
     torch.manual_seed(seed)
@@ -209,10 +227,10 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         if "critic" in ck:  # a zoo policy holds its actor only: the critic then starts afresh
             load_widened(critic, ck["critic"], src, dst)
         elif cfg.ppo.critic_warmup_frames and main:  # fitted to the actor first (a sim of its world on the rig)
-            state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, rig)
+            state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, flag, rig)
     warm = state.get("critic_warmup") or {}
     if "resume" in start and warm.get("stopped") and main:  # a warm-up a signal stopped goes on where it was
-        state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, rig, done=warm)
+        state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, flag, rig, done=warm)
     if rig is not None:  # the rig's time (periods, homing, episodes) carries over a resume; its info is this one's
         state["rig"] = {**state.get("rig", {}), "info": rig.info}
         if rig.before is not None:
@@ -237,15 +255,15 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
                (lambda: write_summary(cfg, run, state, device, origin, interrupted=bool(stopped),
                                        live=mcap.live_stats if mcap is not None else None)) if main else None]
     try:
-        signalled = rig.signum if rig is not None else 0  # during the warm-up
-        with _stop_on_signals(rig.request_stop if rig is not None else None, initial=signalled) as flag:
-            try:
-                _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig)
-            except RIG_FAULTS as e:  # coils at 0 A already; the weights are the last complete batch's
-                stopped = flag["raised"] or rig.signum or -1  # a signal (stopped the loop) or a fault
-                fault = e
-            else:
-                stopped, fault = flag["signum"], None
+        # a signal before the loop (in the warm-up): every rank stops before the first batch
+        flag["signum"] = distributed.agree_max(flag["raised"], "agreeing to stop on a signal")
+        try:
+            _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig)
+        except RIG_FAULTS as e:  # coils at 0 A already; the weights are the last complete batch's
+            stopped = flag["raised"] or rig.signum or -1  # a signal (stopped the loop) or a fault
+            fault = e
+        else:
+            stopped, fault = flag["signum"], None
         state["segments"] = mcap.segment_count if mcap is not None else state["segments"]
         checkpoint("latest.pt")
         if not stopped:
@@ -278,23 +296,25 @@ def raise_if_stopped(state: dict, run: Path, stopped: int, fault: BaseException 
 WARMUP_REPORT_S = 5.0  # the critic's warm-up says how far it is at most this often (and at its end)
 
 
-def _warm_up(cfg: TrainConfig, env, actor, critic, gae, device: torch.device, seed: int, rig=None,
+def _warm_up(cfg: TrainConfig, env, actor, critic, gae, device: torch.device, seed: int, flag: dict, rig=None,
              done: dict | None = None) -> dict:
     """The fresh critic's warm-up (``_warm_critic``): in ``env`` itself in the sim; on the rig in a simulation of
-    the policy's world (``rig.warmup_worlds`` worlds; no rig time), which a signal stops after its current batch
-    (``stopped`` in what it returns; ``--resume`` goes on from ``done``'s frames)."""
+    the policy's world (``rig.warmup_worlds`` worlds; no rig time). A signal (``flag``'s) stops it after its current
+    batch (``stopped`` in what it returns; ``--resume`` goes on from ``done``'s frames)."""
+    stop = partial(flag.get, "raised")
     if rig is None:
-        return _warm_critic(cfg, env, actor, critic, gae, device)
+        return _warm_critic(cfg, env, actor, critic, gae, device, stop=stop, done=done, report=tqdm.write)
     sim = build_env(cfg, device, num_worlds=cfg.rig.warmup_worlds, seed=seed + (done or {}).get("frames", 0))
-    return _warm_critic(cfg, sim, actor, critic, gae, device, stop=lambda: rig.signum, done=done, report=rig.log)
+    return _warm_critic(cfg, sim, actor, critic, gae, device, stop=stop, done=done, report=rig.log,
+                        where=" in the simulation", cost="; no rig time")
 
 
 def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device, stop=None, done: dict | None = None,
-                 report: Callable[[str], None] | None = None) -> dict:
+                 report: Callable[[str], None] | None = None, where: str = "", cost: str = "") -> dict:
     """Fit a fresh critic to ``actor`` (held fixed) on ``cfg.ppo.critic_warmup_frames`` frames of ``env`` (less
     ``done``'s frames, fitted before); returns the frames and the final mean squared error of the value targets.
-    ``stop()`` true ends it after the current batch (``stopped: true``); ``report`` is told how far it is every
-    ``WARMUP_REPORT_S`` seconds."""
+    ``stop()`` true ends it after the current batch (``stopped: true``); ``report`` is told that it starts (``where``
+    it runs, at what ``cost``) and how far it is every ``WARMUP_REPORT_S`` seconds."""
     frames_per_batch = env.batch_size.numel() * cfg.ppo.rollout_steps
     total, frames = cfg.ppo.critic_warmup_frames, int((done or {}).get("frames", 0))
     mse, stopped = float((done or {}).get("value_mse", float("nan"))), False
@@ -305,8 +325,8 @@ def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device
                           device=device, storing_device=device, auto_register_policy_transforms=False)
     t0 = last = time.perf_counter()
     if report is not None:
-        report(f"critic warm-up: fitting a fresh critic to the policy in the simulation ({total - frames} frames, "
-               f"{env.batch_size.numel()} worlds; no rig time)")
+        report(f"critic warm-up: fitting a fresh critic to the policy{where} ({total - frames} frames, "
+               f"{env.batch_size.numel()} worlds{cost})")
     try:
         batches = iter(collector)
         while frames < total:  # a signal after the last batch stops nothing: the warm-up is whole
