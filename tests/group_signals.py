@@ -49,9 +49,10 @@ def stop_group_at(p: subprocess.Popen, ready, what: str, sig: int = signal.SIGTE
 
 
 def check_stop(p, out: str, err: str, helpers: list[int], run: Path, what: str, sig: int = signal.SIGTERM,
-               rig: bool = True) -> list[str]:
+               rig: bool = True, flags: bool | None = None) -> list[str]:
     """One line naming the signal, exit 128 + its number (143, 130), helpers gone, every MCAP whole (``rig``: the
-    line says the coils are at 0 A and its command has the rig flags); returns the command it prints."""
+    line says the coils are at 0 A; ``flags``, by default ``rig``: its command has the rig flags); returns the
+    command it prints."""
     assert p.returncode == 128 + sig, f"{what}: {err[-3000:]}"
     assert "Traceback" not in err and "WriterDied" not in err, f"{what}: {err[-3000:]}"
     assert out.splitlines()[0] == f"out: {run}", what
@@ -66,7 +67,7 @@ def check_stop(p, out: str, err: str, helpers: list[int], run: Path, what: str, 
     for q in sorted((run / "rollouts").glob("*.mcap")):
         assert summarize([q]).complete, f"{what}: {q.name} has no index"
     command = lines[0].rsplit(" with ", 1)[1]
-    assert ("--rig virtual" in command) == rig, command
+    assert ("--rig virtual" in command) == (rig if flags is None else flags), command
     return shlex.split(command)
 
 

@@ -13,7 +13,9 @@
   virtual rig's lock-step clock. A signal while the rig is being opened ends the same way (the command that starts
   again). The off-policy recipe (``rig/rig_offpolicy``, TD3+BC) the same in each of its phases: the evaluation
   before, the critics' pretraining on the prior in the simulation (stopped at once, the rest taken by the resume),
-  the rig's training episodes (the replay buffer kept for the resume) and the evaluation after.
+  the rig's training episodes (the replay buffer kept for the resume) and the evaluation after. Once the rig's work
+  is done, a signal as the rig closes or in the command's evaluation in the simulation after it ends the same way,
+  the training and the rig's evaluation kept, with the ``microbot eval RUN`` that evaluates it.
 - A ``--compensate`` file is checked before the rig: not a sysid result, or a fit from too little, is one line; the
   sim-vs-rig comparison (``microbot.apps.rig.compare``) checks its own sysid fit the same way and skips the
   compensated evaluation of one that rests on too little, saying why.
@@ -385,3 +387,27 @@ def test_an_off_policy_rig_run_stops_cleanly_in_every_phase_and_goes_on_as_print
     assert s["frames"] == 30 and [h["frames"] for h in s["history"]] == [5, 10, 15, 20, 25, 30]
     assert s["rig"]["episodes"] == 6 and s["critic_pretrain"]["steps"] == 400
     assert checkpoint_config(load_checkpoint(run / "checkpoints" / "final.pt")).algo == "td3bc"
+
+
+@pytest.mark.slow
+def test_a_signal_after_the_rig_evaluation_keeps_it_and_says_how_to_evaluate_in_the_simulation(tmp_path):
+    """After the rig's evaluation the command evaluates in the simulation: a signal to the group as the rig closes
+    (just after ``rig eval:``) or in that evaluation ends with one line naming it, the training and the rig's
+    evaluation kept (rig_eval.json), and the ``microbot eval RUN`` that evaluates it; exit 143 or 130."""
+    tiny = [*TINY, "init_from=zoo:quickstart-s1", "rig.eval_before=false", "ppo.critic_warmup_frames=20"]
+    for sig, ready, says in ((signal.SIGTERM, lambda run, x: x.startswith("rig eval: after"), "as the rig closed; "
+                              "the coils are at 0 A; the training and its evaluation on the rig are kept in {run}; "
+                              "evaluate it in the simulation with microbot eval {run}"),
+                             (signal.SIGINT, lambda run, x: x.startswith(f"evaluating {run} in the simulation"),
+                              "in the evaluation in the simulation after training; the training and its evaluation "
+                              "on the rig are kept; evaluate it with microbot eval {run}")):
+        run = tmp_path / signal.Signals(sig).name
+        p = start(["microbot", "train", RECIPE, *tiny, "--rig", "virtual", "--rig-clock", "virtual", "--run-dir",
+                   str(run), "--quiet"])
+        out, err, helpers = stop_group_at(p, lambda x, run=run, ready=ready: ready(run, x), str(run), sig)
+        closing = sig == signal.SIGTERM  # the rig still open: its line says the coils are at 0 A
+        assert check_stop(p, out, err, helpers, run, str(run), sig, rig=closing, flags=False) == \
+            ["microbot", "eval", str(run)]
+        assert f"stopped by {signal.Signals(sig).name} {says.format(run=run)}" in err, err
+        assert json.loads((run / "rig_eval.json").read_text())["after"]["n"] == 2
+        assert (run / "checkpoints" / "final.pt").is_file() and not (run / "eval.json").exists()

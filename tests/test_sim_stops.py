@@ -1,14 +1,17 @@
 """A signal to a training in the simulation stops it cleanly in every phase, as on the rig (tests/test_rig_stops.py):
 the PPO critic's warm-up (``ppo.critic_warmup_frames`` with ``init_from``), the off-policy prior's collection and the
-critics' pretraining on it (``algo=td3bc``), and the loop. Each ends with one line naming the signal (and the phase),
-exit 130 or 143, no traceback; a phase before the loop leaves a ``latest.pt`` whose ``--resume``, run here as
-printed, takes only the rest; a signal once the last batch is trained keeps the finished training and says so."""
+critics' pretraining on it (``algo=td3bc``), the loop, and the evaluation ``microbot train`` runs after training.
+Each ends with one line naming the signal (and the phase), exit 130 or 143, no traceback; a phase before the loop
+leaves a ``latest.pt`` whose ``--resume``, run here as printed, takes only the rest; a signal once the last batch is
+trained, or in the evaluation after it, keeps the training and prints the ``microbot eval`` that evaluates it, run
+here as printed too."""
 from __future__ import annotations
 
 import json
 import os
 import re
 import signal
+from pathlib import Path
 
 import pytest
 
@@ -58,6 +61,27 @@ def test_a_signal_in_the_critics_warm_up_keeps_what_it_fitted_and_the_resume_tak
     assert check_stop(p, out, err, helpers, run, "resumed warm-up", rig=False) == resume
     again = _state(run)["critic_warmup"]
     assert again["stopped"] and warm["frames"] <= again["frames"] < 100000, again
+
+
+@pytest.mark.slow
+def test_a_signal_in_the_evaluation_after_training_keeps_the_training_and_says_how_to_evaluate(tmp_path,
+                                                                                              monkeypatch):
+    monkeypatch.setenv("MICROBOT_LOGS", str(tmp_path / "logs"))  # where the printed `microbot eval` writes
+    run = tmp_path / "r"
+    p = start(["microbot", "train", "quickstart", *SIM, "--run-dir", str(run), "--quiet"])
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith(f"evaluating {run} ..."), "evaluation",
+                                      signal.SIGINT)
+    evaluate = check_stop(p, out, err, helpers, run, "evaluation", signal.SIGINT, rig=False)
+    assert evaluate == ["microbot", "eval", str(run)], evaluate
+    assert "stopped by SIGINT in the evaluation after training; the training is kept; evaluate it with" in err
+    assert (run / "checkpoints" / "final.pt").is_file() and not (run / "eval.json").exists()
+    assert not json.loads((run / "summary.json").read_text())["interrupted"]
+
+    p = start(evaluate)  # as printed: into a new folder
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err[-3000:]
+    folder = Path(out.splitlines()[0].removeprefix("out: "))
+    assert folder.parent == tmp_path / "logs" and json.loads((folder / "eval.json").read_text())["n"] == 2
 
 
 @pytest.mark.slow

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import contextlib
 import shlex
+import signal
 from pathlib import Path
 
 from microbot.apps.rig.evaluate import evaluate_on_rig, same_in_sim
-from microbot.apps.rig_session import RigSession, RigSpec, guarded, open_rig_session
+from microbot.apps.rig_session import RigSession, RigSignalled, RigSpec, guarded, open_rig_session
 from microbot.apps.training.chain import plan_chain, train_chain
 from microbot.apps.training.learners import train
 from microbot.apps.training.start import adopt_start_shape, check_rig, plan_start
@@ -27,6 +28,16 @@ BEFORE_LOG = "rig_before.mcap"  # the starting policy's rig episodes, in the run
 AFTER_LOG = "rig_after.mcap"  # the trained policy's rig episodes, in the (last stage's) run's rollouts/
 
 
+class ClosedOnSignal(RigSignalled):
+    """SIGINT/SIGTERM that came once every phase on the rig had ended (as it closed): the coils are at 0 A and all of
+    the rig's work is kept in ``run`` (the last stage's folder); a caller with more to do stops there and says how
+    to get it."""
+
+    def __init__(self, message: str, signum: int, run: Path):
+        super().__init__(message, signum)
+        self.run = run
+
+
 def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, evaluate: bool = True, **kwargs):
     """Train ``cfg`` (a rig recipe or a chain with rig stages) on the rig of ``spec``; returns the last stage's run
     folder. A single rig recipe started from a policy is evaluated on the rig first (``rig.eval_before``) and every
@@ -41,7 +52,8 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
     (``on_run_dir``: ``out: DIR`` first) before any rig time. Stopped by a signal in any phase, it ends with the
     coils at 0 A and says how to go on: ``--resume RUN`` once a checkpoint exists (a stop in the evaluation after
     training: ``--resume`` evaluates the trained policy again, its log replacing the stopped one's), else the same
-    command again. Either evaluation's log is closed whole on a stop, with the episodes so far."""
+    command again. Either evaluation's log is closed whole on a stop, with the episodes so far. A signal once the
+    rig's work is done (as it closes) is ``ClosedOnSignal``: that work is kept."""
     stages = stage_configs(cfg) if isinstance(cfg, ChainConfig) else [cfg]
     on_rig = [c for c in stages if c.rig.enabled]
     if not on_rig:
@@ -95,6 +107,10 @@ def train_on_rig(cfg, spec: RigSpec, run=None, resume: bool = False, log=print, 
                 after = {**rig_evaluation(last, session, on_rig[-1], mcap_path=path), "mcap": _in_run(AFTER_LOG)}
             before = write_rig_eval(last, before, after, session)  # also the one kept from the run's start
             log(f"rig eval: {_line(before, after)}")
+    if session.signum:  # after the last phase that stops on it, as the rig closed
+        kept = "the training and its evaluation on the rig are" if evaluate else "the training is"
+        raise ClosedOnSignal(f"stopped by {signal.Signals(session.signum).name} as the rig closed; the coils are at "
+                             f"0 A; {kept} kept in {last}", session.signum, Path(last))
     return last
 
 
