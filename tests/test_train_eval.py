@@ -179,7 +179,7 @@ def test_missing_checkpoint_is_clear(tmp_path, run_dir):
 def test_the_critic_warm_up_reports_its_frames_within_what_was_asked():
     """One warm-up batch may hold more frames than ``critic_warmup_frames`` (every world's rollout): the progress
     line says the warm-up is whole, not "32/20 frames (160%)"."""
-    from microbot.apps.training.train import _warm_critic
+    from microbot.apps.training.warmup import warm_critic
     from microbot.control.ppo import make_actor, make_critic, make_loss
     from microbot.task import build_env
 
@@ -188,7 +188,7 @@ def test_the_critic_warm_up_reports_its_frames_within_what_was_asked():
     actor, critic = make_actor(cfg.ppo, "cpu", cfg.env.obs.width), make_critic(cfg.ppo, "cpu", cfg.env.obs.width)
     _, gae = make_loss(actor, critic, cfg.ppo)
     lines: list[str] = []
-    done = _warm_critic(cfg, env, actor, critic, gae, torch.device("cpu"), report=lines.append)
+    done = warm_critic(cfg, env, actor, critic, gae, torch.device("cpu"), report=lines.append)
     assert done["frames"] == 32 and lines[-1].startswith("critic warm-up: 20/20 frames (100%), value error ")
 
 

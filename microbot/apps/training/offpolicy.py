@@ -31,12 +31,12 @@ from microbot import spec as S
 from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS
 from microbot.apps.training.records import close_all, mcap_logger, record_batch, tensorboard, write_summary
 from microbot.apps.training.train import (
-    WARMUP_REPORT_S,
     TrainingDiverged,
     _finite,
     _history_row,
     raise_if_stopped,
 )
+from microbot.apps.training.warmup import WARMUP_REPORT_S
 from microbot.control.offpolicy import (
     exploration_policy,
     make_loss,

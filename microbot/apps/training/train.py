@@ -40,9 +40,9 @@ from microbot import config
 from microbot.apps.rig_session import RIG_COUNTERS, RIG_FAULTS, RigStopped
 from microbot.apps.training.records import close_all, mcap_logger, record_batch, tensorboard, write_summary
 from microbot.apps.training.start import check_rig, check_start
+from microbot.apps.training.warmup import warm_up
 from microbot.control.ppo import (
     annealed_lr,
-    fit_critic,
     learn,
     load_optimizer_state,
     make_actor,
@@ -237,10 +237,10 @@ def _train(cfg: TrainConfig, device: torch.device, run: Path, start: dict, progr
         if "critic" in ck and _critic_maps(was, obs):
             load_widened(critic, ck["critic"], was.critic_layout(), obs.critic_layout())
         elif cfg.ppo.critic_warmup_frames and main:  # fitted to the actor first (a sim of its world on the rig)
-            state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, flag, rig)
+            state["critic_warmup"] = warm_up(cfg, env, actor, critic, gae, device, seed, flag, rig)
     warm = state.get("critic_warmup") or {}
     if "resume" in start and warm.get("stopped") and main:  # a warm-up a signal stopped goes on where it was
-        state["critic_warmup"] = _warm_up(cfg, env, actor, critic, gae, device, seed, flag, rig, done=warm)
+        state["critic_warmup"] = warm_up(cfg, env, actor, critic, gae, device, seed, flag, rig, done=warm)
     if rig is not None:  # the rig's time (periods, homing, episodes) carries over a resume; its info is this one's
         state["rig"] = {**state.get("rig", {}), "info": rig.info}
         if rig.before is not None:
@@ -301,61 +301,6 @@ def raise_if_stopped(state: dict, run: Path, stopped: int, fault: BaseException 
     raise RigStopped(f"rig stopped ({fault}) with the coils at 0 A after {state['frames']} frames "
                      f"({state['rig'].get('rig_s', 0):.0f} s of rig time); kept the checkpoint of the last "
                      f"complete batch", hint=f"continue with {again}")
-
-
-WARMUP_REPORT_S = 5.0  # the critic's warm-up says how far it is at most this often (and at its end)
-
-
-def _warm_up(cfg: TrainConfig, env, actor, critic, gae, device: torch.device, seed: int, flag: dict, rig=None,
-             done: dict | None = None) -> dict:
-    """The fresh critic's warm-up (``_warm_critic``): in ``env`` itself in the sim; on the rig in a simulation of
-    the policy's world (``rig.warmup_worlds`` worlds; no rig time). A signal (``flag``'s) stops it after its current
-    batch (``stopped`` in what it returns; ``--resume`` goes on from ``done``'s frames)."""
-    stop = partial(flag.get, "raised")
-    if rig is None:
-        return _warm_critic(cfg, env, actor, critic, gae, device, stop=stop, done=done, report=tqdm.write)
-    sim = build_env(cfg, device, num_worlds=cfg.rig.warmup_worlds, seed=seed + (done or {}).get("frames", 0))
-    return _warm_critic(cfg, sim, actor, critic, gae, device, stop=stop, done=done, report=rig.log,
-                        where=" in the simulation", cost="; no rig time")
-
-
-def _warm_critic(cfg: TrainConfig, env, actor, critic, gae, device: torch.device, stop=None, done: dict | None = None,
-                 report: Callable[[str], None] | None = None, where: str = "", cost: str = "") -> dict:
-    """Fit a fresh critic to ``actor`` (held fixed) on ``cfg.ppo.critic_warmup_frames`` frames of ``env`` (less
-    ``done``'s frames, fitted before); returns the frames and the final mean squared error of the value targets.
-    ``stop()`` true ends it after the current batch (``stopped: true``); ``report`` is told that it starts (``where``
-    it runs, at what ``cost``) and how far it is every ``WARMUP_REPORT_S`` seconds."""
-    frames_per_batch = env.batch_size.numel() * cfg.ppo.rollout_steps
-    total, frames = cfg.ppo.critic_warmup_frames, int((done or {}).get("frames", 0))
-    mse, stopped = float((done or {}).get("value_mse", float("nan"))), False
-    if frames >= total:
-        return {"frames": frames, "value_mse": mse}
-    optim = torch.optim.Adam(critic.parameters(), lr=cfg.ppo.lr)
-    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=total - frames,
-                          device=device, storing_device=device, auto_register_policy_transforms=False)
-    t0 = last = time.perf_counter()
-    if report is not None:
-        report(f"critic warm-up: fitting a fresh critic to the policy{where} ({total - frames} frames, "
-               f"{env.batch_size.numel()} worlds{cost})")
-    try:
-        batches = iter(collector)
-        while frames < total:  # a signal after the last batch stops nothing: the warm-up is whole
-            if stop is not None and stop():
-                stopped = True
-                break
-            batch = next(batches, None)
-            if batch is None:
-                break
-            mse = fit_critic(batch, gae, critic, optim, cfg.ppo)
-            frames += batch.numel()
-            now = time.perf_counter()
-            if report is not None and (now - last >= WARMUP_REPORT_S or frames >= total):
-                last = now
-                report(f"critic warm-up: {min(frames, total)}/{total} frames ({min(frames / total, 1):.0%}), value "
-                       f"error {mse:.3g}, {now - t0:.0f} s")  # a batch may hold more frames than were asked for
-    finally:
-        collector.shutdown()
-    return {"frames": frames, "value_mse": mse, **({"stopped": True} if stopped else {})}
 
 
 def _loop(cfg, env, actor, gae, update, optim, state, checkpoint, tb, mcap, progress, device, flag, rig=None) -> None:
