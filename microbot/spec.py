@@ -78,6 +78,17 @@ class ROI:
         """Normalised (..., 3) in [-1, 1] -> positions in m."""
         return x * self.half(x.device) + self.centre_t(x.device)
 
+    def above(self, z: float) -> ROI:
+        """This box with its bottom face raised to height ``z`` (m) where ``z`` is above it (unchanged below): e.g.
+        where an MR's centre can be, the floor plus its radius. ``z`` at or above the top face is an error."""
+        low, top = self.centre[2] - self.size[2] / 2, self.centre[2] + self.size[2] / 2
+        if not z < top:
+            raise ValueError(f"height {z} m is at or above the ROI's top face ({top} m): nothing of it is left")
+        if z <= low:
+            return self
+        centre = (self.centre[0], self.centre[1], (z + top) / 2)
+        return ROI(size=(self.size[0], self.size[1], top - z), centre=centre)
+
     def contains(self, pos: torch.Tensor) -> torch.Tensor:
         """(..., 3) m -> (..., 1) bool, True inside the closed box."""
         lo, hi = self.low(pos.device), self.high(pos.device)

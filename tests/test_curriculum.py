@@ -38,8 +38,31 @@ def test_plane_target_sampler(base):
     assert torch.allclose(td["target_pos"][:, 2], torch.full((8,), -0.004))
     assert base.roi.contains(td["target_pos"]).all()
     assert torch.allclose(td["distance"], (td["mr_pos"] - td["target_pos"]).norm(dim=-1, keepdim=True))
-    with pytest.raises(ValueError, match="outside the ROI"):
+    with pytest.raises(ValueError, match="outside the target region"):
         TransformedEnv(base, UniformTarget(z=0.02)).reset()
+    with pytest.raises(ValueError, match="outside the target region"):  # in the ROI, below where the MR's centre goes
+        TransformedEnv(base, UniformTarget(z=base.floor_z + 0.5 * base.cfg.mr.radius)).reset()
+
+
+def test_targets_and_starts_lie_where_the_mr_centre_can_be():
+    """Every start and target (the env's own, the uniform and the fixed-distance samplers') lies in the ROI at or
+    above the floor plus the MR's radius: none in the bottom 0.2 mm slab, where no MR's centre can go; the region
+    is the ROI with only its bottom raised."""
+    env = SimEAS(4096, config=SimEASConfig(field_model="paper_centre", start_corner_fraction=0.5), seed=5)
+    lowest = env.floor_z + env.cfg.mr.radius
+    region = env.target_region
+    assert float(region.low()[2]) == pytest.approx(lowest) and float(region.high()[2]) == pytest.approx(0.005)
+    assert torch.allclose(region.low()[:2], env.roi.low()[:2]) and torch.allclose(region.high()[:2], env.roi.high()[:2])
+    td = env.reset()
+    for sampler in (None, UniformTarget(), FixedDistanceTarget(4e-3)):
+        out = td if sampler is None else TransformedEnv(env, sampler).reset()
+        for key in ("mr_pos", "target_pos"):
+            z = out[key][:, 2]
+            assert (z >= lowest - 1e-7).all() and env.roi.contains(out[key]).all(), (sampler, key)
+        assert (out["target_pos"][:, 2] < lowest + 0.5e-3).any()  # the region's bottom is drawn, not avoided
+    assert S.ROI().above(-0.006) == S.ROI()  # a height below the bottom changes nothing
+    with pytest.raises(ValueError, match="top face"):
+        S.ROI().above(0.005)
 
 
 def test_fixed_distance_target(base):
@@ -69,6 +92,28 @@ def test_fixed_distance_target_from_roi_corners():
     assert roi.contains(t).all()
     with pytest.raises(ValueError, match="half-diagonal"):
         FixedDistanceTarget(0.02, roi=roi).sample(td, mask)
+
+
+def test_floor_fraction_draws_that_share_of_targets_by_the_floor():
+    """With floor_fraction f, about f of the MRs that can reach the floor band get their target in it (the others'
+    ~1/8 by chance), each still at the distance and in the region; f = 0 is the uniform sphere; f outside [0, 1]
+    and a floor weight on non-fixed_distance targets are errors."""
+    region = S.ROI().above(-0.0048)
+    mr = region.denormalise(torch.rand(20000, 3) * 2 - 1)
+    mr[:, 2] = -0.002  # 2.8 mm above the region's bottom: the 1 mm band lies on the 4 mm sphere
+    td, mask = TensorDict({"mr_pos": mr}, [mr.shape[0]]), torch.ones(mr.shape[0], dtype=torch.bool)
+    share = {}
+    for f in (0.0, 0.5):
+        t = FixedDistanceTarget(4e-3, roi=region, floor_fraction=f).sample(td, mask)
+        assert torch.allclose((t - mr).norm(dim=-1), torch.full((mr.shape[0],), 4e-3), atol=1e-7)
+        assert region.contains(t).all()
+        share[f] = float((t[:, 2] <= -0.0038).float().mean())
+    assert 0.12 < share[0.0] < 0.17  # the band's 1 mm of the 6.8 mm of the sphere's heights inside the region
+    assert share[0.5] == pytest.approx(0.5 + 0.5 * share[0.0], abs=0.03)
+    with pytest.raises(ValueError, match="floor_fraction"):
+        FixedDistanceTarget(4e-3, floor_fraction=1.5)
+    with pytest.raises(ValueError, match="target_floor_fraction"):
+        StageConfig(target="uniform", target_floor_fraction=0.2)
 
 
 def test_partial_reset_resamples_only_reset_worlds(base):

@@ -191,7 +191,7 @@ def test_corner_starts_lie_in_the_roi_corner_cubes_and_evaluation_starts_uniform
 
     env = SimEAS(512, seed=1, config=SimEASConfig(start_corner_fraction=1.0, start_corner_size=2e-3))
     pos = env.reset()["mr_pos"]
-    lo, hi = env.roi.low(), env.roi.high()
+    lo, hi = env.target_region.low(), env.target_region.high()  # the ROI where the MR's centre can be
     near = torch.minimum(pos - lo, hi - pos)  # (W, 3) m to the nearer face, per axis
     assert ((near >= 0) & (near <= 2e-3 + 1e-7)).all()  # every coordinate within 2 mm of a face: a corner cube
     corners = {tuple(c) for c in (pos > env.roi.centre_t()).int().tolist()}

@@ -84,6 +84,11 @@ def test_spec_equals_simeas(env):
     assert env.reward_spec == sim.reward_spec
     assert env.full_done_spec == sim.full_done_spec
     assert set(env.observation_spec.keys()) == set(sim.observation_spec.keys())
+    # targets are drawn in one region on the rig and in the sim: the ROI above the floor plus the MR's radius
+    assert torch.allclose(env.target_region.low(), sim.target_region.low(), atol=1e-9)
+    assert torch.allclose(env.target_region.high(), sim.target_region.high(), atol=1e-9)
+    with pytest.raises(ValueError, match="mr_radius"):
+        RealEASConfig(mr_radius=0.0)
 
 
 def test_tracked_position_matches_the_sims_truth(env, rig):

@@ -33,6 +33,11 @@ class StageConfig:
     target_z: float = -0.004  # m, plane of "plane" targets (paper: 1 mm above the floor at z = -5 mm)
     target_distance: float = config.bounded(4e-3, gt=0)  # m, for "fixed_distance"
     target_margin: float = config.bounded(0.0, ge=0)  # m, keep uniform targets this far inside the ROI faces
+    # fixed_distance only: this share of the worlds draw their target within target_floor_band (m) of the target
+    # region's bottom where the distance allows it (MRs starting within distance + band of it): the floor's targets
+    # hold most of the misses of a policy trained on the sphere's uniform share (~7 % within 1 mm)
+    target_floor_fraction: float = config.bounded(0.0, ge=0, le=1)
+    target_floor_band: float = config.bounded(1e-3, gt=0)
     reward: str = "dense"  # dense (-d every step) | final (-d at the last step only) | progress (d_{t-1} - d_t)
     #                        | log_progress (ln((d_{t-1} + eps) / (d_t + eps)))
     reward_scale: float = config.bounded(100.0, gt=0)  # reward per metre of distance (log_progress: per e-fold)
@@ -44,13 +49,16 @@ class StageConfig:
         config.check_bounds(self)
         if self.target not in TARGETS:
             raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
+        if self.target_floor_fraction > 0 and self.target != "fixed_distance":
+            raise ValueError(f"target_floor_fraction is for fixed_distance targets, not {self.target!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
 
 
 def target_sampler(cfg: StageConfig) -> TargetSampler:
     if cfg.target == "fixed_distance":
-        return FixedDistanceTarget(cfg.target_distance)
+        return FixedDistanceTarget(cfg.target_distance, floor_fraction=cfg.target_floor_fraction,
+                                   floor_band=cfg.target_floor_band)
     if cfg.target == "plane":
         return UniformTarget(z=cfg.target_z, margin=cfg.target_margin)
     return UniformTarget(margin=cfg.target_margin)

@@ -31,7 +31,11 @@ def reset_mask(tensordict: TensorDictBase | None, batch_size: torch.Size, device
 
 
 class TargetSampler(Transform):
-    """Base: samples targets for the worlds being reset. Subclasses implement ``sample(td, n_mask) -> (N, 3) m``."""
+    """Base: samples targets for the worlds being reset. Subclasses implement ``sample(td, n_mask) -> (N, 3) m``.
+
+    Targets lie in ``roi`` (m), by default the base env's ``target_region``: the ROI where the MR's centre can be
+    (above the floor by the MR's radius), not the whole ROI, whose bottom millimetre's lowest 0.2 mm no MR reaches.
+    """
 
     def __init__(self, roi: S.ROI | None = None):
         super().__init__(in_keys=[], out_keys=[])
@@ -40,7 +44,7 @@ class TargetSampler(Transform):
     @property
     def roi(self) -> S.ROI:
         if self._roi is None:
-            self._roi = self.parent.base_env.roi
+            self._roi = self.parent.base_env.target_region
         return self._roi
 
     def sample(self, td: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
@@ -59,7 +63,7 @@ class TargetSampler(Transform):
 
 
 class UniformTarget(TargetSampler):
-    """Targets uniform in the ROI shrunk by ``margin`` (m); with ``z`` (m) set, targets lie in that plane (2D)."""
+    """Targets uniform in the target region shrunk by ``margin`` (m); with ``z`` (m) set, in that plane (2D)."""
 
     def __init__(self, roi: S.ROI | None = None, z: float | None = None, margin: float = 0.0):
         super().__init__(roi)
@@ -71,7 +75,8 @@ class UniformTarget(TargetSampler):
         dev = td.device
         lo, hi = self.roi.low(dev) + self.margin, self.roi.high(dev) - self.margin
         if self.z is not None and not (self.roi.low()[2] <= self.z <= self.roi.high()[2]):
-            raise ValueError(f"target plane z={self.z} m is outside the ROI z range")
+            raise ValueError(f"target plane z={self.z} m is outside the target region's z range "
+                             f"[{float(self.roi.low()[2]):.4g}, {float(self.roi.high()[2]):.4g}] m")
         t = lo + torch.rand(*td.batch_size, 3, device=dev) * (hi - lo)
         if self.z is not None:
             t[..., 2] = self.z
@@ -86,15 +91,24 @@ class FixedDistanceTarget(TargetSampler):
     2e-4, which 131 k worlds meet every few resets) the target lies towards the ROI corner farthest from the MR:
     that corner is at least the ROI's half-diagonal away and the segment to it stays in the box, so the target
     fits whenever ``distance`` <= half-diagonal (checked). No device-to-host sync.
+
+    ``floor_fraction`` of the worlds (drawn per reset) take the first candidate within ``floor_band`` (m) of the
+    region's bottom instead, where one of the tries is (an MR within ``distance + floor_band`` of it): a training
+    weight on the targets by the floor, where the misses gather; the others, and evaluation, are uniform.
     """
 
-    def __init__(self, distance: float = 4e-3, roi: S.ROI | None = None, tries: int = 64):
+    def __init__(self, distance: float = 4e-3, roi: S.ROI | None = None, tries: int = 64,
+                 floor_fraction: float = 0.0, floor_band: float = 1e-3):
         super().__init__(roi)
         if not distance > 0:
             raise ValueError(f"distance must be positive (m), got {distance}")
         if tries < 1:
             raise ValueError(f"tries must be >= 1, got {tries}")
+        if not 0 <= floor_fraction <= 1 or not floor_band > 0:
+            raise ValueError(f"floor_fraction must be in [0, 1] and floor_band > 0 (m), got {floor_fraction}, "
+                             f"{floor_band}")
         self.distance, self.tries = distance, tries
+        self.floor_fraction, self.floor_band = floor_fraction, floor_band
 
     def sample(self, td: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
         mr = td.get("mr_pos")
@@ -105,11 +119,20 @@ class FixedDistanceTarget(TargetSampler):
         dirs = torch.nn.functional.normalize(torch.randn(W, self.tries, 3, device=dev), dim=-1)
         cand = mr[:, None] + self.distance * dirs
         ok = self.roi.contains(cand)[..., 0]
+        if self.floor_fraction > 0:
+            ok = self._by_the_floor(cand, ok)
         first = cand[torch.arange(W, device=dev), ok.to(torch.int8).argmax(-1)]
         lo, hi = self.roi.low(dev), self.roi.high(dev)
         corner = torch.where(mr - lo > hi - mr, lo, hi)  # the farthest corner, per axis
         towards = mr + self.distance * torch.nn.functional.normalize(corner - mr, dim=-1)
         return torch.where(ok.any(-1, keepdim=True), first, towards)
+
+    def _by_the_floor(self, cand: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        """``ok`` (W, tries) narrowed to the candidates within the floor band, for the drawn share of the worlds
+        that have one."""
+        near = ok & (cand[..., 2] <= float(self.roi.low()[2]) + self.floor_band)
+        want = torch.rand(ok.shape[0], 1, device=ok.device) < self.floor_fraction
+        return torch.where(want & near.any(-1, keepdim=True), near, ok)
 
 
 class WaypointTargets(TargetSampler):

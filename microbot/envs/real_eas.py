@@ -142,6 +142,12 @@ class RealEAS(Recovery, EnvBase):
         return float(self.roi.low()[2])
 
     @property
+    def target_region(self) -> S.ROI:
+        """Where the MR's centre can be, so where targets are drawn: the ROI above the floor plus the MR's radius
+        (``cfg.mr_radius``)."""
+        return self.roi.above(self.floor_z + self.cfg.mr_radius)
+
+    @property
     def actuation_model(self) -> FieldModel:
         """The field model a model-based controller should allocate with."""
         return self.field_model
@@ -341,7 +347,8 @@ class RealEAS(Recovery, EnvBase):
         self.recover()
         self._currents_off()
         self._halted = ""
-        lo, hi = self.roi.low(), self.roi.high()
+        region = self.target_region
+        lo, hi = region.low(), region.high()
         self._target = (lo + torch.rand(1, 3, generator=self._rng) * (hi - lo)).reshape(1, 3)
         self._next_tick = self._last_wake = None
         fix = self._wait_visible()  # seen a moment ago in recover(); an episode never starts without a fix

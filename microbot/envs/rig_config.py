@@ -32,6 +32,7 @@ class RealEASConfig:
 
     field_model: str = "paper"
     i_max: float = S.I_MAX_DEFAULT
+    mr_radius: float = 200e-6  # m: the MR's, whose centre stays this far above the floor (targets are drawn above)
     control_period: float = 0.05
     start_centre: tuple[float, float, float] = (0.0, 0.0, -0.002)
     start_half: tuple[float, float, float] = (0.002, 0.002, 0.003)
@@ -51,5 +52,7 @@ class RealEASConfig:
         if not (self.i_max > 0 and self.control_period > 0 and self.recovery_timeout_s > 0
                 and self.max_frame_age_s > 0):
             raise ValueError("i_max (A), control_period, recovery_timeout_s and max_frame_age_s (s) must be positive")
+        if not 0 < self.mr_radius < 5e-3:
+            raise ValueError(f"mr_radius must be in (0, 5 mm) (m), got {self.mr_radius}")
         if any(h <= 0 for h in self.start_half) or len(self.start_centre) != 3:
             raise ValueError(f"start region needs 3 positive half sizes (m), got {self.start_half}")

@@ -90,6 +90,12 @@ class SimEAS(EnvBase):
         return self.sim.floor_z
 
     @property
+    def target_region(self) -> S.ROI:
+        """Where the MR's centre can be, so where starts and targets are drawn: the ROI above the floor plus the
+        MR's radius (a target below that height is an error no policy can remove)."""
+        return self.roi.above(self.floor_z + self.cfg.mr.radius)
+
+    @property
     def actuation_model(self) -> FieldModel:
         """The field model the physics uses (the grid baked from ``field_model``): what a model-based controller
         should allocate with."""
@@ -154,7 +160,8 @@ class SimEAS(EnvBase):
 
     def _start_state(self, n: int, start_pos: torch.Tensor | None = None,
                      start_axis: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        lo, hi = self.roi.low(self.device), self.roi.high(self.device)
+        region = self.target_region
+        lo, hi = region.low(self.device), region.high(self.device)
         pos = self._uniform(n, lo, hi)
         if self.cfg.start_corner_fraction > 0:
             pos = torch.where(self._draw(n, self.cfg.start_corner_fraction)[:, None], self._corner(n, lo, hi), pos)
@@ -180,7 +187,8 @@ class SimEAS(EnvBase):
         W, m = self.batch_size[0], mask[:, None]
         pos, axis = self._start_state(W, start_pos, start_axis)
         pos, axis = torch.where(m, pos, 0.0), torch.where(m, axis, 0.0)
-        target = self._uniform(W, self.roi.low(self.device), self.roi.high(self.device))
+        region = self.target_region
+        target = self._uniform(W, region.low(self.device), region.high(self.device))
         self._target = torch.where(m, target, self._target)
         if self.sim.flow is not None:  # the pump keeps running between episodes: a random phase
             phase = torch.rand(W, generator=self._rng, device=self.device)
