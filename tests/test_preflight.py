@@ -84,6 +84,8 @@ def fake_run(tmp_path) -> Path:
     (["sysid", "{run}/checkpoints"], "final.mcap: not an MCAP file"),
     (["navigate", "--write-scenes", "--out", "/no/such/dir"], "--out /no/such/dir: no such folder"),
     (["rig", "virtual", "--live", "host:port"], "the port must be a number"),
+    (["policies", "evaluate", "quickstart-s0", "no-such-policy"], "no policy 'no-such-policy' in the zoo"),
+    (["policies", "evaluate", "quickstart-s0", "--eval-n", "1"], "--eval-n must be >= 2"),
 ])
 def test_bad_input_is_refused_at_once_without_torch(args, needle, tmp_path, fake_run):
     (fake_run / "checkpoints" / "final.mcap").write_bytes(b"not an mcap file")
@@ -98,7 +100,8 @@ def test_bad_input_is_refused_at_once_without_torch(args, needle, tmp_path, fake
 @pytest.mark.skipif(preflight.has_cuda_driver(), reason="needs a machine without the NVIDIA driver")
 @pytest.mark.parametrize("args", [["eval", "zoo:quickstart-s0", "--device", "cuda"],
                                   ["train", "quickstart", "env.device=cuda:1"],
-                                  ["follow", "traj_spiral", "--device", "cuda"]])
+                                  ["follow", "traj_spiral", "--device", "cuda"],
+                                  ["policies", "evaluate", "quickstart-s0", "--device", "cuda"]])
 def test_a_cuda_device_without_a_driver_is_refused_at_once(args, tmp_path):
     rc, err, imported, _ = _cli(args, tmp_path)
     assert rc == 2 and "no CUDA device on this machine" in err and "\n" not in err, err
@@ -106,7 +109,7 @@ def test_a_cuda_device_without_a_driver_is_refused_at_once(args, tmp_path):
 
 
 SUB_COMMANDS = [["rig", "virtual"], ["rig", "calibrate"], ["hw", "sim"], ["hw", "build"], ["policies", "show"],
-                ["policies", "add"]]
+                ["policies", "add"], ["policies", "evaluate"]]
 
 
 @pytest.mark.parametrize("args", [[name] for name in __import__("microbot.commands").commands.COMMANDS]

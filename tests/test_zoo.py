@@ -14,10 +14,11 @@ from pathlib import Path
 import pytest
 import torch
 
+from microbot.apps import zoo as zoo_app
 from microbot.apps.evaluation.evaluate import final_distances
 from microbot.apps.training.chain import train_chain
 from microbot.apps.training.train import train
-from microbot.apps.zoo import add
+from microbot.apps.zoo import add, held_out
 from microbot.commands import main as cli
 from microbot.errors import CheckpointError, RunDirError
 from microbot.recipes import ChainConfig, load_recipe
@@ -141,6 +142,74 @@ def test_a_changed_weights_file_is_refused(entry, tmp_path):
     torch.save(w, bad / "actor.pt")
     with pytest.raises(CheckpointError, match="checksum"):
         load_checkpoint(bad)
+
+
+def _copy(entry: Path, tmp_path: Path) -> Path:
+    """A copy of the module's entry in a zoo of its own (re-evaluation rewrites its card)."""
+    dest = tmp_path / "zoo" / entry.name
+    shutil.copytree(entry, dest)
+    return dest
+
+
+def test_evaluate_replaces_the_eval_and_keeps_the_old_one(entry, tmp_path, capsys):
+    """``policies evaluate`` runs the card's held-out evaluation again (here on 3 episodes, not the card's 4): the
+    new ``eval`` is what ``held_out`` gives for the entry, the old one heads ``eval_history``, and the weights and
+    their checksum are as they were; ``list`` and ``show`` read the rewritten card."""
+    e = _copy(entry, tmp_path)
+    before, weights = zoo.read_card(e), (e / "actor.pt").read_bytes()
+    assert cli(["policies", "evaluate", entry.name, "--eval-n", "3", "--zoo", str(e.parent)]) == 0
+    out = capsys.readouterr().out
+    card = zoo.read_card(e)
+    new, (old,) = card["eval"], card["eval_history"]
+    assert f"held-out mean {before['eval']['final_distance_um']['mean']:.1f} → {new['final_distance_um']['mean']:.1f}" \
+        in out and "n=3," in out
+    assert {k: v for k, v in old.items() if not k.startswith("replaced")} == before["eval"]
+    assert old["replaced"] == new["reevaluated"]["date"] and old["replaced_by_commit"]["sha"]
+    assert set(new["reevaluated"]) >= {"date", "commit", "argv", "versions", "physics"}
+    assert new["reevaluated"]["physics"] == "mujoco" and new["device"] == "cpu"
+    ck = load_checkpoint(e)
+    cfg = checkpoint_config(ck)
+    again = held_out(replace(cfg, eval=replace(cfg.eval, n=3)), ck["actor"], torch.device("cpu"))
+    assert {k: v for k, v in new.items() if k not in ("wall_s", "reevaluated")} == \
+        {k: v for k, v in again.items() if k != "wall_s"}
+    assert (e / "actor.pt").read_bytes() == weights and card["stages"] == before["stages"]
+    assert {k: v for k, v in card.items() if k not in ("eval", "eval_history")} == \
+        {k: v for k, v in before.items() if k != "eval"}
+    assert sorted(p.name for p in e.iterdir()) == sorted(p.name for p in entry.iterdir())  # no temporary file
+    # one entry named twice is evaluated once; n: as many as the card's evaluation, now 3
+    assert zoo_app.reevaluate([f"zoo:{entry.name}", entry.name], into=e.parent, log=lambda m: None) == [e]
+    card = zoo.read_card(e)
+    assert card["eval"]["n"] == 3 and [h["n"] for h in card["eval_history"]] == [4, 3]
+    assert cli(["policies", "--zoo", str(e.parent)]) == 0 and cli(["policies", "show", entry.name, "--zoo",
+                                                                   str(e.parent)]) == 0
+    assert "n=3," in capsys.readouterr().out
+
+
+def test_evaluate_checks_every_name_first(entry, tmp_path, capsys):
+    """An unknown name among known ones, or ``--eval-n`` below 2, is one error (exit 2) that rewrites no card."""
+    e = _copy(entry, tmp_path)
+    card = (e / zoo.CARD).read_bytes()
+    assert cli(["policies", "evaluate", entry.name, "no-such-policy", "--zoo", str(e.parent)]) == 2
+    assert "no policy 'no-such-policy'" in capsys.readouterr().err
+    assert cli(["policies", "evaluate", entry.name, "--eval-n", "1", "--zoo", str(e.parent)]) == 2
+    assert "--eval-n must be >= 2" in capsys.readouterr().err
+    with pytest.raises(CheckpointError, match="no-such-policy"):
+        zoo_app.reevaluate([entry.name, "no-such-policy"], into=e.parent, log=lambda m: None)
+    assert (e / zoo.CARD).read_bytes() == card  # refused without torch: tests/test_preflight.py
+
+
+def test_a_failed_evaluation_leaves_the_card_as_it_was(entry, tmp_path, monkeypatch):
+    e = _copy(entry, tmp_path)
+    card = (e / zoo.CARD).read_bytes()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the simulator fell over")
+
+    monkeypatch.setattr(zoo_app, "held_out", broken)
+    with pytest.raises(RuntimeError, match="fell over"):
+        zoo_app.reevaluate([entry.name], into=e.parent, n=2, log=lambda m: None)
+    assert (e / zoo.CARD).read_bytes() == card
+    assert sorted(p.name for p in e.iterdir()) == sorted(p.name for p in entry.iterdir())
 
 
 # --- the shipped zoo ---------------------------------------------------------------------------------------------

@@ -5,6 +5,11 @@ The source is a run folder, a chain folder (every stage is kept: the curriculum 
 own task), one stage of a chain (that stage and the ones before it), or a run packed by ``benchmarks/pack_runs.py``
 (``.tar.gz``). Only finished runs (``checkpoints/final.pt``) are taken. The entry is written to a temporary folder
 and renamed into place, so a failure leaves no half-written entry.
+
+Re-evaluating entries (``microbot policies evaluate``, :func:`reevaluate`): when the task changes (e.g. how targets
+are sampled), an entry's held-out evaluation is run again with the config on its card and the card's ``eval``
+replaced; the previous one is kept, in order, in ``eval_history`` (each with when it was replaced and by which
+commit), and the new one says how it was made (``reevaluated``). The weights are not touched.
 """
 from __future__ import annotations
 
@@ -13,9 +18,9 @@ import sys
 import tarfile
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, is_dataclass, replace
+from dataclasses import asdict, dataclass, is_dataclass, replace
 from pathlib import Path
 
 import torch
@@ -25,6 +30,7 @@ from microbot.apps.reproduce.base import final_folder, stage_folders
 from microbot.control import make_actor
 from microbot.errors import CheckpointError, RunDirError
 from microbot.files.jsonio import read_json, write_json
+from microbot.files.zoo_cards import check_eval_n
 from microbot.recipes import TrainConfig
 from microbot.runs import actor_from, checkpoint_config, load_checkpoint, provenance, zoo
 from microbot.task import resolve_device
@@ -130,8 +136,7 @@ def add(source: str | Path, name: str, into: Path | None = None, n: int | None =
     dest = into / name
     if dest.exists() and not overwrite:
         raise RunDirError(f"{dest} already exists: choose another --name, or replace it with --overwrite")
-    if n is not None and n < 2:
-        raise CheckpointError(f"--eval-n must be >= 2 (a spread needs two episodes), got {n}")
+    check_eval_n(n)
     with unpacked(Path(source)) as folder:
         runs = stage_runs(folder)
         cks = [load_checkpoint(r, "cpu") for r in runs]
@@ -184,6 +189,77 @@ def _card(name: str, source: str | Path, stages: list[dict], cfg: TrainConfig, e
                   "versions": provenance.versions(), "commit": provenance.commit()},
         "stages": [{k: v for k, v in s.items() if k != "provenance"} for s in stages],
     }
+
+
+@dataclass(frozen=True)
+class Entry:
+    """A zoo entry read for its re-evaluation: its folder, card, the policy's weights (checked against the card) and
+    the config it was trained with."""
+
+    folder: Path
+    card: dict
+    actor: dict
+    cfg: TrainConfig
+
+
+def read_entry(ref: str, into: Path | None = None) -> Entry:
+    """The entry ``ref`` (NAME or zoo:NAME) of the zoo ``into`` (default: the zoo); a CheckpointError naming it if it
+    is missing, its card or weights unreadable, or its config not valid here."""
+    folder = zoo.entry_dir(ref, into)
+    card = zoo.read_card(folder)
+    if not isinstance(card.get("eval"), dict):
+        raise CheckpointError(f"{folder / zoo.CARD}: holds no held-out evaluation to replace")
+    ck = zoo.read_checkpoint(zoo.policy_file(folder))
+    return Entry(folder, card, ck["actor"], checkpoint_config(ck, str(folder)))
+
+
+def reevaluate(refs: Sequence[str], into: Path | None = None, n: int | None = None, device: str | None = None,
+               log: Callable[[str], None] = print,
+               done: Callable[[dict, dict], None] | None = None) -> list[Path]:
+    """Run each entry's held-out evaluation again (:func:`held_out`, with the config on its card; ``n`` episodes,
+    default the card's, on ``device``, default ``cpu``) and rewrite its card with the new ``eval``, the previous one
+    appended to ``eval_history``. Every entry is read and checked before any is evaluated; each card is written
+    whole once its own evaluation has finished (a failure leaves it as it was; the entries before it keep their new
+    evaluation). ``done(old_card, new_card)`` is called after each. Returns the entries' folders."""
+    check_eval_n(n)
+    entries = list({e.folder: e for e in (read_entry(ref, into) for ref in refs)}.values())  # NAME = zoo:NAME
+    dev = resolve_device(device or "cpu")
+    engines = [_engine_on(e, dev) for e in entries]  # a backend that cannot run on dev is refused before any work
+    for e, engine in zip(entries, engines):
+        card = _reevaluated(e, dev, n, engine, log)
+        write_json(e.folder / zoo.CARD, card)  # a temporary file beside the card, renamed over it
+        if done is not None:
+            done(e.card, card)
+    return [e.folder for e in entries]
+
+
+def _engine_on(entry: Entry, device: torch.device) -> str:
+    """The physics engine that evaluates ``entry`` on ``device``; a CheckpointError if its backend cannot run there."""
+    try:
+        return entry.cfg.env.engine(device.type)
+    except ValueError as e:
+        raise CheckpointError(f"{entry.folder.name}: {e}") from None
+
+
+def _reevaluated(entry: Entry, device: torch.device, n: int | None, engine: str,
+                 log: Callable[[str], None]) -> dict:
+    """``entry``'s card with a new held-out evaluation in ``eval`` and the previous one at the end of
+    ``eval_history``."""
+    n = n or entry.card["eval"].get("n") or entry.cfg.eval.n
+    cfg = replace(entry.cfg, eval=replace(entry.cfg.eval, n=n))
+    log(f"re-evaluating {entry.card['name']} on {n} held-out targets ({device}, {engine}) ...")
+    evaluation = held_out(cfg, entry.actor, device)
+    when, commit = time.strftime("%Y-%m-%dT%H:%M:%S%z"), provenance.commit()
+    evaluation["reevaluated"] = {"date": when, "commit": commit, "argv": list(sys.argv),
+                                 "versions": provenance.versions(), "physics": engine}
+    kept = {**entry.card["eval"], "replaced": when, "replaced_by_commit": commit}
+    card: dict = {}
+    for key, value in entry.card.items():  # the card's order kept, the history right after the evaluation
+        if key == "eval":
+            card["eval"], card["eval_history"] = evaluation, [*entry.card.get("eval_history", []), kept]
+        elif key != "eval_history":
+            card[key] = value
+    return card
 
 
 def _plain(obj) -> dict:

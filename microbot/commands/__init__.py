@@ -34,7 +34,7 @@ COMMANDS: dict[str, str] = {
     "sysid": "fit moment, drag scale, buoyancy and field gains to logged runs (MCAP/rollouts); "
              "writes a recipe fragment",
     "policies": "the policy zoo: list trained policies with their figures; `policies add RUN --name NAME`; "
-                "use one anywhere as zoo:NAME",
+                "`policies evaluate NAME` again after a task change; use one anywhere as zoo:NAME",
     "replay": "summarise a rollout MCAP log (channels, episodes, final distances); PNG plots",
     "hw": "coil-driver firmware without a board: `hw sim` runs it in simavr on a pty; `hw build`",
     "rig": "`rig virtual`: emulated coils + MJPEG cameras on one sim world; `rig calibrate`: camera maps",

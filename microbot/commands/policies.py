@@ -1,12 +1,15 @@
-"""``microbot policies [list | show NAME | add RUN --name NAME]``: the policy zoo — trained policies shipped with the
-package, each with a card (provenance and held-out evaluation). Use one anywhere a run is accepted as ``zoo:NAME``
-(``microbot eval zoo:NAME``, ``microbot follow traj_spiral --policy zoo:NAME``)."""
+"""``microbot policies [list | show NAME | add RUN --name NAME | evaluate NAME ...]``: the policy zoo — trained
+policies shipped with the package, each with a card (provenance and held-out evaluation). Use one anywhere a run is
+accepted as ``zoo:NAME`` (``microbot eval zoo:NAME``, ``microbot follow traj_spiral --policy zoo:NAME``).
+``evaluate`` runs entries' held-out evaluation again (after a change to the task) and keeps the previous figures on
+the card (``eval_history``)."""
 from __future__ import annotations
 
 import importlib
 import json
 from pathlib import Path
 
+from microbot import preflight
 from microbot.errors import CheckpointError
 from microbot.files import zoo_cards as zoo
 
@@ -25,12 +28,31 @@ def add_arguments(parser) -> None:
     add.add_argument("--eval-n", type=int, help="held-out episodes (default: the run's eval.n)")
     add.add_argument("--device", help="cpu | cuda | cuda:N for the evaluation (default: the run's)")
     add.add_argument("--overwrite", action="store_true", help="replace an entry of the same name")
+    ev = sub.add_parser("evaluate", help="run entries' held-out evaluation again (after a change to the task) and "
+                                         "rewrite their cards, the previous evaluation kept in eval_history")
+    ev.add_argument("names", nargs="+", metavar="NAME", help="the entries (NAME or zoo:NAME)")
+    ev.add_argument("--eval-n", type=int, help="held-out episodes (default: as many as the card's evaluation)")
+    ev.add_argument("--device", help="cpu | cuda | cuda:N for the evaluation (default: cpu)")
     for p in (parser, *sub.choices.values()):
         p.add_argument("--zoo", help="the zoo folder to read (default: $MICROBOT_ZOO, else the packaged policies/)")
 
 
+def check(args) -> None:
+    """What can be checked without torch: ``--eval-n`` and ``--device`` of ``add`` and ``evaluate``, and that every
+    entry ``evaluate`` names is there."""
+    if args.action in ("add", "evaluate"):
+        zoo.check_eval_n(args.eval_n)
+        preflight.check_device(args.device)
+    if args.action == "evaluate":
+        where = Path(args.zoo) if args.zoo else None
+        for name in args.names:  # every entry there and its card readable, before any is evaluated
+            zoo.read_card(zoo.entry_dir(name, where))
+
+
 def run(args) -> int:
     where = Path(args.zoo) if getattr(args, "zoo", None) else None
+    if args.action == "evaluate":
+        return _evaluate(args, where)
     if args.action == "add":
         zoo.check_name(args.name)  # before the heavy imports: a bad name or a missing run answers at once
         if not Path(args.run).exists():
@@ -55,6 +77,22 @@ def run(args) -> int:
     for name in names:
         print(_line(zoo.read_card(zoo.entry_dir(name, where))))
     return 0
+
+
+def _evaluate(args, where: Path | None) -> int:
+    """``policies evaluate``: each entry's line as ``list`` prints it, with its new evaluation, and old → new mean."""
+    # main has run check(args): every name is an entry, before the evaluation's imports (torch, the simulator)
+    reevaluate = importlib.import_module("microbot.apps.zoo").reevaluate
+    folders = reevaluate(args.names, into=where, n=args.eval_n, device=args.device, done=_changed)
+    print(f"cards rewritten: {len(folders)} in {folders[0].parent}")
+    return 0
+
+
+def _changed(old: dict, new: dict) -> None:
+    a, b = old["eval"], new["eval"]
+    print(_line(new))
+    print(f"  {new['name']}: held-out mean {a['final_distance_um']['mean']:.1f} → {b['final_distance_um']['mean']:.1f}"
+          f" µm (n={a['n']} → {b['n']}; on {a.get('device', '?')} → {b['device']})", flush=True)
 
 
 def _line(card: dict) -> str:

@@ -19,6 +19,7 @@ ZOO_ENV = "MICROBOT_ZOO"
 FORMAT = 1
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 MAX_BYTES = 1_000_000  # one weights file: the repository keeps policies only up to this size
+EVAL_N_MIN = 2  # held-out episodes: a spread needs two
 
 
 def root() -> Path:
@@ -32,6 +33,14 @@ def check_name(name: str) -> str:
         raise CheckpointError(f"zoo entry name {name!r}: use letters, digits, '_', '.' and '-' (at most 64, "
                               "starting with a letter or digit)")
     return name
+
+
+def check_eval_n(n: int | None) -> int | None:
+    """``n`` (held-out episodes asked for; None: the default) if it is at least ``EVAL_N_MIN``, else a
+    CheckpointError."""
+    if n is not None and n < EVAL_N_MIN:
+        raise CheckpointError(f"--eval-n must be >= {EVAL_N_MIN} (a spread needs two episodes), got {n}")
+    return n
 
 
 def is_ref(source: str | Path) -> bool:

@@ -4,11 +4,14 @@
 An entry is a folder ``<zoo>/<name>/``:
 
 - ``card.json``: the policy's provenance and its held-out evaluation (written by ``microbot policies add``, never by
-  hand; see ``microbot.apps.zoo``). ``stages`` lists, in training order, each stage's name, weights file, resolved
-  config, frames, wall time and training history; the last stage is the policy. Where a recipe was renamed after an
-  entry was trained, ``training`` keeps the name it was trained under (``recipe``, as its ``argv`` and stages say)
-  and adds, as text beside it, the recipe's name now (``recipe_now``), what the entry is (``recipe_note``) and the
-  rename (``recipe_renamed``); ``microbot policies`` lists the entry by the name now, the old one beside it.
+  hand; see ``microbot.apps.zoo``). ``microbot policies evaluate`` runs the evaluation again after a change to the
+  task: ``eval`` is the latest (with ``reevaluated``: when, by which commit and command), ``eval_history`` the
+  earlier ones, oldest first (each with ``replaced`` and ``replaced_by_commit``). ``stages`` lists, in training
+  order, each stage's name, weights file, resolved config, frames, wall time and training history; the last stage
+  is the policy. Where a recipe was renamed after an entry was trained, ``training`` keeps the name it was trained
+  under (``recipe``, as its ``argv`` and stages say) and adds, as text beside it, the recipe's name now
+  (``recipe_now``), what the entry is (``recipe_note``) and the rename (``recipe_renamed``); ``microbot policies``
+  lists the entry by the name now, the old one beside it.
 - ``actor.pt``: the policy's actor weights, tensors only (read with ``torch.load(weights_only=True)``).
 - ``stage<k>.pt``: the earlier stages of a chain (the curriculum figures evaluate each on its own task).
 
