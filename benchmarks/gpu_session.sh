@@ -20,6 +20,9 @@
 #   cpusweep:start  CPU-scale runs in the background, one pinned core each (cores 5..15; benchmarks/cpu_sweep.sh),
 #                 the specs in CPU_SWEEP (one per line, "NAME RECIPE [key=value ...]"), in $RUNS/cpusweep
 #   cpusweep:pack   wait up to CPU_SWEEP_WAIT_S (default 0) for them, stop the rest (resumable), pack OUT_DIR/cpusweep.tar.xz
+#   reeval        zoo entries evaluated again on the GPU with today's task (`microbot policies evaluate --device cuda`;
+#                 REEVAL: their names, default every entry whose card's evaluation ran on a GPU), their cards packed
+#                 into OUT_DIR/reeval-cards.tgz (policies/<entry>/card.json) to unpack over the checkout and commit
 #   profile       per-kernel GPU time of one control step at 131 072 worlds; eager vs graph vs SimEAS step
 #   sim           simulator throughput at 131 072 .. 524 288 worlds
 #   ddp           the PPO update with and without the gradient all-reduce (a one-rank NCCL group), bytes per update
@@ -90,6 +93,11 @@ for part in "$@"; do
         > "$OUT/cpusweep-start.log" 2>&1; stamp "cpu sweep started" ;;
     cpusweep:pack) bash benchmarks/cpu_sweep.sh pack "$RUNS/cpusweep" "$OUT/cpusweep.tar.xz" "${CPU_SWEEP_WAIT_S:-0}" \
         > "$OUT/cpusweep-pack.log" 2>&1; stamp "cpu sweep packed" ;;
+    reeval) names=${REEVAL:-$(python3 -c "import json,pathlib; print(' '.join(sorted(p.parent.name for p in pathlib.Path('policies').glob('*/card.json') if json.loads(p.read_text())['eval']['device'].startswith('cuda'))))")}
+      # shellcheck disable=SC2086 - the names are words
+      timeout "${REEVAL_TIMEOUT_S:-400}" python3 -m microbot policies evaluate $names --device cuda --zoo policies \
+        > "$OUT/reeval.log" 2>&1; echo "exit $?" >> "$OUT/reeval.log"
+      tar czf "$OUT/reeval-cards.tgz" $(for n in $names; do echo "policies/$n/card.json"; done); stamp reeval ;;
     profile) timeout "${PROFILE_TIMEOUT_S:-180}" python3 benchmarks/profile_step.py --worlds 131072 --steps 20 --json "$OUT/profile.json" \
                > "$OUT/profile.log" 2>&1; stamp profile ;;
     sim) timeout 150 python3 benchmarks/sim_throughput.py --worlds 131072 262144 524288 --steps 40 \
