@@ -34,6 +34,7 @@ import torch
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 
 NUM_COILS = 8
+PLANT_SIZE = 3 + NUM_COILS  # a plant's parameters as the critic sees them: delay, moment, drag, one gain per coil
 I_MAX_DEFAULT = 8.0  # A, the paper's coil-driver limit (and the project's firmware clamp)
 
 ACTION_KEY = "action"

@@ -51,7 +51,7 @@ from microbot.curriculum.targets import reset_mask
 TERMS = ("mr_pos", "target_pos", "velocity", "history", "target_error", "actions")
 PRIVILEGED = ("plant",)  # the critic's only: what a rig cannot observe
 CRITIC_TERMS = (*TERMS, *PRIVILEGED)
-PLANT_SIZE = 3 + S.NUM_COILS  # delay, moment, drag, one gain per coil
+PLANT_SIZE = S.PLANT_SIZE  # delay, moment, drag, one gain per coil
 
 
 @dataclass
@@ -131,11 +131,12 @@ def log_error(error: torch.Tensor, scale: float, span: torch.Tensor) -> torch.Te
 
 
 def plant_state(base) -> torch.Tensor:
-    """The ``plant`` term of base env ``base`` (W, PLANT_SIZE): its ``plant_state()``, or zeros (the nominal plant)
-    for an env that has no randomisable parameters and no such method."""
-    if hasattr(base, "plant_state"):
-        return base.plant_state()
-    return torch.zeros(base.batch_size.numel(), PLANT_SIZE, device=base.device)
+    """The ``plant`` term of base env ``base`` (W, PLANT_SIZE): its ``plant_state()`` (SimEAS: the worlds' drawn
+    parameters; RealEAS: zeros, the rig is what it is). An env without one cannot feed the term: an error."""
+    if not hasattr(base, "plant_state"):
+        raise TypeError(f"the critic's plant term needs a base env with plant_state() (SimEAS, RealEAS); "
+                        f"{type(base).__name__} has none")
+    return base.plant_state()
 
 
 def slope_weights(k: int, device=None) -> torch.Tensor:

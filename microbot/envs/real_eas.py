@@ -155,7 +155,7 @@ class RealEAS(Recovery, EnvBase):
     def plant_state(self) -> torch.Tensor:
         """(1, 3 + 8) the critic's ``plant`` term (see ``SimEAS.plant_state``): the rig's plant is what it is, not
         randomised, so its nominal values, zeros (the sim's and the rig's envs keep one spec)."""
-        return torch.zeros(1, 3 + S.NUM_COILS, device=self.device)
+        return torch.zeros(1, S.PLANT_SIZE, device=self.device)
 
     def _make_specs(self) -> None:
         S.set_specs(self)
