@@ -286,27 +286,35 @@ def test_a_group_sigterm_in_every_phase_stops_cleanly_and_goes_on_as_printed(tmp
     assert state["critic_warmup"] == {"frames": 1000, "value_mse": state["critic_warmup"]["value_mse"]}
     assert not (run / "checkpoints" / "final.pt").exists()
 
-    # 4. the evaluation after training
-    p = start(resume)
-    out, err, helpers = stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
-    assert check_stop(p, out, err, helpers, run, "after-evaluation") == resume
-    assert (run / "checkpoints" / "final.pt").is_file() and not (run / "rig_eval.json").exists()
-    assert summarize([run / "rollouts" / "rig_after.mcap"]).complete  # closed whole, as the one before
-    frames = json.loads((run / "summary.json").read_text())["frames"]
-
-    # 5. --resume of a trained run whose evaluation was stopped: the evaluation alone
-    p = start(resume)
-    out, err = p.communicate(timeout=300)
-    assert p.returncode == 0, err[-3000:]
-    assert "is trained" in out and "rig eval: before" in out, out
-    r = json.loads((run / "rig_eval.json").read_text())
-    assert r["before"]["n"] == 2 and r["after"]["n"] == 2 and r["before"]["policy"] == "zoo:quickstart-s1"
+    # 4. the evaluation after training; 5. --resume of the trained run: the evaluation alone
+    frames, r, out = _after_evaluation_stopped_then_run(run, resume)
+    assert r["before"]["policy"] == "zoo:quickstart-s1"
     assert r["after"]["mcap"] == "rollouts/rig_after.mcap" and f"log: {run / 'rollouts' / 'rig_after.mcap'}" in out
     assert len(summarize([run / "rollouts" / "rig_after.mcap"]).ended()) == 2  # replaced whole by this evaluation
     assert not list((run / "rollouts").glob("*.tmp"))
     assert list(checkpoint_config(load_checkpoint(run / "checkpoints" / "final.pt")).ppo.hidden) == [64, 64]
     assert (run / "distance_over_training.png").is_file()
     assert json.loads((run / "summary.json").read_text())["frames"] == frames == 40
+
+
+def _after_evaluation_stopped_then_run(run: Path, resume: list[str], not_said: tuple[str, ...] = ()):
+    """A trained rig run's evaluation after training stopped by a signal to the group (the run's final.pt kept, no
+    rig_eval.json yet, rig_after.mcap closed whole; none of ``not_said`` printed), then ``resume`` again: the
+    evaluation alone, before and after in rig_eval.json. Returns (the frames trained, rig_eval.json, stdout)."""
+    p = start(resume)
+    out, err, helpers = stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
+    assert check_stop(p, out, err, helpers, run, "after-evaluation") == resume
+    assert not any(x in out + err for x in not_said), (out + err)[-3000:]
+    assert (run / "checkpoints" / "final.pt").is_file() and not (run / "rig_eval.json").exists()
+    assert summarize([run / "rollouts" / "rig_after.mcap"]).complete  # closed whole, as the one before
+    frames = json.loads((run / "summary.json").read_text())["frames"]
+    p = start(resume)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err[-3000:]
+    assert "is trained" in out and "rig eval: before" in out, out
+    r = json.loads((run / "rig_eval.json").read_text())
+    assert r["before"]["n"] == 2 and r["after"]["n"] == 2
+    return frames, r, out
 
 
 # rig/rig_offpolicy (TD3+BC) at a test's size: one 5-step episode per batch, a prior of 40 transitions, pretraining
@@ -369,20 +377,11 @@ def test_an_off_policy_rig_run_stops_cleanly_in_every_phase_and_goes_on_as_print
     assert replay["frames"] == state["frames"]  # the rig's transitions, kept for the resume
     assert not (run / "checkpoints" / "final.pt").exists()
 
-    # 4. the evaluation after training (the replay buffer taken back: no refill from the policy)
-    p = start(resume)
-    out, err, helpers = stop_group_at(p, lambda x: x.startswith("rig: evaluating the trained policy"), "after")
-    assert check_stop(p, out, err, helpers, run, "after-evaluation") == resume
-    assert "refills from the policy" not in err and "pretraining the critics" not in out, err[-3000:]
-    assert (run / "checkpoints" / "final.pt").is_file() and not (run / "rig_eval.json").exists()
-
-    # 5. --resume of a trained run whose evaluation was stopped: the evaluation alone
-    p = start(resume)
-    out, err = p.communicate(timeout=300)
-    assert p.returncode == 0, err[-3000:]
-    assert "is trained" in out and "rig eval: before" in out, out
-    r = json.loads((run / "rig_eval.json").read_text())
-    assert r["before"]["n"] == 2 and r["after"]["n"] == 2 and r["before"]["policy"] == "zoo:chain_fast-s0"
+    # 4. the evaluation after training (the replay buffer taken back: no refill from the policy, no pretraining
+    # again); 5. --resume of the trained run: the evaluation alone
+    _, r, _ = _after_evaluation_stopped_then_run(run, resume, not_said=("refills from the policy",
+                                                                          "pretraining the critics"))
+    assert r["before"]["policy"] == "zoo:chain_fast-s0"
     s = json.loads((run / "summary.json").read_text())
     assert s["frames"] == 30 and [h["frames"] for h in s["history"]] == [5, 10, 15, 20, 25, 30]
     assert s["rig"]["episodes"] == 6 and s["critic_pretrain"]["steps"] == 400
