@@ -87,7 +87,7 @@ for part in "$@"; do
     try:*) label=${part#try:}; seed=${label##*:}; label=${label%:*}
       # shellcheck disable=SC2086 - the overrides are words
       train "$label" "$label" "$seed" "${TRY_TIMEOUT_S:-330}" "${TRY_RECIPE:?TRY_RECIPE: the recipe of a try part}" \
-        ${TRY_OVERRIDES//\{S\}/$seed} ;;
+        ${TRY_OVERRIDES:+${TRY_OVERRIDES//\{S\}/$seed}} ;;
     cpusweep:start) mapfile -t specs <<< "${CPU_SWEEP:?CPU_SWEEP: one run spec a line}"
       PYTHON=python3 bash benchmarks/cpu_sweep.sh start "$RUNS/cpusweep" "${CPU_SWEEP_CORE:-5}" "${specs[@]}" \
         > "$OUT/cpusweep-start.log" 2>&1; stamp "cpu sweep started" ;;

@@ -58,3 +58,17 @@ def test_a_try_part_trains_any_recipe_under_its_label_with_the_seed_in_its_overr
     card = json.loads((out / "dist-s2" / "card.json").read_text())
     assert card["training"]["recipe"] == "stage4_fixed_distance"
     assert card["training"]["overrides"][:2] == ["seed=2", "stage.target_distance=0.0023"]
+
+
+def test_a_try_part_without_overrides_runs_its_recipe_as_it_is(tmp_path):
+    """TRY_OVERRIDES unset is no overrides (the script runs under ``set -u``): the recipe is started (here a name no
+    recipe has, so the training's own one-line error is in the part's log, not the shell's)."""
+    out = tmp_path / "out"
+    env = {k: v for k, v in os.environ.items() if k != "TRY_OVERRIDES"}
+    env |= {"MICROBOT_RUNS": str(tmp_path / "runs"), "TRY_RECIPE": "no_such_recipe",
+            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    done = subprocess.run(["bash", "benchmarks/gpu_session.sh", str(out), "try:plain:0"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert "unbound variable" not in done.stderr, done.stderr
+    log = (out / "plain-s0.log").read_text()
+    assert "no_such_recipe" in log and "exit 2" in log, log
