@@ -132,6 +132,11 @@ def test_bad_input_is_one_error_that_changes_nothing(entry, run, tmp_path, capsy
     assert not [p for p in entry.parent.iterdir() if p.name.startswith(".")]  # no temporary folder left behind
     assert cli(["policies", "show", "no-such-policy", "--zoo", str(entry.parent)]) == 2
     assert "no policy 'no-such-policy'" in capsys.readouterr().err
+    # --zoo before the action names the same zoo as after it (evaluate must never rewrite another zoo's cards)
+    assert cli(["policies", "--zoo", str(entry.parent), "show", "no-such-policy"]) == 2
+    assert f"no policy 'no-such-policy' in the zoo ({entry.parent})" in capsys.readouterr().err
+    assert cli(["policies", "--zoo", str(entry.parent), "evaluate", "no-such-policy"]) == 2
+    assert f"({entry.parent})" in capsys.readouterr().err
 
 
 def test_a_changed_weights_file_is_refused(entry, tmp_path):

@@ -5,6 +5,7 @@ accepted as ``zoo:NAME`` (``microbot eval zoo:NAME``, ``microbot follow traj_spi
 the card (``eval_history``)."""
 from __future__ import annotations
 
+import argparse
 import importlib
 import json
 from pathlib import Path
@@ -33,8 +34,10 @@ def add_arguments(parser) -> None:
     ev.add_argument("names", nargs="+", metavar="NAME", help="the entries (NAME or zoo:NAME)")
     ev.add_argument("--eval-n", type=int, help="held-out episodes (default: as many as the card's evaluation)")
     ev.add_argument("--device", help="cpu | cuda | cuda:N for the evaluation (default: cpu)")
-    for p in (parser, *sub.choices.values()):
-        p.add_argument("--zoo", help="the zoo folder to read (default: $MICROBOT_ZOO, else the packaged policies/)")
+    zoo_help = "the zoo folder to read (default: $MICROBOT_ZOO, else the packaged policies/)"
+    parser.add_argument("--zoo", help=zoo_help)
+    for p in sub.choices.values():  # after the action too; unset there, it keeps what was given before it
+        p.add_argument("--zoo", default=argparse.SUPPRESS, help=zoo_help)
 
 
 def check(args) -> None:
